@@ -1,0 +1,229 @@
+"""Transition dataset: the one format every data source writes and the trainer reads.
+
+A row is one logged control step of one flight: the state ``s_t`` the planner saw, the PWMs
+``a_t`` that were applied in response, and the state ``s_{t+1}`` observed one control period later.
+The simulated Crazyflie (``sim/``) and the hardware host loop (``mbrl_jax.hardware``) both write it.
+
+State layout (9, as the Crazyflie logs it; Lambert et al. 2019, eq. 3), see ``STATE_NAMES``:
+  ``[wx, wy, wz]`` gyro rates (deg/s), ``[roll, pitch, yaw]`` complementary-filter Euler angles (deg),
+  ``[ax, ay, az]`` accelerometer specific force (m/s^2; +9.81 on z at rest).
+Actions are the four motor PWMs ``[m1, m2, m3, m4]`` in 0..65535 (only the high byte is effective).
+
+Files are plain ``.npz`` written with ``allow_pickle=False`` and a ``schema``/``version`` field; a
+file of the wrong shape, dtype or version raises :class:`DatasetFormatError` naming the field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from typing import NamedTuple
+
+import numpy as np
+
+STATE_NAMES = ("wx", "wy", "wz", "roll", "pitch", "yaw", "ax", "ay", "az")
+ACTION_NAMES = ("m1", "m2", "m3", "m4")
+STATE_DIM = len(STATE_NAMES)
+ACTION_DIM = len(ACTION_NAMES)
+# index slices into the state vector
+RATES = slice(0, 3)
+EULER = slice(3, 6)
+ACCEL = slice(6, 9)
+ROLL, PITCH, YAW = 3, 4, 5
+
+SCHEMA = "mbrl_jax.transitions"
+VERSION = 1
+
+# field -> (dtype, trailing shape); the leading axis is the row count n
+FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
+    "states": (np.dtype(np.float32), (STATE_DIM,)),
+    "actions": (np.dtype(np.float32), (ACTION_DIM,)),
+    "next_states": (np.dtype(np.float32), (STATE_DIM,)),
+    "flight_ids": (np.dtype(np.int32), ()),
+    "steps": (np.dtype(np.int32), ()),
+    "seq_ids": (np.dtype(np.int32), ()),
+    "timestamps": (np.dtype(np.float64), ()),
+    "vbat": (np.dtype(np.float32), ()),
+}
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file or array set that does not follow the schema; the message names the field."""
+
+
+class TransitionDataset(NamedTuple):
+    """Logged transitions of one or more flights, all arrays with leading axis ``n``.
+
+    Attributes:
+      states: ``[n, 9]`` float32, ``s_t``.
+      actions: ``[n, 4]`` float32, PWMs applied after ``s_t`` was observed.
+      next_states: ``[n, 9]`` float32, ``s_{t+1}``.
+      flight_ids: ``[n]`` int32, the flight (episode) each row belongs to.
+      steps: ``[n]`` int32, control-step index inside its flight (consecutive rows differ by 1).
+      seq_ids: ``[n]`` int32, the 16-bit command sequence id of ``actions`` (echoed by the robot).
+      timestamps: ``[n]`` float64, seconds (host monotonic clock or sim time) when ``s_t`` arrived.
+      vbat: ``[n]`` float32, battery voltage in volts at ``s_t`` (an optional extra input channel).
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    flight_ids: np.ndarray
+    steps: np.ndarray
+    seq_ids: np.ndarray
+    timestamps: np.ndarray
+    vbat: np.ndarray
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.states.shape[0])
+
+    @property
+    def num_flights(self) -> int:
+        return int(np.unique(self.flight_ids).size)
+
+    def select(self, mask_or_index: np.ndarray) -> TransitionDataset:
+        """Rows picked by a boolean mask or an index array, all fields alike."""
+        return TransitionDataset(*(np.asarray(f)[mask_or_index] for f in self))
+
+    def fingerprint(self) -> str:
+        """SHA-256 over every field's bytes: identifies the exact data a model was trained on."""
+        h = hashlib.sha256()
+        for name, arr in zip(self._fields, self, strict=True):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+        return h.hexdigest()
+
+
+def make_dataset(
+    states,
+    actions,
+    next_states,
+    flight_ids,
+    steps=None,
+    seq_ids=None,
+    timestamps=None,
+    vbat=None,
+) -> TransitionDataset:
+    """Builds a validated dataset, casting to the schema dtypes and filling optional fields.
+
+    ``steps`` defaults to the row's index within its flight, ``seq_ids`` to ``steps % 65536``,
+    ``timestamps`` to zeros and ``vbat`` to NaN (unknown).
+    """
+    states = np.asarray(states, np.float32)
+    n = states.shape[0] if states.ndim else 0
+    flight_ids = np.asarray(flight_ids, np.int32).reshape(-1) if np.ndim(flight_ids) else np.full(
+        n, int(flight_ids), np.int32
+    )
+    if steps is None:
+        steps = np.zeros(n, np.int32)
+        for f in np.unique(flight_ids):
+            idx = np.flatnonzero(flight_ids == f)
+            steps[idx] = np.arange(idx.size)
+    if seq_ids is None:
+        seq_ids = np.asarray(steps) % 65536
+    ds = TransitionDataset(
+        states=states,
+        actions=np.asarray(actions, np.float32),
+        next_states=np.asarray(next_states, np.float32),
+        flight_ids=flight_ids,
+        steps=np.asarray(steps, np.int32),
+        seq_ids=np.asarray(seq_ids, np.int32),
+        timestamps=np.zeros(n) if timestamps is None else np.asarray(timestamps, np.float64),
+        vbat=np.full(n, np.nan, np.float32) if vbat is None else np.asarray(vbat, np.float32),
+    )
+    validate(ds)
+    return ds
+
+
+def empty_dataset() -> TransitionDataset:
+    """A dataset with zero rows (the neutral element of :func:`concatenate`)."""
+    return TransitionDataset(
+        *(np.zeros((0, *shape), dtype) for dtype, shape in FIELDS.values())
+    )
+
+
+def validate(ds: TransitionDataset) -> None:
+    """Raises :class:`DatasetFormatError` naming the first field of wrong dtype or shape."""
+    n = None
+    for name, (dtype, shape) in FIELDS.items():
+        arr = getattr(ds, name)
+        if not isinstance(arr, np.ndarray):
+            raise DatasetFormatError(f"field '{name}': expected a numpy array, got {type(arr)}")
+        if arr.dtype != dtype:
+            raise DatasetFormatError(f"field '{name}': dtype {arr.dtype}, expected {dtype}")
+        if arr.ndim != 1 + len(shape) or tuple(arr.shape[1:]) != shape:
+            raise DatasetFormatError(
+                f"field '{name}': shape {arr.shape}, expected (n, {', '.join(map(str, shape))})"
+                if shape
+                else f"field '{name}': shape {arr.shape}, expected (n,)"
+            )
+        if n is None:
+            n = arr.shape[0]
+        elif arr.shape[0] != n:
+            raise DatasetFormatError(f"field '{name}': {arr.shape[0]} rows, 'states' has {n}")
+    for name in ("states", "actions", "next_states"):
+        if not np.all(np.isfinite(getattr(ds, name))):
+            raise DatasetFormatError(f"field '{name}': contains NaN or inf")
+
+
+def concatenate(parts: list[TransitionDataset]) -> TransitionDataset:
+    """Rows of all parts in order. Flight ids are kept: callers keep them unique across parts."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return empty_dataset()
+    return TransitionDataset(*(np.concatenate(col) for col in zip(*parts, strict=True)))
+
+
+def save(path: str | os.PathLike, ds: TransitionDataset) -> None:
+    """Writes ``ds`` atomically (temp file + rename) as ``.npz`` with schema and version fields."""
+    validate(ds)
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, schema=np.array(SCHEMA), version=np.array(VERSION), **ds._asdict())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load(path: str | os.PathLike) -> TransitionDataset:
+    """Reads a file written by :func:`save` (or by the hardware logger's export).
+
+    Raises:
+      DatasetFormatError: the file is not a transition dataset, has another version, or a field
+        has the wrong dtype or shape; the message names the field and the file.
+    """
+    path = os.fspath(path)
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:  # not a zip, truncated, or pickled content
+        raise DatasetFormatError(f"{path}: not a readable .npz transition dataset ({e})") from e
+    with npz:
+        keys = set(npz.files)
+        if "schema" not in keys:
+            raise DatasetFormatError(f"{path}: field 'schema' missing: not a {SCHEMA} file")
+        schema = str(npz["schema"])
+        if schema != SCHEMA:
+            raise DatasetFormatError(f"{path}: field 'schema' is '{schema}', expected '{SCHEMA}'")
+        if "version" not in keys:
+            raise DatasetFormatError(f"{path}: field 'version' missing")
+        version = int(npz["version"])
+        if version != VERSION:
+            raise DatasetFormatError(
+                f"{path}: field 'version' is {version}, this code reads version {VERSION}"
+            )
+        missing = [k for k in FIELDS if k not in keys]
+        if missing:
+            raise DatasetFormatError(f"{path}: field '{missing[0]}' missing")
+        ds = TransitionDataset(**{k: npz[k] for k in FIELDS})
+    try:
+        validate(ds)
+    except DatasetFormatError as e:
+        raise DatasetFormatError(f"{path}: {e}") from None
+    return ds

@@ -1,0 +1,95 @@
+"""History stacking: the model input ξ_t of Lambert et al. 2019 (sec. IV).
+
+ξ_t = [s_t, s_{t-1}, …, s_{t-H+1}, a_t, a_{t-1}, …, a_{t-H+1}], 52 dims for H=4, S=9, A=4.
+A row gets an input only where its H-1 predecessors are the consecutive steps of the *same*
+flight; rows at the start of a flight or after a pruned gap are skipped, so no input ever mixes
+two flights or jumps over missing data.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from mbrl_jax.data.dataset import TransitionDataset
+
+
+class Stacked(NamedTuple):
+    """Inputs and raw targets of the rows that have a full history.
+
+    Attributes:
+      states: ``[m, H, S']`` state history, newest first (``S' = 9 + extra channels``).
+      actions: ``[m, H, A]`` action history, newest first.
+      next_states: ``[m, 9]`` raw ``s_{t+1}``.
+      rows: ``[m]`` int64, index of each input's row ``t`` in the source dataset.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    rows: np.ndarray
+
+
+def state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) -> np.ndarray:
+    """``[n, 9 + len(extra_channels)]`` state with extra channels (e.g. ``'vbat'``) appended."""
+    cols = [ds.states]
+    for name in extra_channels:
+        if name != "vbat":
+            raise ValueError(f"unknown extra state channel '{name}'; known: ['vbat']")
+        v = ds.vbat[:, None]
+        if not np.all(np.isfinite(v)):
+            raise ValueError("extra channel 'vbat' requested but the dataset has NaN vbat rows")
+        cols.append(v)
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def valid_history_mask(ds: TransitionDataset, history: int) -> np.ndarray:
+    """``[n]`` bool: rows whose previous ``history-1`` rows are consecutive steps of its flight.
+
+    Rows are assumed ordered by (flight, step) within each flight, as every writer produces them.
+    """
+    if history < 1:
+        raise ValueError(f"history must be >= 1, got {history}")
+    n = len(ds)
+    ok = np.ones(n, bool)
+    for k in range(1, history):
+        prev_ok = np.zeros(n, bool)
+        if n > k:
+            same = ds.flight_ids[k:] == ds.flight_ids[:-k]
+            consecutive = ds.steps[k:] == ds.steps[:-k] + k
+            prev_ok[k:] = same & consecutive
+        ok &= prev_ok
+    return ok
+
+
+def stack_history(
+    ds: TransitionDataset, history: int = 4, extra_channels: tuple[str, ...] = ()
+) -> Stacked:
+    """Stacks every row that has a full, same-flight history into model inputs.
+
+    Args:
+      ds: transitions ordered by step within each flight.
+      history: H, number of past (state, action) pairs in the input, the newest included.
+      extra_channels: names of extra per-step input channels appended to the state.
+
+    Returns:
+      :class:`Stacked` with ``m <= n`` rows.
+    """
+    s = state_channels(ds, extra_channels)
+    rows = np.flatnonzero(valid_history_mask(ds, history))
+    lag = rows[:, None] - np.arange(history)[None, :]  # [m, H], newest first
+    return Stacked(
+        states=s[lag],
+        actions=ds.actions[lag],
+        next_states=ds.next_states[rows],
+        rows=rows,
+    )
+
+
+def flatten_input(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """``[..., H, S'] , [..., H, A] -> [..., H*S' + H*A]``, the paper's ξ ordering."""
+    lead = states.shape[:-2]
+    return np.concatenate(
+        [states.reshape(*lead, -1), actions.reshape(*lead, -1)], axis=-1
+    )
