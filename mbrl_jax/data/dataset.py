@@ -112,8 +112,10 @@ def make_dataset(
     """
     states = np.asarray(states, np.float32)
     n = states.shape[0] if states.ndim else 0
-    flight_ids = np.asarray(flight_ids, np.int32).reshape(-1) if np.ndim(flight_ids) else np.full(
-        n, int(flight_ids), np.int32
+    flight_ids = (
+        np.asarray(flight_ids, np.int32).reshape(-1)
+        if np.ndim(flight_ids)
+        else np.full(n, int(flight_ids), np.int32)
     )
     if steps is None:
         steps = np.zeros(n, np.int32)
@@ -138,9 +140,7 @@ def make_dataset(
 
 def empty_dataset() -> TransitionDataset:
     """A dataset with zero rows (the neutral element of :func:`concatenate`)."""
-    return TransitionDataset(
-        *(np.zeros((0, *shape), dtype) for dtype, shape in FIELDS.values())
-    )
+    return TransitionDataset(*(np.zeros((0, *shape), dtype) for dtype, shape in FIELDS.values()))
 
 
 def validate(ds: TransitionDataset) -> None:

@@ -90,6 +90,4 @@ def stack_history(
 def flatten_input(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """``[..., H, S'] , [..., H, A] -> [..., H*S' + H*A]``, the paper's ξ ordering."""
     lead = states.shape[:-2]
-    return np.concatenate(
-        [states.reshape(*lead, -1), actions.reshape(*lead, -1)], axis=-1
-    )
+    return np.concatenate([states.reshape(*lead, -1), actions.reshape(*lead, -1)], axis=-1)

@@ -1,0 +1,173 @@
+"""The learned forward model in raw units: history in, next-state distribution out.
+
+Glue between the dataset (raw logged units), the normaliser and the ensemble. Per-dim target type
+follows Lambert et al. 2019 sec. IV: Euler angles are predicted as a change of state, rates and
+accelerations as the absolute next value ("predicting their deltas diverged").
+
+Shapes: ``H`` history length, ``S`` = 9 predicted state dims, ``S'`` = S + extra input channels
+(e.g. battery voltage), ``A`` = 4 PWMs, ``E`` members, ``...`` any batch shape.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax.data.dataset import EULER, STATE_DIM
+from mbrl_jax.data.history import Stacked
+from mbrl_jax.models.ensemble import Ensemble, EnsembleSpec, Params, make_ensemble
+
+DELTA_DEFAULT = tuple(range(EULER.start, EULER.stop))  # roll, pitch, yaw
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsSpec:
+    """Static description of the model's input/output layout.
+
+    Attributes:
+      history: H, steps of (state, action) history in the input.
+      extra_channels: names of extra per-step input channels (``('vbat',)``), input only.
+      delta_dims: state dims predicted as a change ``s_{t+1} - s_t``; the rest are absolute.
+      num_members, hidden, activation, init_max_logvar, init_min_logvar: the ensemble's.
+    """
+
+    history: int = 4
+    extra_channels: tuple[str, ...] = ()
+    delta_dims: tuple[int, ...] = DELTA_DEFAULT
+    num_members: int = 5
+    hidden: tuple[int, ...] = (250, 250)
+    activation: str = "swish"
+    init_max_logvar: float = 0.5
+    init_min_logvar: float = -10.0
+    state_dim: int = STATE_DIM
+    action_dim: int = 4
+
+    @property
+    def in_state_dim(self) -> int:
+        return self.state_dim + len(self.extra_channels)
+
+    @property
+    def in_dim(self) -> int:
+        return self.history * (self.in_state_dim + self.action_dim)
+
+    @property
+    def delta_mask(self) -> np.ndarray:
+        m = np.zeros(self.state_dim, bool)
+        m[list(self.delta_dims)] = True
+        return m
+
+    def ensemble_spec(self) -> EnsembleSpec:
+        return EnsembleSpec(
+            in_dim=self.in_dim,
+            out_dim=self.state_dim,
+            num_members=self.num_members,
+            hidden=tuple(self.hidden),
+            activation=self.activation,
+            init_max_logvar=self.init_max_logvar,
+            init_min_logvar=self.init_min_logvar,
+        )
+
+
+class Normalizer(NamedTuple):
+    """Statistics computed once from training data and stored with the model (a pytree).
+
+    States are standardised, PWMs min-max scaled to [-1, 1] (the authors' scaling), targets
+    standardised. Shapes: ``state_*`` [S'], ``action_*`` [A], ``target_*`` [S].
+    """
+
+    state_mean: jax.Array
+    state_std: jax.Array
+    action_low: jax.Array
+    action_high: jax.Array
+    target_mean: jax.Array
+    target_std: jax.Array
+
+
+def raw_targets(spec: DynamicsSpec, state, next_state):
+    """``[..., S]`` training target in raw units: delta on ``delta_dims``, absolute elsewhere."""
+    mask = jnp.asarray(spec.delta_mask)
+    return jnp.where(mask, next_state - state[..., : spec.state_dim], next_state)
+
+
+def next_from_target(spec: DynamicsSpec, state, target):
+    """Inverse of :func:`raw_targets`: ``[..., S]`` next state from the current one and a target."""
+    mask = jnp.asarray(spec.delta_mask)
+    return jnp.where(mask, state[..., : spec.state_dim] + target, target)
+
+
+def fit_normalizer(spec: DynamicsSpec, data: Stacked, min_std: float = 1e-3) -> Normalizer:
+    """Computes the statistics from stacked training data (host side, float64 accumulations)."""
+    s = np.asarray(data.states, np.float64).reshape(-1, spec.in_state_dim)
+    a = np.asarray(data.actions, np.float64).reshape(-1, spec.action_dim)
+    t = np.asarray(raw_targets(spec, data.states[:, 0], data.next_states), np.float64)
+    lo, hi = a.min(0), a.max(0)
+    hi = np.where(hi - lo < 1.0, lo + 1.0, hi)  # a motor held constant: avoid a zero range
+    f32 = lambda v: jnp.asarray(v, jnp.float32)
+    return Normalizer(
+        state_mean=f32(s.mean(0)),
+        state_std=f32(np.maximum(s.std(0), min_std)),
+        action_low=f32(lo),
+        action_high=f32(hi),
+        target_mean=f32(t.mean(0)),
+        target_std=f32(np.maximum(t.std(0), min_std)),
+    )
+
+
+def normalize_input(norm: Normalizer, state_hist, action_hist):
+    """``[..., H, S'], [..., H, A] -> [..., D]`` normalised ξ in the paper's order."""
+    s = (state_hist - norm.state_mean) / norm.state_std
+    a = 2.0 * (action_hist - norm.action_low) / (norm.action_high - norm.action_low) - 1.0
+    lead = s.shape[:-2]
+    return jnp.concatenate([s.reshape(*lead, -1), a.reshape(*lead, -1)], axis=-1)
+
+
+def normalize_target(norm: Normalizer, target):
+    return (target - norm.target_mean) / norm.target_std
+
+
+def denormalize_target(norm: Normalizer, mean, logvar):
+    """Normalised (mean, logvar) -> raw target (mean, variance)."""
+    return mean * norm.target_std + norm.target_mean, jnp.exp(logvar) * norm.target_std**2
+
+
+class DynamicsModel(NamedTuple):
+    """A spec with its ensemble functions; params and normaliser travel separately (pytrees)."""
+
+    spec: DynamicsSpec
+    ensemble: Ensemble
+
+    def init(self, key: jax.Array) -> Params:
+        return self.ensemble.init(key)
+
+    def predict(self, params: Params, norm: Normalizer, state_hist, action_hist, per_member=False):
+        """One-step prediction from a raw history.
+
+        Args:
+          state_hist: ``[..., H, S']`` newest first, the same history for every member; or, with
+            ``per_member=True``, ``[E, ..., H, S']``, one history per member.
+          action_hist: ``[..., H, A]`` (or ``[E, ..., H, A]``) newest first; ``[..., 0, :]`` is a_t.
+
+        Returns:
+          ``(mean [E, ..., S], var [E, ..., S])`` of ``s_{t+1}`` in raw units.
+        """
+        x = normalize_input(norm, state_hist, action_hist)
+        e = self.spec.num_members
+        if per_member:
+            out_lead = x.shape[1:-1]
+            flat = x.reshape(e, -1, x.shape[-1])
+        else:
+            out_lead = x.shape[:-1]
+            flat = x.reshape(-1, x.shape[-1])
+        mean_n, logvar_n = self.ensemble.apply(params, flat)
+        mean_t, var_t = denormalize_target(norm, mean_n, logvar_n)
+        mean_t = mean_t.reshape(e, *out_lead, -1)
+        var_t = var_t.reshape(e, *out_lead, -1)
+        return next_from_target(self.spec, state_hist[..., 0, :], mean_t), var_t
+
+
+def make_dynamics(spec: DynamicsSpec) -> DynamicsModel:
+    return DynamicsModel(spec=spec, ensemble=make_ensemble(spec.ensemble_spec()))
