@@ -5,7 +5,7 @@ A row is one logged control step of one flight: the state ``s_t`` the planner sa
 The simulated Crazyflie (``sim/``) and the hardware host loop (``mbrl_jax.hardware``) both write it.
 
 State layout (9, as the Crazyflie logs it; Lambert et al. 2019, eq. 3), see ``STATE_NAMES``:
-  ``[wx, wy, wz]`` gyro rates (deg/s), ``[roll, pitch, yaw]`` complementary-filter Euler angles (deg),
+  ``[wx, wy, wz]`` gyro rates (deg/s), ``[roll, pitch, yaw]`` filtered Euler angles (deg),
   ``[ax, ay, az]`` accelerometer specific force (m/s^2; +9.81 on z at rest).
 Actions are the four motor PWMs ``[m1, m2, m3, m4]`` in 0..65535 (only the high byte is effective).
 

@@ -49,7 +49,7 @@ def euler_jumps(ds: TransitionDataset, max_jump_deg: float = 7.5) -> np.ndarray:
 
 
 def accel_jumps(ds: TransitionDataset, max_jump: float = 8.0) -> np.ndarray:
-    """Drops transitions whose accelerometer reading changes by ``>= max_jump`` m/s^2 in one step."""
+    """Drops transitions whose accelerometer reading jumps by ``>= max_jump`` m/s^2 in a step."""
     return np.all(np.abs(ds.next_states[:, ACCEL] - ds.states[:, ACCEL]) < max_jump, axis=1)
 
 

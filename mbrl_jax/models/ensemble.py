@@ -92,7 +92,7 @@ class Ensemble(NamedTuple):
 
 
 def soft_clamp_logvar(raw, max_logvar, min_logvar):
-    """PETS soft bounds: smooth, differentiable clamp of ``raw`` into ``(min_logvar, max_logvar)``."""
+    """PETS soft bounds: a smooth clamp of ``raw`` into ``(min_logvar, max_logvar)``."""
     lv = max_logvar - jax.nn.softplus(max_logvar - raw)
     return min_logvar + jax.nn.softplus(lv - min_logvar)
 
