@@ -1,0 +1,26 @@
+# mbrl_jax: the root config. Schemas: mbrl_jax/config.py (typed; unknown keys fail).
+# Order matters: control/ sets planner.horizon, experiment/ may resize model and planner.
+defaults:
+  - base_config
+  - model: pe
+  - planner: random_shooter
+  - cost: hover
+  - control: 50hz
+  - sim: crazyflie
+  - hardware: crazyflie
+  - experiment: learn_hover
+  - _self_
+
+seed: 0
+resume: false
+resume_dir: null
+progress: true
+
+hydra:
+  run:
+    dir: outputs/${experiment.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${experiment.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,13 @@
+# @package _global_
+# The paper's sizes (Lambert et al. 2019): E=5 ensemble of 2x250, N=5000 candidates, T from
+# control/, 12 rollouts of 10 flights, 10 s cap. Meant for a GPU.
+defaults:
+  - override /model: pe
+experiment:
+  name: paper
+  num_rollouts: 12
+  flights_per_rollout: 10
+  max_flight_s: 10.0
+  note: "paper size: E=5 x (250, 250), N=5000"
+planner:
+  num_samples: 5000
