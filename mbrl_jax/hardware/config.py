@@ -1,0 +1,110 @@
+"""Typed configuration of a hardware (or simulated-hardware) flight, for hydra's ConfigStore.
+
+``conf/hardware/crazyflie.yaml`` (a real Crazyflie over a Crazyradio) and
+``conf/hardware/sim_udp.yaml`` (the simulated Crazyflie of ``sim/udp_crazyflie.py``) hold the
+same fields. :func:`validate` checks a config before a flight; nothing writes into it later.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+# The authors' equilibrium PWMs for their robot (natolambert/dynamicslearn); they drift with
+# hardware (> 10% after a collision, paper appendix), so measure yours.
+AUTHORS_EQUILIBRIUM_PWM = (36334.0, 36847.0, 39682.0, 33483.0)
+
+
+@dataclasses.dataclass
+class HardwareConfig:
+    """Link, loop and safety settings of hardware flights.
+
+    Attributes:
+      uri: cflib URI: ``radio://0/80/2M/E7E7E7E7E7``, ``usb://0``, ``udp://127.0.0.1:19850``.
+      command_mode: ``app`` (the project's 7-byte packet to ``firmware/mbrl_app``) or
+        ``motor_power_param`` (stock firmware, the ``motorPowerSet`` params; 4 writes a step).
+      arm: ``auto`` (arm if the supervisor says the platform can be armed and is not armed),
+        ``always`` or ``never``.
+      equilibrium_pwm: ``[4]`` hover PWMs m1..m4, the centre of the MPC's action box.
+      sigma: half-width of the MPC's action box around ``equilibrium_pwm`` (PWM units).
+      pwm_min / pwm_max: safe range every command is clamped to (during flight).
+      control_hz: control rate, 25..100 Hz.
+      max_flight_s: a flight ends (motors off) after this long.
+      takeoff_ramp_s: open-loop ramp to ``equilibrium_pwm`` before the controller (paper: 250 ms).
+      takeoff_ramp_start: ramp starts at this fraction of ``equilibrium_pwm``.
+      angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg).
+      link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
+      max_missed_deadlines: stop after this many consecutive missed control deadlines.
+      low_battery_v: stop when ``low_battery_samples`` consecutive samples are below this.
+      low_battery_samples: debounce of the battery check (the voltage sags under load).
+      pair_wait_frac: at each step wait up to this fraction of a period for a log sample that
+        echoes the previous command's id (0 disables; ``motor_power_param`` mode never waits).
+      flush_interval_s: the flight log is fsynced at least this often (records reach the OS
+        on every step); must be <= 0.1 s.
+      log_dir: directory of flight logs (``flight_XXXX.mbrlog`` journals + ``.npz`` exports).
+      connect_timeout_s: opening the link (TOC download included) fails after this long.
+      estop_on_fault: also send the supervisor's emergency stop on a safety fault (a real
+        Crazyflie then needs a reboot or crash-recovery before it flies again).
+      reset_param: a parameter written to 1 before each flight to reset the simulated
+        Crazyflie (``sim.reset``); empty for a real robot.
+      toc_cache_dir: cflib TOC cache directory (empty: no cache).
+    """
+
+    uri: str = "radio://0/80/2M/E7E7E7E7E7"
+    command_mode: str = "app"
+    arm: str = "auto"
+    equilibrium_pwm: tuple[float, float, float, float] = AUTHORS_EQUILIBRIUM_PWM
+    sigma: float = 5000.0
+    pwm_min: float = 0.0
+    pwm_max: float = 60000.0
+    control_hz: float = 50.0
+    max_flight_s: float = 6.0
+    takeoff_ramp_s: float = 0.25
+    takeoff_ramp_start: float = 0.5
+    angle_limit_deg: float = 40.0
+    link_timeout_s: float = 0.1
+    max_missed_deadlines: int = 5
+    low_battery_v: float = 3.1
+    low_battery_samples: int = 5
+    pair_wait_frac: float = 0.5
+    flush_interval_s: float = 0.1
+    log_dir: str = "flight_logs"
+    connect_timeout_s: float = 20.0
+    estop_on_fault: bool = True
+    reset_param: str = ""
+    toc_cache_dir: str = ""
+
+
+COMMAND_MODES = ("app", "motor_power_param")
+ARM_MODES = ("auto", "always", "never")
+
+
+def validate(cfg: HardwareConfig) -> HardwareConfig:
+    """Returns ``cfg`` if every field is in range, else raises ``ValueError`` naming the field."""
+    if cfg.uri.split("://")[0] not in ("radio", "usb", "udp", "tcp") or "://" not in cfg.uri:
+        raise ValueError(
+            f"hardware.uri: '{cfg.uri}' is not a radio://, usb://, udp:// or tcp:// URI"
+        )
+    if cfg.command_mode not in COMMAND_MODES:
+        raise ValueError(f"hardware.command_mode: '{cfg.command_mode}', known: {COMMAND_MODES}")
+    if cfg.arm not in ARM_MODES:
+        raise ValueError(f"hardware.arm: '{cfg.arm}', known: {ARM_MODES}")
+    if len(cfg.equilibrium_pwm) != 4:
+        raise ValueError(f"hardware.equilibrium_pwm: needs 4 values, got {cfg.equilibrium_pwm}")
+    if not 0 <= cfg.pwm_min < cfg.pwm_max <= 65535:
+        raise ValueError(
+            f"hardware.pwm_min/pwm_max: need 0 <= {cfg.pwm_min} < {cfg.pwm_max} <= 65535"
+        )
+    if not 25 <= cfg.control_hz <= 100:
+        raise ValueError(f"hardware.control_hz: {cfg.control_hz} outside 25..100 Hz")
+    if not 0 < cfg.flush_interval_s <= 0.1:
+        raise ValueError(f"hardware.flush_interval_s: {cfg.flush_interval_s} must be in (0, 0.1]")
+    for name in ("link_timeout_s", "max_flight_s", "connect_timeout_s", "angle_limit_deg"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"hardware.{name}: {v} must be > 0")
+    if cfg.max_missed_deadlines < 1 or cfg.low_battery_samples < 1:
+        raise ValueError("hardware.max_missed_deadlines and low_battery_samples must be >= 1")
+    if not 0 <= cfg.pair_wait_frac < 1:
+        raise ValueError(f"hardware.pair_wait_frac: {cfg.pair_wait_frac} outside [0, 1)")
+    return cfg

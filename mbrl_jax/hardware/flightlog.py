@@ -1,0 +1,253 @@
+"""Crash-safe flight journals, and their conversion into the dataset ``.npz`` the trainer reads.
+
+A flight is appended to ``flight_XXXX.mbrlog`` while it flies: every control step is one frame
+written with a single ``os.write`` (so it is in the kernel, and survives a ``kill -9`` of this
+process, as soon as the step's command has left), and the file is ``fsync``-ed at least every
+``fsync_interval_s`` (<= 0.1 s) against a machine crash. A reader stops at the first incomplete
+or corrupt frame, so a journal cut anywhere is still readable up to its last whole step.
+
+File layout (little endian)::
+
+    magic   8 bytes  b"MBRLLOG1"
+    n       uint32   length of the JSON header
+    header  n bytes  JSON: flight_id, uri, command_mode, control_hz, t_wall, step_format, ...
+    frames  ...      [uint8 kind][uint16 len][len bytes payload][uint32 crc32(kind, len, payload)]
+
+    kind 1 STEP, payload STEP_FORMAT (124 bytes):
+      uint32 step, uint16 seq (sent), int32 echo (seq echoed by the state, -1 unknown),
+      uint8 phase (0 ramp, 1 controller), uint8 flags (bit0 new sample, bit1 missed deadline),
+      float64 t_deadline, t_state, t_send (host monotonic s),
+      float32 state[9], vbat, pwm_sent[4] (as applied: steps of 256), pwm_raw[4] (planner),
+      pwm_logged[4] (what the firmware was applying when the state was sampled)
+    kind 2 EVENT, payload JSON (``stop`` with reason and message, ``summary``)
+
+:func:`flight_to_dataset` turns a journal into a :class:`~mbrl_jax.data.dataset.TransitionDataset`
+row per pair of consecutive steps ``(s_k, a_k, s_{k+1})`` whose state at ``k+1`` is a new sample
+that answers command ``k``: it echoes ``seq_k`` (``app`` mode), or its logged PWMs equal
+``a_k`` (``motor_power_param`` mode, no echo).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import struct
+import time
+import zlib
+from typing import NamedTuple
+
+import numpy as np
+
+from mbrl_jax.data import dataset as ds_lib
+
+MAGIC = b"MBRLLOG1"
+KIND_STEP, KIND_EVENT = 1, 2
+STEP_FORMAT = "<IHiBBddd9ff4f4f4f"
+STEP_SIZE = struct.calcsize(STEP_FORMAT)
+_FRAME_HEAD = struct.Struct("<BH")
+_CRC = struct.Struct("<I")
+FLAG_NEW_SAMPLE, FLAG_MISSED = 1, 2
+
+
+class StepRecord(NamedTuple):
+    """One control step as logged. Arrays: state ``[9]``, PWMs ``[4]``."""
+
+    step: int
+    seq: int
+    echo: int
+    phase: int
+    flags: int
+    t_deadline: float
+    t_state: float
+    t_send: float
+    state: np.ndarray
+    vbat: float
+    pwm_sent: np.ndarray
+    pwm_raw: np.ndarray
+    pwm_logged: np.ndarray
+
+
+def _encode_step(r: StepRecord) -> bytes:
+    return struct.pack(
+        STEP_FORMAT,
+        r.step,
+        r.seq & 0xFFFF,
+        r.echo,
+        r.phase,
+        r.flags,
+        r.t_deadline,
+        r.t_state,
+        r.t_send,
+        *np.asarray(r.state, np.float32),
+        r.vbat,
+        *np.asarray(r.pwm_sent, np.float32),
+        *np.asarray(r.pwm_raw, np.float32),
+        *np.asarray(r.pwm_logged, np.float32),
+    )
+
+
+def _decode_step(b: bytes) -> StepRecord:
+    v = struct.unpack(STEP_FORMAT, b)
+    return StepRecord(
+        *v[:8],
+        np.array(v[8:17], np.float32),
+        v[17],
+        np.array(v[18:22], np.float32),
+        np.array(v[22:26], np.float32),
+        np.array(v[26:30], np.float32),
+    )
+
+
+def _frame(kind: int, payload: bytes) -> bytes:
+    head = _FRAME_HEAD.pack(kind, len(payload))
+    return head + payload + _CRC.pack(zlib.crc32(head + payload))
+
+
+class FlightLogWriter:
+    """Appends one flight's journal. Not thread-safe: the control loop is its only writer.
+
+    Args:
+      path: the ``.mbrlog`` file (created; must not exist).
+      header: JSON-able metadata; must hold ``flight_id``.
+      fsync_interval_s: fsync at least this often (<= 0.1 s), from :meth:`maybe_sync`.
+    """
+
+    def __init__(self, path: str, header: dict, fsync_interval_s: float = 0.1):
+        if "flight_id" not in header:
+            raise ValueError("flight log header needs 'flight_id'")
+        self.path = path
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+        meta = json.dumps({**header, "step_format": STEP_FORMAT}).encode()
+        os.write(self.fd, MAGIC + struct.pack("<I", len(meta)) + meta)
+        os.fsync(self.fd)
+        self.fsync_interval_s = fsync_interval_s
+        self._last_sync = time.monotonic()
+        self.n_steps = 0
+
+    def step(self, record: StepRecord) -> None:
+        os.write(self.fd, _frame(KIND_STEP, _encode_step(record)))
+        self.n_steps += 1
+
+    def event(self, **fields) -> None:
+        os.write(self.fd, _frame(KIND_EVENT, json.dumps(fields, default=str).encode()))
+
+    def maybe_sync(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        if now - self._last_sync >= self.fsync_interval_s:
+            os.fsync(self.fd)
+            self._last_sync = now
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.fsync(self.fd)
+            os.close(self.fd)
+            self.fd = -1
+
+
+class Flight(NamedTuple):
+    """A read journal: header dict, steps as arrays (fields of :class:`StepRecord`, leading axis
+    = steps), events (dicts), and whether the file ended in a partial or corrupt frame."""
+
+    header: dict
+    steps: dict[str, np.ndarray]
+    events: list[dict]
+    truncated: bool
+
+    @property
+    def stop(self) -> dict | None:
+        return next((e for e in self.events if e.get("event") == "stop"), None)
+
+
+def read_flight(path: str) -> Flight:
+    """Reads a journal up to its last whole frame (a writer killed mid-frame loses that frame)."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:8] != MAGIC:
+        raise ds_lib.DatasetFormatError(f"{path}: not a flight journal (bad magic)")
+    (n,) = struct.unpack_from("<I", data, 8)
+    header = json.loads(data[12 : 12 + n])
+    pos, steps, events, truncated = 12 + n, [], [], False
+    while pos < len(data):
+        if pos + 3 > len(data):
+            truncated = True
+            break
+        kind, length = _FRAME_HEAD.unpack_from(data, pos)
+        end = pos + 3 + length + 4
+        if end > len(data):
+            truncated = True
+            break
+        (crc,) = _CRC.unpack_from(data, pos + 3 + length)
+        if crc != zlib.crc32(data[pos : pos + 3 + length]):
+            truncated = True
+            break
+        payload = data[pos + 3 : pos + 3 + length]
+        if kind == KIND_STEP:
+            steps.append(_decode_step(payload))
+        elif kind == KIND_EVENT:
+            events.append(json.loads(payload))
+        pos = end
+    cols = {
+        name: np.array([getattr(r, name) for r in steps]) if steps else np.zeros((0,))
+        for name in StepRecord._fields
+    }
+    return Flight(header, cols, events, truncated)
+
+
+def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.TransitionDataset:
+    """Dataset rows ``(s_k, a_k, s_{k+1})`` of one journal (see the module docstring).
+
+    ``require_pairing=False`` keeps every consecutive pair with finite states.
+    """
+    st = flight.steps
+    n = len(st["step"])
+    if n < 2:
+        return ds_lib.empty_dataset()
+    k, k1 = np.arange(n - 1), np.arange(1, n)
+    ok = st["step"][k1] == st["step"][k] + 1
+    ok &= np.all(np.isfinite(st["state"][k]), axis=1) & np.all(np.isfinite(st["state"][k1]), axis=1)
+    if require_pairing:
+        ok &= (st["flags"][k1] & FLAG_NEW_SAMPLE) > 0
+        has_echo = st["echo"][k1] >= 0
+        echo_ok = st["echo"][k1] == st["seq"][k]
+        pwm_ok = np.all(st["pwm_logged"][k1] == st["pwm_sent"][k], axis=1)
+        ok &= np.where(has_echo, echo_ok, pwm_ok)
+    i, j = k[ok], k1[ok]
+    return ds_lib.make_dataset(
+        states=st["state"][i],
+        actions=st["pwm_sent"][i],
+        next_states=st["state"][j],
+        flight_ids=np.full(i.size, int(flight.header["flight_id"]), np.int32),
+        steps=st["step"][i],
+        seq_ids=st["seq"][i],
+        timestamps=st["t_state"][i],
+        vbat=st["vbat"][i],
+    )
+
+
+def export_npz(journal: str, npz_path: str | None = None, require_pairing: bool = True) -> str:
+    """Writes the dataset of one journal next to it (``.npz``); returns the path."""
+    npz_path = npz_path or os.path.splitext(journal)[0] + ".npz"
+    ds_lib.save(npz_path, flight_to_dataset(read_flight(journal), require_pairing))
+    return npz_path
+
+
+def journals(log_dir: str) -> list[str]:
+    return sorted(glob.glob(os.path.join(log_dir, "flight_*.mbrlog")))
+
+
+def next_flight_id(log_dir: str) -> int:
+    """One more than the highest flight id already in ``log_dir`` (0 for an empty directory)."""
+    ids = [int(os.path.basename(p)[7:11]) for p in journals(log_dir)]
+    return max(ids, default=-1) + 1
+
+
+def journal_path(log_dir: str, flight_id: int) -> str:
+    return os.path.join(log_dir, f"flight_{flight_id:04d}.mbrlog")
+
+
+def load_flights(log_dir: str, require_pairing: bool = True) -> ds_lib.TransitionDataset:
+    """All journals of ``log_dir`` as one dataset (hardware data, read like sim data)."""
+    parts = [flight_to_dataset(read_flight(p), require_pairing) for p in journals(log_dir)]
+    return ds_lib.concatenate(parts)

@@ -1,0 +1,315 @@
+"""A cflib connection to one Crazyflie (any URI): state log block in, PWM commands out.
+
+:class:`CrazyflieLink` opens the link and downloads the TOCs (``cf.open_link``), checks the
+firmware offers what the command mode needs, arms where the supervisor asks for it, starts the
+log block of :mod:`.packets` at 10 ms (the fastest ``LogConfig`` period), keeps the newest
+decoded :class:`~.packets.StateSample` (stamped with the host's ``time.monotonic()``), and sends
+commands with ``cf.send_packet``:
+
+- ``app``: the 7-byte packet on the app channel (CRTP 13/2) to ``firmware/mbrl_app``;
+- ``motor_power_param``: raw param writes of ``motorPowerSet.m1..m4`` (CRTP 2/2), four packets a
+  step, sent without waiting for each echo (cflib's ``param.set_value`` would serialise them on
+  round trips); ``motorPowerSet.enable`` is set at flight start and cleared on stop.
+
+:meth:`stop` is safe to call from any thread, any number of times: once called, :meth:`send_pwm`
+does nothing until the next :meth:`begin_flight`, so a stop cannot be overtaken by a command.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+
+import numpy as np
+
+from mbrl_jax.hardware import packets
+
+logger = logging.getLogger(__name__)
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened or set up; the message says why and what to do."""
+
+
+def _cflib():
+    try:
+        import cflib.crtp
+        from cflib.crazyflie import Crazyflie
+        from cflib.crazyflie.log import LogConfig
+        from cflib.crtp.crtpstack import CRTPPacket
+    except ImportError as e:  # pragma: no cover - cflib is in the dev extra
+        raise LinkError("cflib is not installed: pip install -e '.[hardware]'") from e
+    return cflib.crtp, Crazyflie, LogConfig, CRTPPacket
+
+
+class CrazyflieLink:
+    """One open cflib link. Use as a context manager, or call :meth:`open` / :meth:`close`.
+
+    Args:
+      uri: cflib URI (``radio://0/80/2M/E7E7E7E7E7``, ``udp://127.0.0.1:19850``, ...).
+      command_mode: ``app`` or ``motor_power_param``.
+      arm: ``auto`` | ``always`` | ``never`` (see :class:`~.config.HardwareConfig`).
+      connect_timeout_s: :meth:`open` raises :class:`LinkError` after this long.
+      toc_cache_dir: cflib's TOC cache (empty: none).
+    """
+
+    def __init__(
+        self,
+        uri: str,
+        command_mode: str = "app",
+        arm: str = "auto",
+        connect_timeout_s: float = 20.0,
+        toc_cache_dir: str = "",
+    ):
+        self.uri, self.mode, self.arm_mode = uri, command_mode, arm
+        self.connect_timeout_s = connect_timeout_s
+        self.toc_cache_dir = toc_cache_dir
+        self.cf = None
+        self._cond = threading.Condition()
+        self._sample: packets.StateSample | None = None
+        self._count = 0
+        self._vbat = float("nan")
+        self._send_lock = threading.Lock()
+        self._stopped = True
+        self._armed_by_us = False
+        self.lost_message = ""
+        self.n_sent = 0
+        self._param_ids: dict[str, int] = {}
+
+    # ---- connection ------------------------------------------------------------------------
+    def open(self) -> CrazyflieLink:
+        crtp, Crazyflie, LogConfig, _ = _cflib()
+        crtp.init_drivers()
+        self.cf = cf = Crazyflie(rw_cache=self.toc_cache_dir or None)
+        done = threading.Event()
+        failure: list[str] = []
+        cf.fully_connected.add_callback(lambda uri: done.set())
+        cf.connection_failed.add_callback(lambda uri, msg: (failure.append(msg), done.set()))
+        cf.connection_lost.add_callback(self._on_lost)
+        cf.open_link(self.uri)
+        if not done.wait(self.connect_timeout_s) or failure:
+            why = failure[0] if failure else f"no answer within {self.connect_timeout_s:.0f} s"
+            self._close_cf()
+            raise LinkError(f"could not connect to {self.uri}: {why}")
+        self._check_firmware()
+        self._maybe_arm()
+        self._start_logging(LogConfig)
+        return self
+
+    def _on_lost(self, uri: str, msg: str) -> None:
+        self.lost_message = msg.splitlines()[0] if msg else "connection lost"
+        with self._cond:
+            self._cond.notify_all()
+
+    def _check_firmware(self) -> None:
+        toc = self.cf.log.toc
+        if self.mode == "app":
+            missing = [
+                n for n in packets.APP_LOG_VARS if toc.get_element_by_complete_name(n) is None
+            ]
+            if missing:
+                self._close_cf()
+                raise LinkError(
+                    f"{self.uri}: firmware has no mbrl app (log variable {missing[0]} missing): "
+                    "flash firmware/mbrl_app, or use hardware.command_mode=motor_power_param"
+                )
+        else:
+            ptoc = self.cf.param.toc
+            for name in (packets.MOTOR_POWER_ENABLE, *packets.MOTOR_POWER_PARAMS):
+                el = ptoc.get_element_by_complete_name(name)
+                if el is None:
+                    self._close_cf()
+                    raise LinkError(f"{self.uri}: parameter {name} missing from the firmware")
+                self._param_ids[name] = el.ident
+
+    def _maybe_arm(self) -> None:
+        if self.arm_mode == "never" or self.cf.platform.get_protocol_version() < 12:
+            return
+        sup = self.cf.supervisor
+        if self.arm_mode == "always" or (sup.can_be_armed and not sup.is_armed):
+            sup.send_arming_request(True)
+            self._armed_by_us = True
+            t_end = time.monotonic() + 2.0
+            while time.monotonic() < t_end:
+                sup._last_fetch_time = 0  # bypass cflib's 100 ms bitfield cache
+                if sup.is_armed:
+                    return
+                time.sleep(0.05)
+            raise LinkError(f"{self.uri}: arming request sent, supervisor still not armed")
+
+    def _start_logging(self, LogConfig) -> None:
+        if self.mode == "app":
+            blocks = [(packets.APP_BLOCK, packets.LOG_PERIOD_MS, self._on_app_data)]
+        else:
+            blocks = [
+                (packets.PARAM_STATE_BLOCK, packets.LOG_PERIOD_MS, self._on_param_data),
+                (packets.PARAM_BATTERY_BLOCK, packets.BATTERY_PERIOD_MS, self._on_battery),
+            ]
+        self._logconfs = []
+        for block, period, cb in blocks:
+            lc = LogConfig(name=f"mbrl_{len(self._logconfs)}", period_in_ms=period)
+            for var in block:
+                lc.add_variable(var.name, var.fetch)
+            self.cf.log.add_config(lc)
+            lc.data_received_cb.add_callback(cb)
+            lc.start()
+            self._logconfs.append(lc)
+        if self.wait_newer(0, timeout=2.0) is None:
+            self._close_cf()
+            raise LinkError(f"{self.uri}: log block started but no data within 2 s")
+
+    # ---- state in --------------------------------------------------------------------------
+    def _publish(self, sample: packets.StateSample) -> None:
+        with self._cond:
+            self._sample = sample
+            self._count += 1
+            self._cond.notify_all()
+
+    def _on_app_data(self, ts, data, logconf) -> None:
+        self._publish(packets.decode_app_block(data, ts, time.monotonic()))
+
+    def _on_param_data(self, ts, data, logconf) -> None:
+        self._publish(packets.decode_param_block(data, self._vbat, ts, time.monotonic()))
+
+    def _on_battery(self, ts, data, logconf) -> None:
+        self._vbat = float(data["pm.vbat"])
+
+    def newest(self) -> tuple[packets.StateSample | None, int]:
+        """The newest sample and the running count of samples received."""
+        with self._cond:
+            return self._sample, self._count
+
+    def wait_newer(self, count: int, timeout: float) -> packets.StateSample | None:
+        """Waits until more than ``count`` samples have arrived; None on timeout or link loss."""
+        t_end = time.monotonic() + timeout
+        with self._cond:
+            while self._count <= count and not self.lost_message:
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._sample if self._count > count else None
+
+    def wait_for_seq(self, seq: int, timeout: float) -> packets.StateSample | None:
+        """Waits for a sample echoing command ``seq`` (16-bit, wrap-aware); None on timeout."""
+        t_end = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                s = self._sample
+                if s is not None and ((s.seq - seq) & 0xFFFF) < 0x8000:
+                    return s
+                left = t_end - time.monotonic()
+                if left <= 0 or self.lost_message:
+                    return None
+                self._cond.wait(left)
+
+    @property
+    def lost(self) -> bool:
+        return bool(self.lost_message)
+
+    # ---- commands out ----------------------------------------------------------------------
+    def _packet(self, port: int, channel: int, payload: bytes):
+        _, _, _, CRTPPacket = _cflib()
+        pk = CRTPPacket()
+        pk.set_header(port, channel)
+        pk.data = payload
+        return pk
+
+    def _raw_param_write(self, name: str, value: int) -> None:
+        payload = struct.pack("<H", self._param_ids[name])
+        payload += struct.pack("<B" if name == packets.MOTOR_POWER_ENABLE else "<H", int(value))
+        self.cf.send_packet(self._packet(2, 2, payload))
+
+    def begin_flight(self) -> None:
+        """Clears the stop latch here and on the firmware (START flag / motorPowerSet.enable)."""
+        with self._send_lock:
+            self._stopped = False
+            if self.mode == "app":
+                pk = packets.encode_command(np.zeros(4), 0, packets.FLAG_START)
+                self.cf.send_packet(self._packet(packets.PORT_PLATFORM, packets.CHANNEL_APP, pk))
+            else:
+                for name in packets.MOTOR_POWER_PARAMS:
+                    self._raw_param_write(name, 0)
+                self._raw_param_write(packets.MOTOR_POWER_ENABLE, 1)
+
+    def send_pwm(self, pwm, seq: int) -> bool:
+        """Sends ``[4]`` PWMs (already clamped by the safety layer). False if stopped or lost."""
+        pwm = np.asarray(pwm, np.float64).reshape(4)
+        with self._send_lock:
+            if self._stopped or self.cf is None or self.cf.link is None:
+                return False
+            if self.mode == "app":
+                payload = packets.encode_command(pwm, seq)
+                self.cf.send_packet(
+                    self._packet(packets.PORT_PLATFORM, packets.CHANNEL_APP, payload)
+                )
+            else:
+                for name, v in zip(packets.MOTOR_POWER_PARAMS, pwm, strict=True):
+                    self._raw_param_write(name, int(round(v)) & 0xFFFF)
+            self.n_sent += 1
+            return True
+
+    def stop(self, fault: bool = False, estop: bool = False) -> None:
+        """Zero PWMs now (three times, against a lost packet) and the firmware's stop.
+
+        ``app``: STOP packets (the firmware latches the motors off); ``motor_power_param``: zero
+        writes and ``enable = 0``. Then cflib's stop setpoint; with ``fault and estop`` also the
+        supervisor's emergency stop. Thread-safe and idempotent.
+        """
+        with self._send_lock:
+            self._stopped = True
+            cf = self.cf
+            if cf is None or cf.link is None:
+                return
+            try:
+                for _ in range(3):
+                    if self.mode == "app":
+                        payload = packets.encode_stop(0)
+                        cf.send_packet(
+                            self._packet(packets.PORT_PLATFORM, packets.CHANNEL_APP, payload)
+                        )
+                    else:
+                        for name in packets.MOTOR_POWER_PARAMS:
+                            self._raw_param_write(name, 0)
+                        self._raw_param_write(packets.MOTOR_POWER_ENABLE, 0)
+                cf.commander.send_stop_setpoint()
+                if fault and estop:
+                    cf.supervisor.send_emergency_stop()
+            except Exception:  # noqa: BLE001 - stopping must not raise
+                logger.exception("error while sending the stop")
+
+    def set_param(self, name: str, value) -> None:
+        """cflib's ``param.set_value`` (waits for the TOC; the write is echoed)."""
+        self.cf.param.set_value(name, value)
+
+    # ---- teardown --------------------------------------------------------------------------
+    def _close_cf(self) -> None:
+        if self.cf is not None:
+            try:
+                self.cf.close_link()
+            except Exception:  # noqa: BLE001
+                logger.exception("error while closing the link")
+        self.cf = None
+
+    def close(self) -> None:
+        """Stops the motors, disarms if we armed, stops logging and closes the link."""
+        if self.cf is None:
+            return
+        self.stop()
+        try:
+            if self.cf.link is not None:
+                if self._armed_by_us:
+                    self.cf.supervisor.send_arming_request(False)
+                for lc in getattr(self, "_logconfs", []):
+                    lc.stop()
+        except Exception:  # noqa: BLE001
+            logger.exception("error while stopping logging")
+        self._close_cf()
+
+    def __enter__(self) -> CrazyflieLink:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()

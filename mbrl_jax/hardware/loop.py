@@ -1,0 +1,250 @@
+"""The real-time host loop of one flight: newest state -> plan -> send, on a monotonic clock.
+
+Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. At each deadline the loop
+
+1. waits (at most ``pair_wait_frac`` of a period) for a log sample echoing the previous command's
+   id, so that the state it plans from is the answer to the command it sent (``app`` mode);
+2. takes the newest sample and checks it (:class:`~.safety.StateMonitor`: link, staleness,
+   40 deg angle limit, battery);
+3. during the first ``takeoff_ramp_s`` flies the paper's open-loop ramp to the equilibrium PWMs
+   (fed to the controller's ``record`` if it has one), afterwards asks ``controller.act(state)``;
+4. validates and clamps the PWMs (:func:`~.safety.check_action`), quantises them to the
+   firmware's 256-step grid and sends them with the next sequence id;
+5. appends the step to the flight journal (:mod:`.flightlog`) and pets the guardian.
+
+Deadline accounting per step: ``latency = t_send - deadline`` (wake-up lateness + pairing wait +
+planning + send), ``jitter`` = lateness of the wake-up itself; a step whose command leaves later
+than one period after its deadline is *missed*; the periods it overran are skipped (no bursts) and
+counted as missed too. ``max_missed_deadlines`` consecutive misses stop the flight.
+
+Whatever ends the flight (time up, a safety stop, an exception, a signal through the guardian),
+``finally`` sends the stop: zero PWMs plus the firmware's stop, before anything else happens.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from mbrl_jax.hardware import packets
+from mbrl_jax.hardware.config import HardwareConfig
+from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
+from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
+
+
+class Controller(Protocol):
+    """What the loop flies: ``reset()`` before a flight, ``act(obs [9]) -> pwm [4]``.
+
+    ``obs`` is the dataset state layout (deg/s, deg, m/s^2). An optional ``record(obs, pwm)`` is
+    called for the open-loop ramp steps (the MPC controller keeps them in its history).
+    """
+
+    def reset(self) -> None: ...
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+class DeadlineStats(NamedTuple):
+    """Timing of one flight's steps, in milliseconds (latency = deadline -> command sent)."""
+
+    n_steps: int
+    missed: int
+    latency_p50_ms: float
+    latency_p99_ms: float
+    latency_max_ms: float
+    jitter_ms: float  # std of the wake-up lateness
+    paired_frac: float  # steps whose state echoed the previous command's id (nan: no echo)
+
+
+class FlightResult(NamedTuple):
+    flight_id: int
+    reason: StopReason
+    message: str
+    duration_s: float
+    stats: DeadlineStats
+    t_trigger: float  # monotonic time the stop condition was detected
+    t_stop: float  # monotonic time the stop was sent
+    journal: str
+
+
+def quantize(pwm) -> np.ndarray:
+    """PWMs as the firmware applies them: the high byte, ``round(pwm / 256) * 256``."""
+    return np.asarray(packets.unpack_pwm_hi(packets.pack_pwm_hi(pwm)), np.float64)
+
+
+def ramp_pwm(cfg: HardwareConfig, t: float) -> np.ndarray:
+    """Open-loop take-off ramp: from ``takeoff_ramp_start * p_eq`` to ``p_eq`` over the ramp."""
+    frac = cfg.takeoff_ramp_start + (1.0 - cfg.takeoff_ramp_start) * min(
+        1.0, t / cfg.takeoff_ramp_s
+    )
+    return np.asarray(cfg.equilibrium_pwm, np.float64) * frac
+
+
+def _sleep_until(t: float) -> None:
+    while True:
+        left = t - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(left - 0.0005 if left > 0.001 else 0)
+
+
+def _stats(lat, late, missed, paired, n_pair) -> DeadlineStats:
+    lat_ms = np.asarray(lat) * 1e3 if lat else np.zeros(1)
+    return DeadlineStats(
+        n_steps=len(lat),
+        missed=missed,
+        latency_p50_ms=float(np.percentile(lat_ms, 50)),
+        latency_p99_ms=float(np.percentile(lat_ms, 99)),
+        latency_max_ms=float(lat_ms.max()),
+        jitter_ms=float(np.std(np.asarray(late) * 1e3)) if late else 0.0,
+        paired_frac=paired / n_pair if n_pair else math.nan,
+    )
+
+
+def fly(
+    link,
+    controller: Controller,
+    cfg: HardwareConfig,
+    writer: FlightLogWriter,
+    guardian: Guardian,
+    flight_id: int = 0,
+) -> FlightResult:
+    """Flies one flight and always stops the motors. Never raises for a flight-ending condition.
+
+    Args:
+      link: an open :class:`~.link.CrazyflieLink` (or anything with its methods).
+      controller: see :class:`Controller`.
+      cfg: validated :class:`~.config.HardwareConfig`.
+      writer: the flight's journal, closed by the caller.
+      guardian: the running :class:`~.safety.Guardian` (signals, stuck-loop watchdog).
+
+    Returns:
+      :class:`FlightResult`: why it ended (a clear message), timing, the journal path.
+    """
+    period = 1.0 / cfg.control_hz
+    monitor = StateMonitor(
+        cfg.angle_limit_deg, cfg.low_battery_v, cfg.low_battery_samples, cfg.link_timeout_s
+    )
+    echo_mode = cfg.command_mode == "app"
+    record = getattr(controller, "record", None)
+    lat: list[float] = []
+    late: list[float] = []
+    missed = consec = paired = n_pair = 0
+    seq, last_count = 0, -1
+    stop: SafetyStop | None = None
+    t0 = time.monotonic()
+    try:
+        controller.reset()
+        link.begin_flight()
+        t0 = time.monotonic()
+        k = 0
+        while True:
+            deadline = t0 + k * period
+            _sleep_until(deadline)
+            wake = time.monotonic()
+            late.append(wake - deadline)
+            if guardian.fired is not None:
+                raise guardian.fired
+            if guardian.signal_received is not None:
+                raise SafetyStop(StopReason.SIGNAL, f"signal {guardian.signal_received}")
+            if echo_mode and seq and cfg.pair_wait_frac > 0:
+                link.wait_for_seq(seq, deadline + cfg.pair_wait_frac * period - time.monotonic())
+            sample, count = link.newest()
+            now = time.monotonic()
+            fault = monitor.check(sample, count, now, link.lost_message)
+            if fault is not None:
+                raise fault
+            t_flight = now - t0
+            if t_flight >= cfg.max_flight_s:
+                stop = SafetyStop(StopReason.COMPLETED, f"{t_flight:.2f} s")
+                break
+            obs = np.array(sample.state, np.float32)
+            if echo_mode and seq:
+                n_pair += 1
+                paired += int(sample.seq == seq)
+            if t_flight < cfg.takeoff_ramp_s:
+                phase, raw = 0, ramp_pwm(cfg, t_flight)
+            else:
+                phase, raw = 1, controller.act(obs)
+            pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)
+            if fault is not None:
+                raise fault
+            pwm = quantize(pwm)
+            if phase == 0 and record is not None:
+                record(obs, pwm.astype(np.float32))
+            seq = (seq + 1) & 0xFFFF or 1
+            link.send_pwm(pwm, seq)
+            t_send = time.monotonic()
+            guardian.pet()
+            latency = t_send - deadline
+            is_missed = latency > period
+            lat.append(latency)
+            flags = (FLAG_NEW_SAMPLE if count != last_count else 0) | (FLAG_MISSED * is_missed)
+            last_count = count
+            raw_arr = np.asarray(raw, np.float64).reshape(4)
+            writer.step(
+                StepRecord(
+                    k,
+                    seq,
+                    sample.seq,
+                    phase,
+                    flags,
+                    deadline,
+                    sample.t_host,
+                    t_send,
+                    obs,
+                    sample.vbat,
+                    pwm,
+                    raw_arr,
+                    sample.pwm,
+                )
+            )
+            writer.maybe_sync(t_send)
+            k_next = max(k + 1, int(math.floor((time.monotonic() - t0) / period)) + 1)
+            overrun = k_next - k - 1 + int(is_missed and k_next == k + 1)
+            missed += overrun
+            consec = consec + overrun if overrun else 0
+            if consec >= cfg.max_missed_deadlines:
+                raise SafetyStop(
+                    StopReason.MISSED_DEADLINES,
+                    f"{consec} in a row at {cfg.control_hz:g} Hz, last step "
+                    f"{latency * 1e3:.1f} ms after its deadline",
+                )
+            k = k_next
+    except SafetyStop as e:
+        stop = e
+    except Exception as e:  # noqa: BLE001 - any error must end in the stop below
+        tb = traceback.extract_tb(e.__traceback__)[-1]
+        stop = SafetyStop(
+            StopReason.EXCEPTION, f"{type(e).__name__}: {e} ({tb.filename}:{tb.lineno})"
+        )
+    finally:
+        if stop is None:  # BaseException (KeyboardInterrupt outside the guardian, SystemExit)
+            stop = SafetyStop(StopReason.SIGNAL, "interrupted")
+        link.stop(fault=stop.reason.is_fault, estop=cfg.estop_on_fault)
+        t_stop = time.monotonic()
+        guardian.pause()
+        if guardian.fired is not None and guardian.fired.t <= stop.t:
+            stop = guardian.fired
+        writer.event(
+            event="stop",
+            reason=stop.reason.name,
+            message=str(stop),
+            t_trigger=stop.t,
+            t_stop=t_stop,
+            steps=len(lat),
+            missed=missed,
+        )
+    return FlightResult(
+        flight_id,
+        stop.reason,
+        str(stop),
+        t_stop - t0,
+        _stats(lat, late, missed, paired, n_pair),
+        stop.t,
+        t_stop,
+        writer.path,
+    )

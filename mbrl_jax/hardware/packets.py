@@ -1,0 +1,349 @@
+"""The PWM command packet and the state log block: the one definition of both wire layouts.
+
+This module is the single source of truth for the bytes exchanged with the Crazyflie. The
+simulated Crazyflie (``sim/udp_crazyflie.py``) decodes with it, the host encodes with it, and
+the firmware app's header ``firmware/mbrl_app/src/mbrl_packet.h`` is *generated* from it
+(``python -m mbrl_jax.hardware.packets --write-header``; a test fails if the header drifts).
+
+Command packet (host -> Crazyflie), CRTP port 13 (platform), channel 2 (app channel), 7 bytes,
+little endian. The PWM layout follows the authors' firmware fork (Lambert et al. 2019): only the
+high byte of each 16-bit motor PWM is sent, packed into one uint32 as ``m4|m3|m2|m1``::
+
+    offset size type    field
+    0      4    uint32  pwm_hi   byte i = high byte of motor i+1's PWM (m1 in byte 0)
+    4      2    uint16  seq      command sequence id, echoed in the log block (wraps at 65536)
+    6      1    uint8   flags    bit 0 STOP: motors off, latched; bit 1 START: clear latch
+
+The firmware applies ``pwm = hi << 8`` (steps of 256, the paper's action grid). A STOP packet
+zeroes the motors whatever its PWM bytes say and keeps them at zero until a START packet.
+
+Log block (Crazyflie -> host), ``app`` mode, period 10 ms (the fastest ``LogConfig`` allows),
+exactly the 26-byte CRTP log payload limit. Firmware variables are stored as floats and
+fetched as FP16 (the firmware converts), the ``mbrl.*`` variables belong to the firmware app::
+
+    offset size fetch    variable          unit (firmware)   state index
+    0      6    3xFP16   gyro.x/y/z        deg/s             0..2  (wx, wy, wz)
+    6      6    3xFP16   stabilizer.roll/pitch/yaw  deg      3..5  (roll, pitch, yaw)
+    12     6    3xFP16   acc.x/y/z         g                 6..8  (x 9.81 -> m/s^2)
+    18     2    uint16   mbrl.seq          seq id of the command applied when sampled
+    20     4    uint32   mbrl.pwm          applied PWMs, packed like the command's pwm_hi
+    24     2    FP16     pm.vbat           V
+
+``motor_power_param`` mode (stock firmware, no app, so no echoed id) logs the state with the
+applied PWMs in one block and the battery in a second, slower one::
+
+    state block, 10 ms: 9 x FP16 state (18 bytes) + motor.m1..m4 fetched as uint16 (8 bytes) = 26
+    battery block, 100 ms: pm.vbat as float (4 bytes)
+
+FP16 carries ~3 significant digits: 0.125 deg at 180 deg, 1 deg/s at 1000 deg/s, 0.004 g at 1 g.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import struct
+from typing import NamedTuple
+
+import numpy as np
+
+G = 9.81  # firmware GRAVITY_MAGNITUDE: acc.* is logged in g
+
+# CRTP addressing (REFERENCE.md "Radio and firmware")
+PORT_PLATFORM = 13
+CHANNEL_APP = 2
+CRTP_MAX_PAYLOAD = 30
+LOG_MAX_PAYLOAD = 26  # cflib LogConfig.MAX_LEN
+LOG_PERIOD_MS = 10  # LogConfig minimum: period is sent in units of 10 ms and must be > 0
+
+COMMAND_FORMAT = "<IHB"
+COMMAND_SIZE = struct.calcsize(COMMAND_FORMAT)
+FLAG_STOP = 0x01
+FLAG_START = 0x02
+
+# default firmware-app watchdog: no command for this long -> motors zero (firmware param mbrl.wdMs)
+APP_WATCHDOG_MS = 100
+
+
+class LogVar(NamedTuple):
+    """One log-block variable: complete TOC name, the type it is fetched as, and its meaning."""
+
+    name: str
+    fetch: str  # cflib type name: 'FP16', 'float', 'uint16_t', 'uint32_t'
+    doc: str
+
+
+STATE_VARS = (
+    LogVar("gyro.x", "FP16", "wx deg/s"),
+    LogVar("gyro.y", "FP16", "wy deg/s"),
+    LogVar("gyro.z", "FP16", "wz deg/s"),
+    LogVar("stabilizer.roll", "FP16", "roll deg"),
+    LogVar("stabilizer.pitch", "FP16", "pitch deg"),
+    LogVar("stabilizer.yaw", "FP16", "yaw deg"),
+    LogVar("acc.x", "FP16", "ax g"),
+    LogVar("acc.y", "FP16", "ay g"),
+    LogVar("acc.z", "FP16", "az g"),
+)
+APP_BLOCK = (
+    *STATE_VARS,
+    LogVar("mbrl.seq", "uint16_t", "seq id of the applied command"),
+    LogVar("mbrl.pwm", "uint32_t", "applied PWM high bytes m4|m3|m2|m1"),
+    LogVar("pm.vbat", "FP16", "battery V"),
+)
+PARAM_STATE_BLOCK = (
+    *STATE_VARS,
+    LogVar("motor.m1", "uint16_t", "applied PWM m1"),
+    LogVar("motor.m2", "uint16_t", "applied PWM m2"),
+    LogVar("motor.m3", "uint16_t", "applied PWM m3"),
+    LogVar("motor.m4", "uint16_t", "applied PWM m4"),
+)
+PARAM_BATTERY_BLOCK = (LogVar("pm.vbat", "float", "battery V"),)
+BATTERY_PERIOD_MS = 100
+
+# the firmware app's own TOC entries (the header declares them; the sim serves them)
+APP_LOG_VARS = {"mbrl.seq": "uint16_t", "mbrl.pwm": "uint32_t"}
+APP_PARAMS = {"mbrl.wdMs": "uint16_t", "mbrl.stopped": "uint8_t"}
+MOTOR_POWER_PARAMS = (
+    "motorPowerSet.m1",
+    "motorPowerSet.m2",
+    "motorPowerSet.m3",
+    "motorPowerSet.m4",
+)
+MOTOR_POWER_ENABLE = "motorPowerSet.enable"
+
+_FMT = {"FP16": "e", "float": "f", "uint8_t": "B", "uint16_t": "H", "uint32_t": "I"}
+
+
+def block_format(block: tuple[LogVar, ...]) -> str:
+    """``struct`` format of a log block's value bytes (after cflib's 4-byte id + timestamp)."""
+    return "<" + "".join(_FMT[v.fetch] for v in block)
+
+
+for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK):
+    assert struct.calcsize(block_format(_b)) <= LOG_MAX_PAYLOAD, _b
+assert struct.calcsize(block_format(APP_BLOCK)) == LOG_MAX_PAYLOAD
+
+
+# --------------------------------------------------------------------------------------------
+# command packet
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """A decoded command packet. ``pwm``: ``[4]`` int, the PWMs the firmware will apply."""
+
+    pwm: tuple[int, int, int, int]
+    seq: int
+    flags: int
+
+    @property
+    def stop(self) -> bool:
+        return bool(self.flags & FLAG_STOP)
+
+    @property
+    def start(self) -> bool:
+        return bool(self.flags & FLAG_START)
+
+
+def pack_pwm_hi(pwm) -> int:
+    """``[4]`` PWMs in 0..65535 -> uint32 of their high bytes, m1 in the lowest byte.
+
+    Values are rounded to the nearest step of 256 (halves up), then clipped to 0..255.
+    """
+    hi = np.floor(np.asarray(pwm, np.float64).reshape(4) / 256.0 + 0.5)
+    hi = np.clip(hi, 0, 255).astype(np.uint32)
+    return int(hi[0] | (hi[1] << 8) | (hi[2] << 16) | (hi[3] << 24))
+
+
+def unpack_pwm_hi(word: int) -> tuple[int, int, int, int]:
+    """uint32 of high bytes -> ``[4]`` PWMs (each ``hi << 8``)."""
+    return tuple(((int(word) >> (8 * i)) & 0xFF) << 8 for i in range(4))  # type: ignore[return-value]
+
+
+def encode_command(pwm, seq: int, flags: int = 0) -> bytes:
+    """``[4]`` PWMs (float or int, 0..65535), sequence id, flags -> 7 payload bytes.
+
+    Raises:
+      ValueError: a PWM is NaN/inf (the host's safety layer must catch that before here).
+    """
+    pwm = np.asarray(pwm, np.float64).reshape(4)
+    if not np.all(np.isfinite(pwm)):
+        raise ValueError(f"non-finite PWM {pwm}")
+    if flags & FLAG_STOP:
+        pwm = np.zeros(4)
+    return struct.pack(COMMAND_FORMAT, pack_pwm_hi(pwm), seq & 0xFFFF, flags & 0xFF)
+
+
+def encode_stop(seq: int) -> bytes:
+    """The STOP packet: zero PWMs, STOP flag."""
+    return encode_command(np.zeros(4), seq, FLAG_STOP)
+
+
+def decode_command(payload: bytes) -> Command:
+    """7 payload bytes -> :class:`Command`. Raises ``ValueError`` on a wrong length."""
+    if len(payload) != COMMAND_SIZE:
+        raise ValueError(f"command packet has {len(payload)} bytes, expected {COMMAND_SIZE}")
+    word, seq, flags = struct.unpack(COMMAND_FORMAT, bytes(payload))
+    pwm = (0, 0, 0, 0) if flags & FLAG_STOP else unpack_pwm_hi(word)
+    return Command(pwm=pwm, seq=seq, flags=flags)
+
+
+# --------------------------------------------------------------------------------------------
+# log block
+
+
+class StateSample(NamedTuple):
+    """One decoded log sample.
+
+    Attributes:
+      state: ``[9]`` float32, dataset state layout (deg/s, deg, m/s^2).
+      vbat: battery volts (NaN if this block does not carry it).
+      seq: echoed command id (-1 where the firmware has no app, ``motor_power_param`` mode).
+      pwm: ``[4]`` float32, PWMs the firmware was applying when the sample was taken.
+      t_fw_ms: firmware tick of the sample (24 bits, wraps every 4.6 h).
+      t_host: host ``time.monotonic()`` when the sample was received (0 if not set).
+    """
+
+    state: np.ndarray
+    vbat: float
+    seq: int
+    pwm: np.ndarray
+    t_fw_ms: int
+    t_host: float
+
+
+def _state_from_values(values) -> np.ndarray:
+    s = np.asarray(values[:9], np.float32).copy()
+    s[6:9] *= G
+    return s
+
+
+def decode_app_block(values: dict, t_fw_ms: int = 0, t_host: float = 0.0) -> StateSample:
+    """cflib's ``data`` dict of an :data:`APP_BLOCK` sample -> :class:`StateSample`."""
+    vals = [values[v.name] for v in STATE_VARS]
+    return StateSample(
+        state=_state_from_values(vals),
+        vbat=float(values["pm.vbat"]),
+        seq=int(values["mbrl.seq"]),
+        pwm=np.asarray(unpack_pwm_hi(values["mbrl.pwm"]), np.float32),
+        t_fw_ms=int(t_fw_ms),
+        t_host=float(t_host),
+    )
+
+
+def decode_param_block(values: dict, vbat: float, t_fw_ms: int = 0, t_host=0.0) -> StateSample:
+    """cflib's ``data`` dict of a :data:`PARAM_STATE_BLOCK` sample (+ last battery) -> sample."""
+    vals = [values[v.name] for v in STATE_VARS]
+    pwm = np.asarray([values[f"motor.m{i}"] for i in range(1, 5)], np.float32)
+    return StateSample(_state_from_values(vals), float(vbat), -1, pwm, int(t_fw_ms), float(t_host))
+
+
+def encode_log_values(block: tuple[LogVar, ...], values: dict) -> bytes:
+    """Value bytes of one block sample, as the firmware sends them (used by the sim)."""
+    return struct.pack(block_format(block), *(values[v.name] for v in block))
+
+
+def decode_log_values(block: tuple[LogVar, ...], data: bytes) -> dict:
+    """Inverse of :func:`encode_log_values` (cflib does the same in ``unpack_log_data``)."""
+    return dict(zip((v.name for v in block), struct.unpack(block_format(block), data), strict=True))
+
+
+# --------------------------------------------------------------------------------------------
+# generated C header
+
+HEADER_PATH = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+    "firmware",
+    "mbrl_app",
+    "src",
+    "mbrl_packet.h",
+)
+
+
+def c_header() -> str:
+    """The firmware header text, generated from the constants above (deterministic)."""
+    app_vars = "\n".join(
+        f" *   {i:2d}  {v.name:<18} {v.fetch:<9} {v.doc}" for i, v in enumerate(APP_BLOCK)
+    )
+    return f"""\
+/* GENERATED by `python -m mbrl_jax.hardware.packets --write-header`. Do not edit:
+ * change mbrl_jax/hardware/packets.py and regenerate (tests/hardware/test_packets.py checks).
+ *
+ * Command packet, CRTP port {PORT_PLATFORM} channel {CHANNEL_APP} (app channel),
+ * {COMMAND_SIZE} bytes, little endian:
+ *   0  uint32 pwm_hi  byte i = high byte of motor i+1 PWM (m4|m3|m2|m1)
+ *   4  uint16 seq     command sequence id, echoed in log variable mbrl.seq
+ *   6  uint8  flags   bit0 STOP (zero + latch), bit1 START (clear latch)
+ *
+ * Log block the host requests in app mode ({struct.calcsize(block_format(APP_BLOCK))} bytes):
+{app_vars}
+ */
+#ifndef MBRL_PACKET_H
+#define MBRL_PACKET_H
+
+#include <stdint.h>
+#include <stddef.h>
+
+#define MBRL_PORT_PLATFORM {PORT_PLATFORM}
+#define MBRL_CHANNEL_APP {CHANNEL_APP}
+#define MBRL_COMMAND_SIZE {COMMAND_SIZE}
+#define MBRL_FLAG_STOP 0x{FLAG_STOP:02X}
+#define MBRL_FLAG_START 0x{FLAG_START:02X}
+#define MBRL_WATCHDOG_MS_DEFAULT {APP_WATCHDOG_MS}
+#define MBRL_LOG_PERIOD_MS {LOG_PERIOD_MS}
+
+typedef struct {{
+  uint16_t pwm[4]; /* PWMs to apply, 0..65535 in steps of 256 */
+  uint16_t seq;
+  uint8_t flags;
+}} mbrl_command_t;
+
+/* Decode a command payload. Returns 0 on success, -1 on a wrong length. A STOP packet decodes
+ * to zero PWMs whatever its PWM bytes hold. Byte-wise, so independent of host endianness. */
+static inline int mbrl_decode_command(const uint8_t *data, size_t len, mbrl_command_t *out)
+{{
+  if (len != MBRL_COMMAND_SIZE) {{
+    return -1;
+  }}
+  out->flags = data[6];
+  out->seq = (uint16_t)(data[4] | ((uint16_t)data[5] << 8));
+  for (int i = 0; i < 4; i++) {{
+    out->pwm[i] = (out->flags & MBRL_FLAG_STOP) ? 0 : (uint16_t)((uint16_t)data[i] << 8);
+  }}
+  return 0;
+}}
+
+/* Pack applied PWMs the way the log variable mbrl.pwm carries them (high bytes, m1 lowest). */
+static inline uint32_t mbrl_pack_pwm_hi(const uint16_t pwm[4])
+{{
+  uint32_t word = 0;
+  for (int i = 0; i < 4; i++) {{
+    word |= (uint32_t)(pwm[i] >> 8) << (8 * i);
+  }}
+  return word;
+}}
+
+#endif /* MBRL_PACKET_H */
+"""
+
+
+def write_header(path: str = HEADER_PATH) -> str:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write(c_header())
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write-header", action="store_true", help=f"write {HEADER_PATH}")
+    args = parser.parse_args()
+    if args.write_header:
+        print(write_header())
+    else:
+        print(c_header())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""A session of hardware flights: open the link once, fly F flights, journal and export each.
+
+:func:`run_flights` is what ``scripts/fly.py`` calls: it opens a :class:`~.link.CrazyflieLink`,
+runs a :class:`~.safety.Guardian` around all flights (SIGINT/SIGTERM and a stuck loop stop the
+motors at once), resets the simulated robot between flights where ``cfg.reset_param`` names a
+parameter (a human does it for a real one: ``between_flights``), writes one journal per flight
+(``flight_XXXX.mbrlog``) and its dataset export (``flight_XXXX.npz``), and stops the session on a
+fault that is not a normal end of a learning flight (only the angle limit is one).
+
+:func:`appendix_row` gives one row of the paper's appendix table from a rollout's flights.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware.config import HardwareConfig, validate
+from mbrl_jax.hardware.link import CrazyflieLink
+from mbrl_jax.hardware.loop import Controller, FlightResult, fly
+from mbrl_jax.hardware.safety import Guardian, StopReason
+
+logger = logging.getLogger(__name__)
+
+# stop reasons that end a flight but not the session (the paper's learning flights end so)
+FLIGHT_ENDINGS = (StopReason.COMPLETED, StopReason.CONTROLLER_DONE, StopReason.ANGLE_LIMIT)
+
+APPENDIX_HEADER = (
+    f"{'R':>3} {'mean time (ms)':>15} {'std (ms)':>9} {'points':>7} {'trained':>8} "
+    f"{'RMS pitch':>10} {'RMS roll':>9}"
+)
+
+
+def open_link(cfg: HardwareConfig) -> CrazyflieLink:
+    logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
+    link = CrazyflieLink(
+        cfg.uri, cfg.command_mode, cfg.arm, cfg.connect_timeout_s, cfg.toc_cache_dir
+    )
+    return link.open()
+
+
+def _reset_robot(link: CrazyflieLink, cfg: HardwareConfig) -> None:
+    if cfg.reset_param:
+        link.set_param(cfg.reset_param, 1)
+        time.sleep(0.1)  # the write is applied in order; let fresh samples of the reset body in
+
+
+def run_flights(
+    cfg: HardwareConfig,
+    controller: Controller,
+    n_flights: int,
+    link: CrazyflieLink | None = None,
+    between_flights: Callable[[int], None] | None = None,
+    verbose: bool = True,
+) -> list[FlightResult]:
+    """Flies ``n_flights`` flights (fewer if a fault ends the session) and journals each.
+
+    Args:
+      cfg: hardware config (validated here).
+      controller: anything with ``reset()`` / ``act(obs[9]) -> pwm[4]``.
+      link: an open link to reuse (closed by the caller), else one is opened and closed here.
+      between_flights: called with the next flight id before each flight (e.g. wait for Enter).
+
+    Returns:
+      One :class:`~.loop.FlightResult` per flown flight; the last one says why a session ended.
+    """
+    validate(cfg)
+    own = link is None
+    link = open_link(cfg) if own else link
+    results: list[FlightResult] = []
+    watchdog = cfg.max_missed_deadlines / cfg.control_hz
+    try:
+        with Guardian(lambda stop: link.stop(fault=True, estop=cfg.estop_on_fault), watchdog) as g:
+            for _ in range(n_flights):
+                fid = flightlog.next_flight_id(cfg.log_dir)
+                if between_flights is not None:
+                    between_flights(fid)
+                _reset_robot(link, cfg)
+                header = dict(
+                    flight_id=fid,
+                    uri=cfg.uri,
+                    command_mode=cfg.command_mode,
+                    control_hz=cfg.control_hz,
+                    t_wall=time.time(),
+                    equilibrium_pwm=list(cfg.equilibrium_pwm),
+                )
+                writer = flightlog.FlightLogWriter(
+                    flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s
+                )
+                try:
+                    result = fly(link, controller, cfg, writer, g, fid)
+                finally:
+                    writer.close()
+                flightlog.export_npz(writer.path)
+                results.append(result)
+                if verbose:
+                    s = result.stats
+                    print(
+                        f"flight {fid}: {result.duration_s:.2f} s, {s.n_steps} steps, "
+                        f"latency p50 {s.latency_p50_ms:.1f} ms p99 {s.latency_p99_ms:.1f} ms, "
+                        f"missed {s.missed}, paired {s.paired_frac:.0%} -- {result.message}",
+                        flush=True,
+                    )
+                if result.reason not in FLIGHT_ENDINGS or g.signal_received is not None:
+                    break
+    finally:
+        if own:
+            link.close()
+    return results
+
+
+def appendix_row(rollout: int, results: list[FlightResult], n_trained: int) -> str:
+    """``R, mean/std flight time (ms), collected points, trained points, RMS pitch & roll``.
+
+    RMS angles are over the controller phase (after the ramp) of all flights of the rollout.
+    """
+    times = np.array([r.duration_s * 1e3 for r in results]) if results else np.zeros(1)
+    points, angles = 0, []
+    for r in results:
+        fl = flightlog.read_flight(r.journal)
+        points += len(flightlog.flight_to_dataset(fl))
+        if len(fl.steps["step"]):
+            angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, 3:5])
+    ang = np.concatenate(angles) if angles else np.zeros((0, 2))
+    rms = np.sqrt(np.mean(ang**2, axis=0)) if len(ang) else np.full(2, np.nan)
+    return (
+        f"{rollout:>3} {times.mean():>15.0f} {times.std():>9.0f} {points:>7d} "
+        f"{n_trained:>8d} {rms[1]:>10.2f} {rms[0]:>9.2f}"
+    )
+
+
+def results_json(results: list[FlightResult]) -> str:
+    return json.dumps(
+        [
+            dict(
+                flight=r.flight_id,
+                reason=r.reason.name,
+                message=r.message,
+                duration_s=r.duration_s,
+                **r.stats._asdict(),
+            )
+            for r in results
+        ],
+        indent=1,
+    )
