@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import zipfile
 from typing import NamedTuple
 
 import numpy as np
@@ -93,6 +94,36 @@ class TransitionDataset(NamedTuple):
             h.update(name.encode())
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()
+
+
+def _make_rows(cls, iterable) -> TransitionDataset:
+    # NamedTuple's own _make checks len(result) against the field count, which __len__ (rows)
+    # breaks: _replace failed for every dataset whose row count was not 8.
+    result = tuple.__new__(cls, iterable)
+    if tuple.__len__(result) != len(cls._fields):
+        raise TypeError(f"Expected {len(cls._fields)} fields, got {tuple.__len__(result)}")
+    return result
+
+
+TransitionDataset._make = classmethod(_make_rows)  # type: ignore[method-assign]
+
+
+def previous_rows(ds: TransitionDataset) -> np.ndarray:
+    """``[n]`` int64: index of the row one control step earlier in the same flight, or -1.
+
+    Found by (flight, step), so rows need not be ordered or grouped by flight (a batched
+    simulator may write its flights interleaved step by step). A row whose predecessor step was
+    pruned away gets -1.
+    """
+    n = len(ds)
+    prev = np.full(n, -1, np.int64)
+    if n < 2:
+        return prev
+    order = np.lexsort((ds.steps, ds.flight_ids))
+    f, st = ds.flight_ids[order], ds.steps[order]
+    linked = (f[1:] == f[:-1]) & (st[1:].astype(np.int64) == st[:-1].astype(np.int64) + 1)
+    prev[order[1:][linked]] = order[:-1][linked]
+    return prev
 
 
 def make_dataset(
@@ -202,26 +233,38 @@ def load(path: str | os.PathLike) -> TransitionDataset:
     path = os.fspath(path)
     try:
         npz = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:  # not a zip, truncated, or pickled content
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:  # not a zip, truncated, pickle
         raise DatasetFormatError(f"{path}: not a readable .npz transition dataset ({e})") from e
     with npz:
         keys = set(npz.files)
+
+        def read(name: str) -> np.ndarray:
+            # members are read lazily: a damaged or pickled member only fails here
+            try:
+                return npz[name]
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+                raise DatasetFormatError(f"{path}: field '{name}' unreadable ({e})") from e
+
         if "schema" not in keys:
             raise DatasetFormatError(f"{path}: field 'schema' missing: not a {SCHEMA} file")
-        schema = str(npz["schema"])
-        if schema != SCHEMA:
+        schema = read("schema")
+        if schema.shape != () or schema.dtype.kind != "U" or str(schema) != SCHEMA:
             raise DatasetFormatError(f"{path}: field 'schema' is '{schema}', expected '{SCHEMA}'")
         if "version" not in keys:
             raise DatasetFormatError(f"{path}: field 'version' missing")
-        version = int(npz["version"])
-        if version != VERSION:
+        version = read("version")
+        if version.shape != () or version.dtype.kind not in "iu":
             raise DatasetFormatError(
-                f"{path}: field 'version' is {version}, this code reads version {VERSION}"
+                f"{path}: field 'version' is {version!r}, expected an integer scalar"
+            )
+        if int(version) != VERSION:
+            raise DatasetFormatError(
+                f"{path}: field 'version' is {int(version)}, this code reads version {VERSION}"
             )
         missing = [k for k in FIELDS if k not in keys]
         if missing:
             raise DatasetFormatError(f"{path}: field '{missing[0]}' missing")
-        ds = TransitionDataset(**{k: npz[k] for k in FIELDS})
+        ds = TransitionDataset(**{k: read(k) for k in FIELDS})
     try:
         validate(ds)
     except DatasetFormatError as e:

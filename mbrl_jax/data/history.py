@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mbrl_jax.data.dataset import TransitionDataset
+from mbrl_jax.data.dataset import TransitionDataset, previous_rows
 
 
 class Stacked(NamedTuple):
@@ -22,7 +22,7 @@ class Stacked(NamedTuple):
       states: ``[m, H, S']`` state history, newest first (``S' = 9 + extra channels``).
       actions: ``[m, H, A]`` action history, newest first.
       next_states: ``[m, 9]`` raw ``s_{t+1}``.
-      rows: ``[m]`` int64, index of each input's row ``t`` in the source dataset.
+      rows: ``[m]`` int64, index of each input's row ``t`` in the source dataset (ascending).
     """
 
     states: np.ndarray
@@ -44,23 +44,27 @@ def state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) 
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
-def valid_history_mask(ds: TransitionDataset, history: int) -> np.ndarray:
-    """``[n]`` bool: rows whose previous ``history-1`` rows are consecutive steps of its flight.
-
-    Rows are assumed ordered by (flight, step) within each flight, as every writer produces them.
-    """
+def history_rows(ds: TransitionDataset, history: int) -> np.ndarray:
+    """``[n, H]`` int64: row of ``t, t-1, ..., t-H+1`` of each row's flight (newest first), -1
+    where that step is missing (before the flight's start, or pruned)."""
     if history < 1:
         raise ValueError(f"history must be >= 1, got {history}")
-    n = len(ds)
-    ok = np.ones(n, bool)
+    prev = previous_rows(ds)
+    lag = np.empty((len(ds), history), np.int64)
+    lag[:, 0] = np.arange(len(ds))
     for k in range(1, history):
-        prev_ok = np.zeros(n, bool)
-        if n > k:
-            same = ds.flight_ids[k:] == ds.flight_ids[:-k]
-            consecutive = ds.steps[k:] == ds.steps[:-k] + k
-            prev_ok[k:] = same & consecutive
-        ok &= prev_ok
-    return ok
+        back = lag[:, k - 1]
+        lag[:, k] = np.where(back >= 0, prev[np.maximum(back, 0)], -1)
+    return lag
+
+
+def valid_history_mask(ds: TransitionDataset, history: int) -> np.ndarray:
+    """``[n]`` bool: rows whose previous ``history-1`` steps are rows of the same flight.
+
+    Predecessors are found by (flight, step) (see :func:`previous_rows`), so the rows may be in
+    any order; a gap left by a pruned row breaks the history of the rows after it.
+    """
+    return np.all(history_rows(ds, history) >= 0, axis=1)
 
 
 def stack_history(
@@ -69,7 +73,7 @@ def stack_history(
     """Stacks every row that has a full, same-flight history into model inputs.
 
     Args:
-      ds: transitions ordered by step within each flight.
+      ds: transitions (any row order; steps consecutive within a flight).
       history: H, number of past (state, action) pairs in the input, the newest included.
       extra_channels: names of extra per-step input channels appended to the state.
 
@@ -77,8 +81,9 @@ def stack_history(
       :class:`Stacked` with ``m <= n`` rows.
     """
     s = state_channels(ds, extra_channels)
-    rows = np.flatnonzero(valid_history_mask(ds, history))
-    lag = rows[:, None] - np.arange(history)[None, :]  # [m, H], newest first
+    lag = history_rows(ds, history)
+    rows = np.flatnonzero(np.all(lag >= 0, axis=1))
+    lag = lag[rows]  # [m, H], newest first
     return Stacked(
         states=s[lag],
         actions=ds.actions[lag],

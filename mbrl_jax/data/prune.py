@@ -11,32 +11,30 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from mbrl_jax.data.dataset import ACCEL, EULER, TransitionDataset
+from mbrl_jax.data.dataset import ACCEL, EULER, TransitionDataset, previous_rows
 
 Rule = Callable[..., np.ndarray]
 
 
-def _same_flight_as_previous(ds: TransitionDataset) -> np.ndarray:
-    prev = np.zeros(len(ds), bool)
-    prev[1:] = (ds.flight_ids[1:] == ds.flight_ids[:-1]) & (ds.steps[1:] == ds.steps[:-1] + 1)
-    return prev
-
-
 def dropped_packets(ds: TransitionDataset, min_repeats: int = 1) -> np.ndarray:
-    """Drops rows whose applied PWMs equal the previous row's exactly (a command never arrived).
+    """Drops rows whose applied PWMs equal the previous step's exactly (a command never arrived).
 
     The authors' rule: with a random shooter on the 256 grid an identical 4-tuple twice in a row
-    almost surely means the robot re-applied the old packet. ``min_repeats`` > 1 only drops runs of
-    more than that many repeats (for deterministic policies that hold an action on purpose).
+    almost surely means the robot re-applied the old packet. The previous step is the same
+    flight's row with ``step - 1`` (:func:`~mbrl_jax.data.dataset.previous_rows`). With
+    ``min_repeats`` = k > 1 a row is dropped only when it is the k-th or later repeat of a run
+    (for deterministic policies that hold an action on purpose): ``A A A`` with k=2 drops the
+    third row only.
     """
+    prev = previous_rows(ds)
+    has_prev = prev >= 0
     same = np.zeros(len(ds), bool)
-    if len(ds) > 1:
-        same[1:] = np.all(ds.actions[1:] == ds.actions[:-1], axis=1)
-    same &= _same_flight_as_previous(ds)
+    same[has_prev] = np.all(ds.actions[has_prev] == ds.actions[prev[has_prev]], axis=1)
     if min_repeats > 1:
-        run = np.zeros(len(ds), int)
-        for i in range(1, len(ds)):
-            run[i] = run[i - 1] + 1 if same[i] else 0
+        run = np.zeros(len(ds), np.int64)
+        for i in np.lexsort((ds.steps, ds.flight_ids)):  # predecessors come first
+            if same[i]:
+                run[i] = run[prev[i]] + 1
         same = run >= min_repeats
     return ~same
 
