@@ -2,6 +2,7 @@
 # Order matters: control/ sets planner.horizon, experiment/ may resize model and planner.
 defaults:
   - base_config
+  - _self_
   - model: pe
   - planner: random_shooter
   - cost: hover
@@ -9,7 +10,6 @@ defaults:
   - sim: crazyflie
   - hardware: crazyflie
   - experiment: learn_hover
-  - _self_
 
 seed: 0
 resume: false

@@ -46,13 +46,14 @@ class ExperimentConfig:
       flights_per_rollout: F, flights flown at once (batched sim and planner) per rollout.
       initial_points: transitions of random-action data for the initial model (paper: 124 at
         25 Hz, 394 at 50 Hz).
-      initial_flight_s: length cap of one random-action flight (several are flown at once).
-      max_flight_s: time cap of an MPC flight; a flight reaching it counts as a success.
-      takeoff_s: the open-loop ramp-up before MPC control starts (paper: 250 ms).
-      takeoff_pwm: PWM the ramp ends at, per motor; ``None`` uses the planner's equilibrium.
       retrain_from_scratch: re-initialise the ensemble before each retraining (the paper did);
         ``False`` warm-starts from the previous rollout's parameters.
       eval_multistep: horizon of the multi-step prediction plot.
+      chunk_steps: control steps per compiled chunk of flying (early exit granularity).
+      keep_checkpoints: how many rollout checkpoints to keep (``None``: all).
+
+    The flight time cap, the takeoff ramp and the termination limits are the simulator's
+    (``sim.max_time_s``, ``sim.takeoff_*``, ``sim.max_angle_deg``).
       plots: write the figures after each rollout.
       note: printed at start (e.g. why the CPU default uses a smaller N and E).
     """
@@ -61,12 +62,10 @@ class ExperimentConfig:
     num_rollouts: int = 12
     flights_per_rollout: int = 10
     initial_points: int = 394
-    initial_flight_s: float = 1.0
-    max_flight_s: float = 10.0
-    takeoff_s: float = 0.25
-    takeoff_pwm: list[float] | None = None
     retrain_from_scratch: bool = True
     eval_multistep: int = 12
+    chunk_steps: int = 25
+    keep_checkpoints: int | None = None
     plots: bool = True
     note: str = ""
 

@@ -7,3 +7,5 @@ planner:
   horizon: 9
 experiment:
   initial_points: 591
+sim:
+  physics_hz: 750  # 75 Hz must divide the physics rate, and so must the 250 Hz estimator

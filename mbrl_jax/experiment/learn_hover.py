@@ -1,0 +1,319 @@
+"""The paper's experiment in simulation: learn to hover from scratch, rollout by rollout.
+
+Lambert et al. 2019 sec. VI: an initial model is trained on random-action data; then each rollout
+flies F flights from the ground (250 ms open-loop ramp, then MPC on the learned model), logs every
+transition, and the model is retrained on all data. Here the F flights of a rollout fly at once
+(batched simulator and batched planner).
+
+Everything a run produces lives in its run directory:
+
+* ``dataset.npz`` every transition so far (rewritten atomically after each rollout);
+* ``flights.csv`` one line per flight: flight id, rollout, time, termination reason;
+* ``rollouts.csv`` the paper's appendix table, one row per finished rollout;
+* ``checkpoints/<r>`` the orbax checkpoint of the model trained after rollout r;
+* ``progress.json`` the last finished rollout (written last: it commits a rollout);
+* the figures of :mod:`mbrl_jax.experiment.plots`.
+
+Randomness of rollout r comes only from ``fold_in(key(seed), r)``, and a resumed run restores the
+exact parameters and data of the last finished rollout, so ``resume`` continues bit-identically.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from mbrl_jax.config import to_yaml
+from mbrl_jax.data import dataset as ds_lib
+from mbrl_jax.experiment import plots
+from mbrl_jax.experiment.evaluation import flight_predictions
+from mbrl_jax.experiment.flights import (
+    flown_pitch_roll,
+    fly,
+    mpc_flight_policy,
+    random_flight_policy,
+)
+from mbrl_jax.experiment.report import (
+    RolloutRow,
+    format_header,
+    format_row,
+    read_csv,
+    summarize_flights,
+    write_csv,
+)
+from mbrl_jax.models.dynamics import make_dynamics
+from mbrl_jax.planning.base import p_eq_array
+from mbrl_jax.planning.controller import make_policy
+from mbrl_jax.training import dynamics_spec, fit
+from mbrl_jax.training.checkpoint import CheckpointManager
+from sim import constants as sim_constants
+from sim.collect import trajectory_to_dataset
+from sim.fast_env import make_env, takeoff_pwm
+
+
+class RunState(NamedTuple):
+    """What a run has finished: the state resume restores."""
+
+    rollout: int  # last finished rollout (-1: none)
+    dataset: ds_lib.TransitionDataset
+    flights: list[dict]
+    rows: list[RolloutRow]
+
+
+def _paths(run_dir: str) -> dict[str, str]:
+    return {
+        "dataset": os.path.join(run_dir, "dataset.npz"),
+        "flights": os.path.join(run_dir, "flights.csv"),
+        "rollouts": os.path.join(run_dir, "rollouts.csv"),
+        "progress": os.path.join(run_dir, "progress.json"),
+        "checkpoints": os.path.join(run_dir, "checkpoints"),
+        "config": os.path.join(run_dir, "config.yaml"),
+    }
+
+
+def _write_flights(path: str, flights: list[dict]) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=("flight_id", "rollout", "time_s", "reason", "points"))
+        w.writeheader()
+        w.writerows(flights)
+    os.replace(tmp, path)
+
+
+def _read_flights(path: str) -> list[dict]:
+    with open(path, newline="") as f:
+        return [
+            {
+                "flight_id": int(r["flight_id"]),
+                "rollout": int(r["rollout"]),
+                "time_s": float(r["time_s"]),
+                "reason": r["reason"],
+                "points": int(r["points"]),
+            }
+            for r in csv.DictReader(f)
+        ]
+
+
+def load_state(run_dir: str) -> RunState:
+    """The finished part of a run (``rollout == -1`` for a new or empty directory)."""
+    p = _paths(run_dir)
+    if not os.path.exists(p["progress"]):
+        return RunState(-1, ds_lib.empty_dataset(), [], [])
+    with open(p["progress"]) as f:
+        prog = json.load(f)
+    r = int(prog["rollout"])
+    rows = [row for row in read_csv(p["rollouts"]) if row.rollout <= r]
+    flights = [fl for fl in _read_flights(p["flights"]) if fl["rollout"] <= r]
+    ds = ds_lib.load(p["dataset"])
+    if len(ds) != prog["points"] or ds.fingerprint() != prog["fingerprint"]:
+        raise RuntimeError(
+            f"{run_dir}: dataset.npz does not match progress.json (points {len(ds)} vs "
+            f"{prog['points']}); the run directory was modified, cannot resume it"
+        )
+    return RunState(r, ds, flights, rows)
+
+
+def _commit(run_dir: str, state: RunState) -> None:
+    """Writes a finished rollout: data and tables first, ``progress.json`` last (the commit)."""
+    p = _paths(run_dir)
+    ds_lib.save(p["dataset"], state.dataset)
+    _write_flights(p["flights"], state.flights)
+    write_csv(p["rollouts"], state.rows)
+    tmp = p["progress"] + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(
+            {
+                "rollout": state.rollout,
+                "points": len(state.dataset),
+                "fingerprint": state.dataset.fingerprint(),
+            },
+            f,
+        )
+    os.replace(tmp, p["progress"])
+
+
+def _flight_records(traj, rollout: int, offset: int) -> list[dict]:
+    names = sim_constants.REASONS
+    return [
+        {
+            "flight_id": offset + i,
+            "rollout": rollout,
+            "time_s": float(traj.flight_time[i]),
+            "reason": names[int(traj.reason[i])],
+            "points": int(traj.num_steps[i]),
+        }
+        for i in range(len(traj.reason))
+    ]
+
+
+class Experiment:
+    """Builds the simulator, model, policy and trainer of a config once; runs rollouts."""
+
+    def __init__(self, cfg: Any, run_dir: str, config_text: str | None = None):
+        self.cfg = cfg
+        self.run_dir = os.path.abspath(run_dir)
+        self.paths = _paths(self.run_dir)
+        os.makedirs(self.run_dir, exist_ok=True)
+        self.config_text = config_text if config_text is not None else to_yaml(cfg)
+        self.hz = float(cfg.control.hz)
+        self.env = make_env(cfg.sim, self.hz)
+        self.max_steps = int(round(cfg.sim.max_time_s * self.hz))
+        self.takeoff = np.asarray(takeoff_pwm(cfg.sim, self.hz))
+        self.k_takeoff = self.takeoff.shape[0]
+        self.model = make_dynamics(dynamics_spec(cfg.model))
+        self.with_vbat = "vbat" in tuple(cfg.model.extra_channels)
+        self.p_eq = np.asarray(p_eq_array(cfg.planner))
+        self.random_policy = random_flight_policy(self.p_eq, float(cfg.planner.sigma))
+        params0 = self.model.init(jax.random.key(0))
+        from mbrl_jax.models.dynamics import Normalizer
+
+        s_in, a = self.model.spec.in_state_dim, self.model.spec.action_dim
+        ones = lambda n: np.ones(n, np.float32)
+        norm0 = Normalizer(ones(s_in) * 0, ones(s_in), ones(a) * 0, ones(a), ones(9) * 0, ones(9))
+        self.mpc = make_policy(self.model, params0, norm0, cfg.planner, cfg.cost)
+        self.mpc_policy = mpc_flight_policy(self.mpc)
+        self.ckpt = CheckpointManager(
+            self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
+        )
+        with open(self.paths["config"], "w") as f:
+            f.write(self.config_text)
+
+    # -- pieces ------------------------------------------------------------------------------
+
+    def rollout_key(self, r: int) -> jax.Array:
+        return jax.random.fold_in(jax.random.key(self.cfg.seed), r)
+
+    def _fly(self, policy, policy_state, key, num_flights, bar):
+        def progress(done, steps):
+            if bar is not None:
+                bar.set_postfix_str(f"flights done {done}/{num_flights}, t={steps / self.hz:.1f}s")
+
+        return fly(
+            self.env, policy, policy_state, key, num_flights, self.max_steps, self.takeoff,
+            chunk=self.cfg.experiment.chunk_steps, with_vbat=self.with_vbat, progress=progress,
+        )  # fmt: skip
+
+    def train(self, dataset, r: int, prev=None):
+        """Fits the model on all data so far; warm-starts from ``prev`` params if configured."""
+        k = jax.random.fold_in(self.rollout_key(r), 1)
+        init = None if (prev is None or self.cfg.experiment.retrain_from_scratch) else prev
+        return fit(self.model, dataset, self.cfg.train, k, init_params=init)
+
+    def initial_rollout(self, bar=None):
+        """Rollout 0: random-action flights until ``initial_points`` transitions are logged."""
+        exp = self.cfg.experiment
+        key = self.rollout_key(0)
+        parts, flights, trajs, total, i = [], [], [], 0, 0
+        while total < exp.initial_points:
+            traj = self._fly(
+                self.random_policy, None, jax.random.fold_in(key, i), exp.flights_per_rollout, bar
+            )
+            offset = i * exp.flights_per_rollout
+            part = trajectory_to_dataset(traj, offset)
+            parts.append(part)
+            flights += _flight_records(traj, 0, offset)
+            trajs.append(traj)
+            total += len(part)
+            i += 1
+        ds = ds_lib.concatenate(parts)
+        ds = ds.select(np.arange(exp.initial_points))  # the paper's exact count
+        return ds, flights, trajs
+
+    def mpc_rollout(self, r: int, params, norm, offset: int, bar=None):
+        num = self.cfg.experiment.flights_per_rollout
+        ps = self.mpc.init(num, params, norm)
+        traj = self._fly(self.mpc_policy, ps, self.rollout_key(r), num, bar)
+        return trajectory_to_dataset(traj, offset), _flight_records(traj, r, offset), [traj]
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def run(self, resume: bool = False, progress: bool = True) -> list[RolloutRow]:
+        exp = self.cfg.experiment
+        state = load_state(self.run_dir) if resume else RunState(-1, ds_lib.empty_dataset(), [], [])
+        if not resume and os.path.exists(self.paths["progress"]):
+            raise RuntimeError(
+                f"{self.run_dir} holds a run already; pass resume=true to continue it"
+            )
+        params = norm = None
+        if state.rollout >= 0:
+            ck = self.ckpt.restore(state.rollout)
+            if ck.fingerprint != state.dataset.fingerprint():
+                raise RuntimeError(
+                    f"checkpoint {state.rollout} was trained on other data than dataset.npz"
+                )
+            params, norm = ck.params, ck.normalizer
+            print(f"resuming {self.run_dir} after rollout {state.rollout}")
+        if exp.note:
+            print(f"[{exp.name}] {exp.note}")
+        print(format_header())
+        for row in state.rows:
+            print(format_row(row))
+
+        bar = tqdm(
+            total=exp.num_rollouts + 1, initial=state.rollout + 1, desc="rollouts",
+            disable=not progress, leave=True,
+        )  # fmt: skip
+        try:
+            for r in range(state.rollout + 1, exp.num_rollouts + 1):
+                t0 = time.perf_counter()
+                bar.set_description(f"rollout {r}/{exp.num_rollouts}")
+                trained_points = len(state.dataset)
+                if r == 0:
+                    new, flights, trajs = self.initial_rollout(bar)
+                else:
+                    offset = 1 + max((f["flight_id"] for f in state.flights), default=-1)
+                    new, flights, trajs = self.mpc_rollout(r, params, norm, offset, bar)
+                dataset = ds_lib.concatenate([state.dataset, new])
+                bar.set_postfix_str(f"training on {len(dataset)} points")
+                result = self.train(dataset, r, params)
+                params, norm = result.params, result.normalizer
+                self.ckpt.save_result(r, result, self.cfg.train, config=self.config_text, rollout=r)
+                times = np.concatenate([t.flight_time for t in trajs])
+                reasons = np.concatenate([t.reason for t in trajs])
+                pr = np.concatenate([flown_pitch_roll(t, self.k_takeoff) for t in trajs])
+                row = summarize_flights(
+                    r, times, reasons, sim_constants.REASONS, pr, len(new), trained_points,
+                    self.cfg.sim.max_time_s, time.perf_counter() - t0,
+                )  # fmt: skip
+                state = RunState(r, dataset, state.flights + flights, state.rows + [row])
+                _commit(self.run_dir, state)
+                tqdm.write(format_row(row)) if progress else print(format_row(row))
+                if exp.plots:
+                    self.plot(state, params, norm)
+                bar.update(1)
+        except KeyboardInterrupt:
+            bar.close()
+            print(
+                f"\ninterrupted: rollouts 0..{state.rollout} are saved in {self.run_dir}; continue "
+                f"with: python scripts/learn.py resume=true resume_dir={self.run_dir}"
+            )
+            raise
+        bar.close()
+        self.ckpt.close()
+        return state.rows
+
+    def plot(self, state: RunState, params, norm) -> None:
+        d = self.run_dir
+        plots.learning_curve(
+            state.rows, os.path.join(d, "learning_curve.png"), self.cfg.sim.max_time_s
+        )
+        fr = {f["flight_id"]: f["rollout"] for f in state.flights}
+        plots.pitch_rollouts(state.dataset, fr, self.hz, os.path.join(d, "pitch_rollouts.png"))
+        plots.time_vs_points(
+            state.rows, os.path.join(d, "time_vs_points.png"), self.cfg.control.name
+        )
+        last = [f for f in state.flights if f["rollout"] == state.rollout]
+        longest = max(last, key=lambda f: f["points"]) if last else None
+        if longest is not None and longest["points"] > self.model.spec.history + 1:
+            truth, one, multi = flight_predictions(
+                self.model, params, norm, state.dataset, longest["flight_id"],
+                self.cfg.experiment.eval_multistep,
+            )  # fmt: skip
+            plots.predictions(truth, one, multi, self.hz, os.path.join(d, "predictions.png"))

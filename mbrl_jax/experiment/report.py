@@ -1,0 +1,132 @@
+"""The paper's appendix table: one row per rollout, printed, saved as CSV, and plotted.
+
+Columns (Lambert et al. 2019, appendix table): rollout R, mean flight time (ms), its std, points
+collected in the rollout, total points the flying model was trained on, RMS pitch & roll (deg);
+plus the count of each termination reason and the share of flights that reached the time cap.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+
+import numpy as np
+
+COLUMNS = (
+    "rollout",
+    "mean_time_ms",
+    "std_time_ms",
+    "collected_points",
+    "trained_points",
+    "rms_pitch_roll_deg",
+    "frac_at_cap",
+    "reasons",
+    "wall_s",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutRow:
+    """Summary of the F flights of one rollout (rollout 0 is the random-action controller)."""
+
+    rollout: int
+    mean_time_ms: float
+    std_time_ms: float
+    collected_points: int
+    trained_points: int
+    rms_pitch_roll_deg: float
+    frac_at_cap: float
+    reasons: str
+    wall_s: float
+
+    def as_csv(self) -> dict:
+        return {k: getattr(self, k) for k in COLUMNS}
+
+
+def summarize_flights(
+    rollout: int,
+    flight_times_s: np.ndarray,
+    reasons: np.ndarray,
+    reason_names: tuple[str, ...],
+    pitch_roll_deg: np.ndarray,
+    collected_points: int,
+    trained_points: int,
+    time_cap_s: float,
+    wall_s: float = float("nan"),
+) -> RolloutRow:
+    """Builds a row from per-flight results.
+
+    Args:
+      flight_times_s: ``[F]`` seconds each flight lasted after takeoff.
+      reasons: ``[F]`` int termination reason per flight (index into ``reason_names``).
+      pitch_roll_deg: ``[m, 2]`` logged pitch and roll of every controlled step of the rollout.
+      time_cap_s: the flight time cap (a flight within half a control step of it counts as capped).
+    """
+    t = np.asarray(flight_times_s, np.float64) * 1000.0
+    counts = {reason_names[int(r)]: int(np.sum(reasons == r)) for r in np.unique(reasons)}
+    rms = (
+        float(np.sqrt(np.mean(np.square(pitch_roll_deg)))) if len(pitch_roll_deg) else float("nan")
+    )
+    return RolloutRow(
+        rollout=int(rollout),
+        mean_time_ms=float(t.mean()),
+        std_time_ms=float(t.std()),
+        collected_points=int(collected_points),
+        trained_points=int(trained_points),
+        rms_pitch_roll_deg=rms,
+        frac_at_cap=float(np.mean(t >= 1000.0 * time_cap_s - 1e-6)),
+        reasons=";".join(f"{k}:{v}" for k, v in sorted(counts.items())),
+        wall_s=float(wall_s),
+    )
+
+
+def format_header() -> str:
+    return (
+        f"{'R':>3} | {'mean time (ms)':>14} | {'std (ms)':>9} | {'collected':>9} | "
+        f"{'trained':>8} | {'RMS p&r (deg)':>13} | {'at cap':>6} | {'wall (s)':>8} | reasons"
+    )
+
+
+def format_row(row: RolloutRow) -> str:
+    return (
+        f"{row.rollout:>3} | {row.mean_time_ms:>14.0f} | {row.std_time_ms:>9.0f} | "
+        f"{row.collected_points:>9d} | {row.trained_points:>8d} | "
+        f"{row.rms_pitch_roll_deg:>13.2f} | {row.frac_at_cap:>6.0%} | {row.wall_s:>8.1f} | "
+        f"{row.reasons}"
+    )
+
+
+def write_csv(path: str, rows: list[RolloutRow]) -> None:
+    """Rewrites ``path`` atomically with all rows so far (a crash never leaves half a file)."""
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r.as_csv())
+    os.replace(tmp, path)
+
+
+def read_csv(path: str) -> list[RolloutRow]:
+    """Rows of a ``rollouts.csv`` written by :func:`write_csv`."""
+    out = []
+    with open(path, newline="") as f:
+        for rec in csv.DictReader(f):
+            missing = [c for c in COLUMNS if c not in rec]
+            if missing:
+                raise ValueError(f"{path}: not a rollouts.csv (column '{missing[0]}' missing)")
+            out.append(
+                RolloutRow(
+                    rollout=int(rec["rollout"]),
+                    mean_time_ms=float(rec["mean_time_ms"]),
+                    std_time_ms=float(rec["std_time_ms"]),
+                    collected_points=int(rec["collected_points"]),
+                    trained_points=int(rec["trained_points"]),
+                    rms_pitch_roll_deg=float(rec["rms_pitch_roll_deg"]),
+                    frac_at_cap=float(rec["frac_at_cap"]),
+                    reasons=rec["reasons"],
+                    wall_s=float(rec["wall_s"]),
+                )
+            )
+    return out
