@@ -1,0 +1,172 @@
+"""Planner and cost configs: plain typed dataclasses (hydra ConfigStore schemas, groups
+``planner/`` and ``cost/``; registered by :mod:`mbrl_jax.config`).
+
+Every field is a plain value with a default, so a config can be built in code (``CEMConfig()``),
+from YAML (``conf/planner/*.yaml``) or from hydra overrides. Nothing here imports hydra. Planners
+read a config once, at factory time; the values are static under ``jit`` (changing one recompiles).
+
+The default equilibrium PWM is the analytic hover point of a 27 g Crazyflie 2.x from Förster's
+thrust curve (REFERENCE.md, "Crazyflie 2.x physics"):
+``F(u) = 2.130295e-11 u² + 1.032633e-6 u + 5.484560e-4`` [N], solved for ``4 F(u) = m g``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+# Förster 2015, PWM -> thrust per motor [N] (u in 0..65535); Bitcraze mass 27 g.
+THRUST_COEFFS = (2.130295e-11, 1.032633e-6, 5.484560e-4)
+CF_MASS_KG = 0.027
+GRAVITY = 9.81
+PWM_GRID = 256  # only the high byte of each 16-bit PWM reaches the motors (Lambert et al. 2019)
+PWM_MAX = 65535.0
+
+
+def hover_pwm(mass_kg: float = CF_MASS_KG, coeffs=THRUST_COEFFS, g: float = GRAVITY) -> float:
+    """Per-motor PWM at which four motors carry ``mass_kg`` (positive root of the thrust curve)."""
+    a, b, c = coeffs
+    c = c - mass_kg * g / 4.0
+    return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+
+HOVER_PWM = round(hover_pwm(), 1)  # 36344.0 for 27 g
+PROPAGATIONS = ("ts1", "tsinf", "expectation", "mean")
+
+
+def _eq() -> tuple[float, ...]:
+    return (HOVER_PWM,) * 4
+
+
+@dataclasses.dataclass
+class RandomShooterConfig:
+    """The paper's random shooter (Lambert et al. 2019 sec. V).
+
+    Attributes:
+      name: registry name (``random_shooter``).
+      num_samples: N candidates, each constant over the horizon.
+      horizon: T model steps (the ``control/`` group sets it: 12 at 25/50 Hz, 9 at 75, 6 at 100).
+      sigma: half-width of the uniform sampling box around ``p_eq``, in PWM counts.
+      p_eq: per-motor equilibrium PWM, the centre of the box (m1..m4).
+      pwm_min / pwm_max: the valid PWM range; candidates are clipped into it (after rounding to
+        the 256 grid, so they stay on it).
+      propagation: ensemble propagation, one of ``ts1``, ``tsinf``, ``expectation``, ``mean``
+        (mbrl-lib / PETS names; ``mean``: every candidate through every member, costs averaged).
+      num_particles: P particles per candidate for ``ts1``/``tsinf``/``expectation``; ``mean``
+        always uses one per member.
+      deterministic: for ``ts1``/``tsinf``, propagate means instead of sampling the predicted
+        Gaussian.
+      quantize: round the returned action to the 256 grid.
+      precision: ``float32``, ``tf32`` (GPU TensorCore fp32 inputs) or ``bfloat16`` matmuls.
+    """
+
+    name: str = "random_shooter"
+    num_samples: int = 5000
+    horizon: int = 12
+    sigma: float = 5000.0
+    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
+    pwm_min: float = 20000.0
+    pwm_max: float = PWM_MAX
+    propagation: str = "mean"
+    num_particles: int = 5
+    deterministic: bool = False
+    quantize: bool = True
+    precision: str = "float32"
+
+
+@dataclasses.dataclass
+class CEMConfig:
+    """Cross-entropy method over time-varying sequences ``[T, 4]`` (PETS, Chua et al. 2018).
+
+    Attributes (besides those of :class:`RandomShooterConfig`):
+      num_samples: candidates per iteration (total model rollouts = ``num_samples * iterations``).
+      iterations: CEM refits per plan (inside the jit, ``lax.scan``).
+      num_elites: best candidates the Gaussian is refit to.
+      alpha: smoothing of the refit, ``new = alpha * old + (1 - alpha) * elite`` (PETS: 0.1).
+      sigma: initial per-step standard deviation in PWM counts, reset every plan.
+      min_sigma: floor of the standard deviation.
+      return_mean_elites: return the final elite mean's first action instead of the best sample.
+    """
+
+    name: str = "cem"
+    num_samples: int = 1000
+    horizon: int = 12
+    iterations: int = 5
+    num_elites: int = 100
+    alpha: float = 0.1
+    sigma: float = 5000.0
+    min_sigma: float = 64.0
+    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
+    pwm_min: float = 20000.0
+    pwm_max: float = PWM_MAX
+    propagation: str = "mean"
+    num_particles: int = 5
+    deterministic: bool = False
+    quantize: bool = True
+    return_mean_elites: bool = False
+    precision: str = "float32"
+
+
+@dataclasses.dataclass
+class MPPIConfig:
+    """Model-predictive path integral control (Williams et al. 2017; the filtered form of
+    Nagabandi et al. 2019, PDDM) over time-varying sequences ``[T, 4]``.
+
+    Attributes (besides those of :class:`RandomShooterConfig`):
+      num_samples: candidates per iteration.
+      iterations: refits per plan (inside the jit).
+      temperature: λ of the exponential weights ``exp(-(c - min c) / λ)``, in cost units.
+      sigma: per-step standard deviation of the perturbation, PWM counts.
+      beta: temporal smoothing of the noise, ``n_t = β u_t + (1-β) n_{t-1}`` (PDDM; 1 = white).
+    """
+
+    name: str = "mppi"
+    num_samples: int = 1000
+    horizon: int = 12
+    iterations: int = 3
+    temperature: float = 10.0
+    sigma: float = 3000.0
+    beta: float = 0.7
+    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
+    pwm_min: float = 20000.0
+    pwm_max: float = PWM_MAX
+    propagation: str = "mean"
+    num_particles: int = 5
+    deterministic: bool = False
+    quantize: bool = True
+    precision: str = "float32"
+
+
+@dataclasses.dataclass
+class CostConfig:
+    """Planning cost (registry name ``name``; see :mod:`mbrl_jax.planning.costs`).
+
+    The paper's hover cost per predicted step: ``λ (roll² + pitch²) + ωx² + ωy² + ωz²``
+    (degrees, deg/s).
+
+    Attributes:
+      name: registry name.
+      angle_weight: λ on squared roll and pitch.
+      rate_weight: weight on each squared angular rate (1 in the paper).
+      yaw_weight: weight on squared yaw angle (0 in the paper).
+      action_weight: weight on ``Σ_j ((a_j - p_eq_j) / action_scale)²`` per step (0 in the paper).
+      action_scale: PWM counts that make one unit of the action term.
+      terminal_weight: extra weight on the state cost of the last predicted step (0: paper).
+      p_eq: reference PWMs of the action term.
+    """
+
+    name: str = "hover"
+    angle_weight: float = 10.0
+    rate_weight: float = 1.0
+    yaw_weight: float = 0.0
+    action_weight: float = 0.0
+    action_scale: float = 1000.0
+    terminal_weight: float = 0.0
+    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
+
+
+PLANNER_CONFIGS = {
+    "random_shooter": RandomShooterConfig,
+    "cem": CEMConfig,
+    "mppi": MPPIConfig,
+}

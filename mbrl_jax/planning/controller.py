@@ -1,0 +1,218 @@
+"""MPC control: a pure batched policy for jitted simulation, and a stateful controller for a loop.
+
+:func:`make_policy` returns a :class:`Policy`, ``(init, step)``:
+
+* ``init(batch_size, params=None, norm=None) -> PolicyState`` (defaults: the params and normaliser
+  given to :func:`make_policy`);
+* ``step(policy_state, obs [B, S'], key) -> (policy_state, pwm [B, A])``, pure, for use inside
+  another ``jit``/``lax.scan`` (flying B simulated flights at once).
+
+The model's params and normaliser live in the :class:`PolicyState`, so swapping in a retrained
+model (``state._replace(params=..., norm=...)``, same shapes) does not recompile anything.
+
+:class:`MPCController` wraps the same step for one state in a Python loop (hardware, evaluation):
+``reset()``, ``act(obs) -> np.ndarray[4]``, ``record(obs, action)`` for steps flown open loop (the
+take-off ramp), all under one ``jit`` compiled on the first call and never again.
+
+History convention (newest first): after observing ``s_t``, ``states = [s_t .. s_{t-H+1}]`` and
+``past_actions = [a_{t-1} .. a_{t-H+1}]``; the plan chooses ``a_t``. Before ``H`` observations the
+history is padded with the first observation and with ``p_eq``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax.models.dynamics import DynamicsModel, Normalizer
+from mbrl_jax.planning.base import PlannerState, PlanResult, batch_planner, p_eq_array
+from mbrl_jax.planning.config import CostConfig
+from mbrl_jax.planning.registry import make_model_planner
+from mbrl_jax.planning.rollout import ModelProblem
+
+
+class PolicyState(NamedTuple):
+    """State of B MPC controllers sharing one model (a pytree).
+
+    Attributes:
+      params: ensemble parameters (shared, leaves ``[E, ...]``).
+      norm: the model's normaliser (shared).
+      states: ``[B, H, S']`` raw observation history, newest first.
+      past_actions: ``[B, H-1, A]`` applied PWMs, newest first.
+      planner: :class:`~mbrl_jax.planning.base.PlannerState` with leaves ``[B, T, A]``.
+      count: ``[B]`` int32 observations seen since reset (0: the history is empty).
+      last: :class:`~mbrl_jax.planning.base.PlanResult` of the last plan, leaves ``[B, ...]``.
+    """
+
+    params: Any
+    norm: Normalizer
+    states: jax.Array
+    past_actions: jax.Array
+    planner: PlannerState
+    count: jax.Array
+    last: PlanResult
+
+
+class Policy(NamedTuple):
+    """Pure batched MPC policy (see the module docstring)."""
+
+    init: Callable[..., PolicyState]
+    step: Callable[[PolicyState, jax.Array, jax.Array], tuple[PolicyState, jax.Array]]
+
+
+def _push(hist, new, count, pad):
+    """``[B, K, X]`` history with ``new [B, X]`` in front; rows with ``count == 0`` are refilled."""
+    if hist.shape[1] == 0:
+        return hist
+    shifted = jnp.concatenate([new[:, None], hist[:, :-1]], axis=1)
+    fresh = jnp.broadcast_to(pad[:, None], hist.shape)
+    return jnp.where((count == 0)[:, None, None], fresh, shifted)
+
+
+def _observe(ps: PolicyState, obs) -> PolicyState:
+    states = _push(ps.states, obs, ps.count, obs)
+    return ps._replace(states=states, count=ps.count + 1)
+
+
+def _act(ps: PolicyState, action) -> PolicyState:
+    b = action.shape[0]
+    pad = jnp.broadcast_to(action, (b, action.shape[-1]))
+    return ps._replace(past_actions=_push(ps.past_actions, action, jnp.ones_like(ps.count), pad))
+
+
+def record_step(ps: PolicyState, obs, action) -> PolicyState:
+    """Feeds a step flown without planning (``obs [B, S']`` then ``action [B, A]`` applied)."""
+    return _act(_observe(ps, jnp.asarray(obs, jnp.float32)), jnp.asarray(action, jnp.float32))
+
+
+def reset_where(ps: PolicyState, done, planner_init: PlannerState) -> PolicyState:
+    """Empties the history and planner state of rows where ``done [B]`` (auto-reset of flights)."""
+    count = jnp.where(done, 0, ps.count)
+    sel = lambda a, b: jnp.where(done.reshape(-1, *([1] * (a.ndim - 1))), b, a)
+    return ps._replace(count=count, planner=jax.tree.map(sel, ps.planner, planner_init))
+
+
+def make_policy(
+    model: DynamicsModel, params, norm: Normalizer, planner_cfg, cost_cfg: CostConfig | None = None
+) -> Policy:
+    """Batched MPC policy of ``model`` with the planner and cost of the configs.
+
+    Args:
+      model: the dynamics model (its spec fixes H, S', A, E).
+      params / norm: defaults for ``init``; never captured by ``step``.
+      planner_cfg: a ``RandomShooterConfig`` / ``CEMConfig`` / ``MPPIConfig``.
+      cost_cfg: the cost (default: hover).
+
+    Returns:
+      :class:`Policy` ``(init, step)``.
+    """
+    spec = model.spec
+    planner, _ = make_model_planner(model, planner_cfg, cost_cfg)
+    bplanner = batch_planner(planner)
+    p_eq = p_eq_array(planner_cfg, spec.action_dim)
+    h, t_len, a_dim = spec.history, planner_cfg.horizon, spec.action_dim
+
+    def init(batch_size: int, params_=None, norm_=None) -> PolicyState:
+        b = int(batch_size)
+        zeros = jnp.zeros((b, t_len, a_dim), jnp.float32)
+        return PolicyState(
+            params=params if params_ is None else params_,
+            norm=norm if norm_ is None else norm_,
+            states=jnp.zeros((b, h, spec.in_state_dim), jnp.float32),
+            past_actions=jnp.broadcast_to(p_eq, (b, h - 1, a_dim)).astype(jnp.float32),
+            planner=bplanner.init(b),
+            count=jnp.zeros((b,), jnp.int32),
+            last=PlanResult(action=zeros[:, 0], sequence=zeros, cost=jnp.zeros((b,), jnp.float32)),
+        )
+
+    def step(ps: PolicyState, obs, key):
+        ps = _observe(ps, obs.astype(jnp.float32))
+        problem = ModelProblem(ps.params, ps.norm, ps.states, ps.past_actions)
+        keys = jax.random.split(key, obs.shape[0])
+        planner_state, result = bplanner.plan(ps.planner, problem, keys)
+        ps = _act(ps._replace(planner=planner_state, last=result), result.action)
+        return ps, result.action
+
+    return Policy(init=init, step=step)
+
+
+class MPCController:
+    """One MPC controller for a host loop: holds the history and warm start, one PWM per call.
+
+    Example::
+
+        ctrl = MPCController(model, params, norm, RandomShooterConfig(), CostConfig(), seed=0)
+        ctrl.reset()
+        pwm = ctrl.act(obs)  # np.ndarray [4], float32 PWMs on the 256 grid
+
+    Every call runs one compiled function (traced once, on the first ``act``; see
+    :attr:`trace_count`); params can be swapped with :meth:`set_params` without recompiling.
+    """
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        params,
+        norm: Normalizer,
+        planner_cfg,
+        cost_cfg: CostConfig | None = None,
+        seed: int = 0,
+    ):
+        self._policy = make_policy(model, params, norm, planner_cfg, cost_cfg)
+        self._planner_cfg = planner_cfg
+        self._obs_dim = model.spec.in_state_dim
+        self.trace_count = 0
+        self._seed = seed
+
+        def act_fn(ps, key, obs):
+            self.trace_count += 1  # Python side effect: runs once per trace only
+            key, sub = jax.random.split(key)
+            ps, action = self._policy.step(ps, obs[None], sub)
+            return ps, key, action[0]
+
+        self._act = jax.jit(act_fn)
+        self._record = jax.jit(record_step)
+        self._state = self._policy.init(1, params, norm)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Empties the history and warm start (the model and compiled function are kept)."""
+        init = self._policy.init(1, self._state.params, self._state.norm)
+        self._state = init
+        self._key = jax.random.key(self._seed if seed is None else seed)
+
+    def set_params(self, params, norm: Normalizer) -> None:
+        """Swaps in a retrained model of the same shapes (no recompilation)."""
+        self._state = self._state._replace(params=params, norm=norm)
+
+    def _obs(self, obs) -> jax.Array:
+        obs = np.asarray(obs, np.float32).reshape(-1)
+        if obs.shape[0] != self._obs_dim:
+            raise ValueError(f"obs must have {self._obs_dim} entries, got {obs.shape[0]}")
+        return jnp.asarray(obs)
+
+    def act(self, obs, key: jax.Array | None = None) -> np.ndarray:
+        """Observes ``obs [S']`` (raw units), plans, and returns the PWMs ``[A]`` to apply."""
+        if key is None:
+            self._state, self._key, action = self._act(self._state, self._key, self._obs(obs))
+        else:
+            self._state, _, action = self._act(self._state, key, self._obs(obs))
+        return np.asarray(action)
+
+    def record(self, obs, action) -> None:
+        """Feeds a step flown open loop (``obs`` observed, then ``action`` applied)."""
+        a = np.asarray(action, np.float32).reshape(1, -1)
+        self._state = self._record(self._state, self._obs(obs)[None], jnp.asarray(a))
+
+    @property
+    def state(self) -> PolicyState:
+        return self._state
+
+    @property
+    def last_plan(self) -> PlanResult:
+        """The last :class:`~mbrl_jax.planning.base.PlanResult` (leaves with a leading 1)."""
+        return self._state.last

@@ -1,0 +1,154 @@
+"""Model rollouts of candidate action sequences: ``lax.scan`` over the horizon, particles batched.
+
+:func:`make_rollout` turns a dynamics model, a cost and a propagation mode into a ``score``
+function ``(problem, actions, key) -> costs`` that the planners minimise. One call predicts all
+particles of all candidates through the ensemble for T steps. The rolling H-step history lives in
+the scan carry as fixed-size arrays ``[P, N, H·S']`` / ``[N, (H-1)·A]`` that are shifted by one
+slot per step (no growing arrays). Extra input channels (e.g. battery voltage) are carried forward
+constant from the newest observation.
+
+Candidates constant over the horizon (the paper's random shooter) are passed as ``[N, 1, A]``:
+after the first ``H - 1`` steps their whole action history equals the candidate, so the
+first-layer action block ``W_a · [a, a, a, a]`` is computed once, outside the loop.
+
+Shapes: ``N`` candidates, ``T`` horizon, ``A`` = 4 PWMs, ``H`` history, ``S'`` state input width,
+``P`` particles per candidate (``E`` for propagation ``mean``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer
+from mbrl_jax.models.propagation import (
+    Propagator,
+    denormalize_states,
+    fuse,
+    make_propagator,
+    normalize_actions,
+    normalize_states,
+)
+from mbrl_jax.planning.costs import Cost
+
+
+class ModelProblem(NamedTuple):
+    """What a plan needs besides the candidates (a pytree; batch it over B states with vmap).
+
+    Attributes:
+      params: ensemble parameters (leaves ``[E, ...]``).
+      norm: the model's :class:`~mbrl_jax.models.dynamics.Normalizer`.
+      states: ``[H, S']`` raw state history, newest (``s_t``) first.
+      past_actions: ``[H-1, A]`` raw PWMs ``a_{t-1} .. a_{t-H+1}``, newest first.
+    """
+
+    params: Any
+    norm: Normalizer
+    states: jax.Array
+    past_actions: jax.Array
+
+
+# vmap ``in_axes`` for a ModelProblem batched over states, shared model
+BATCHED_PROBLEM_AXES = ModelProblem(params=None, norm=None, states=0, past_actions=0)
+
+
+class Rollout(NamedTuple):
+    """Pure rollout functions; build with :func:`make_rollout`.
+
+    Attributes:
+      score: ``(problem, actions [N, T, A] or [N, 1, A], key) -> [N]`` mean cost over particles.
+      trajectories: same arguments ``-> [P, N, T, S]`` predicted raw states ``s_1..s_T``.
+      propagator: the model step.
+      horizon: T.
+    """
+
+    score: Callable
+    trajectories: Callable
+    propagator: Propagator
+    horizon: int
+
+
+def make_rollout(
+    model: DynamicsModel | DynamicsSpec,
+    cost: Cost,
+    horizon: int,
+    propagation: str = "mean",
+    num_particles: int | None = None,
+    deterministic: bool = False,
+    precision: str = "float32",
+) -> Rollout:
+    """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
+
+    Args:
+      model: the dynamics model (or its spec); its weights come in through each call's problem.
+      cost: stage/terminal cost on raw states (:mod:`mbrl_jax.planning.costs`).
+      horizon: T model steps.
+      propagation, num_particles, deterministic, precision: see
+        :func:`mbrl_jax.models.propagation.make_propagator`.
+    """
+    spec = model.spec if isinstance(model, DynamicsModel) else model
+    prop = make_propagator(spec, propagation, num_particles, deterministic, precision)
+    h, s, sx, a_dim = spec.history, spec.state_dim, spec.in_state_dim, spec.action_dim
+    p = prop.particles
+    t_len = int(horizon)
+    if t_len < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+
+    def run(problem: ModelProblem, actions, key, collect: bool):
+        fm = fuse(spec, problem.params, problem.norm)
+        n, t_in, _ = actions.shape
+        if t_in not in (1, t_len):
+            raise ValueError(f"actions must be [N, {t_len}, A] or [N, 1, A], got {actions.shape}")
+        s0 = normalize_states(fm, problem.states).reshape(-1)
+        s_hist = jnp.broadcast_to(s0, (p, n, h * sx))
+        past = normalize_actions(fm, problem.past_actions).reshape(-1)
+        a_prev = jnp.broadcast_to(past, (n, (h - 1) * a_dim))
+        a_norm = normalize_actions(fm, actions)
+        keys = jax.random.split(key, t_len)
+
+        def body(carry, xs, act_pre=None):
+            s_hist, a_prev, acc = carry
+            a_n, a_raw, k = xs
+            a_hist = jnp.concatenate([a_n, a_prev], axis=-1)
+            if act_pre is None and prop.mode != "ts1":
+                act_pre = prop.action_block(fm, a_hist)
+            nxt = prop.step(fm, s_hist, a_hist, act_pre, k)
+            raw = denormalize_states(fm, nxt[..., :s])
+            acc = acc + cost.stage(raw, a_raw)
+            s_hist = jnp.concatenate([nxt, s_hist[..., : (h - 1) * sx]], axis=-1)
+            return (s_hist, a_hist[:, : (h - 1) * a_dim], acc), (raw if collect else None)
+
+        carry = (s_hist, a_prev, jnp.zeros((p, n), jnp.float32))
+        if t_in == t_len and t_len > 1:
+            xs = (jnp.swapaxes(a_norm, 0, 1), jnp.swapaxes(actions, 0, 1), keys)
+            carry, ys = jax.lax.scan(body, carry, xs)
+        else:  # constant candidates: warm-up steps, then a loop with the action block hoisted
+            a_n, a_raw = a_norm[:, 0], actions[:, 0]
+            warm = min(h - 1, t_len)
+            ys = []
+            if warm:
+                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k)), carry, keys[:warm])
+                ys.append(y)
+            if t_len > warm:
+                a_full = jnp.tile(a_n, (1, h))
+                pre = None if prop.mode == "ts1" else prop.action_block(fm, a_full)
+                carry, y = jax.lax.scan(
+                    lambda c, k: body(c, (a_n, a_raw, k), pre), carry, keys[warm:]
+                )
+                ys.append(y)
+            ys = jnp.concatenate(ys, axis=0) if collect else None
+        s_hist, _, acc = carry
+        last = denormalize_states(fm, s_hist[..., :s])
+        return (acc + cost.terminal(last)).mean(0), ys
+
+    def score(problem: ModelProblem, actions, key):
+        return run(problem, actions, key, collect=False)[0]
+
+    def trajectories(problem: ModelProblem, actions, key):
+        ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
+        return jnp.transpose(ys, (1, 2, 0, 3))
+
+    return Rollout(score=score, trajectories=trajectories, propagator=prop, horizon=t_len)

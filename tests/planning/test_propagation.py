@@ -1,0 +1,151 @@
+"""Propagation modes against a plain loop over ``DynamicsModel.predict``."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax.models.propagation import make_propagator
+from mbrl_jax.planning.config import CostConfig
+from mbrl_jax.planning.costs import make_cost
+from mbrl_jax.planning.rollout import ModelProblem, make_rollout
+
+from .conftest import build, history
+
+N, T = 6, 5
+COST = make_cost(CostConfig())
+
+
+def reference(model, params, norm, states, past, actions, mode):
+    """``[E or 1, N, T, S]`` by repeated ``predict``: per-member (``mean``) or averaged."""
+    spec = model.spec
+    e, n = spec.num_members, actions.shape[0]
+    lead = (e, n) if mode == "mean" else (n,)
+    s_hist = jnp.broadcast_to(states, (*lead, *states.shape))
+    a_prev = jnp.broadcast_to(past, (n, *past.shape))
+    out = []
+    for t in range(actions.shape[1]):
+        a_hist = jnp.concatenate([actions[:, t, None], a_prev], axis=1)
+        if mode == "mean":
+            a_b = jnp.broadcast_to(a_hist, (e, *a_hist.shape))
+            mean, _ = model.predict(params, norm, s_hist, a_b, per_member=True)
+        else:
+            mean, _ = model.predict(params, norm, s_hist, a_hist)
+            mean = mean.mean(0)
+        nxt = jnp.concatenate([mean, s_hist[..., 0, spec.state_dim :]], axis=-1)
+        s_hist = jnp.concatenate([nxt[..., None, :], s_hist[..., :-1, :]], axis=-2)
+        a_prev = a_hist[:, :-1]
+        out.append(mean)
+    traj = jnp.stack(out, axis=-2)
+    return traj if mode == "mean" else traj[None]
+
+
+def actions_for(seed=2, n=N, t=T):
+    return 36000.0 + 3000.0 * jax.random.normal(jax.random.key(seed), (n, t, 4))
+
+
+def trajectories(model, params, norm, mode, actions, key=0, **kw):
+    roll = make_rollout(model, COST, actions.shape[1], propagation=mode, **kw)
+    states, past = history(model.spec)
+    problem = ModelProblem(params, norm, states, past)
+    return jax.jit(roll.trajectories)(problem, actions, jax.random.key(key))
+
+
+@pytest.mark.parametrize("mode", ["mean", "expectation"])
+@pytest.mark.parametrize("extra", [(), ("vbat",)])
+def test_matches_predict_loop(mode, extra):
+    model, params, norm = build(extra_channels=extra)
+    acts = actions_for()
+    got = trajectories(model, params, norm, mode, acts, deterministic=True)
+    states, past = history(model.spec)
+    want = reference(model, params, norm, states, past, acts, mode)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)
+
+
+def test_constant_candidates_hoisted_equal_broadcast(small):
+    model, params, norm = small
+    roll = make_rollout(model, COST, T, propagation="mean")
+    states, past = history(model.spec)
+    problem = ModelProblem(params, norm, states, past)
+    a = actions_for()[:, :1]
+    key = jax.random.key(0)
+    c1 = jax.jit(roll.score)(problem, a, key)
+    c2 = jax.jit(roll.score)(problem, jnp.broadcast_to(a, (N, T, 4)), key)
+    np.testing.assert_allclose(c1, c2, rtol=1e-5)
+
+
+def test_shapes():
+    model, params, norm = build(num_members=3)
+    acts = actions_for()
+    assert trajectories(model, params, norm, "mean", acts).shape == (3, N, T, 9)
+    assert trajectories(model, params, norm, "ts1", acts, num_particles=2).shape == (2, N, T, 9)
+    assert trajectories(model, params, norm, "tsinf", acts, num_particles=6).shape == (6, N, T, 9)
+    out = trajectories(model, params, norm, "expectation", acts, num_particles=2)
+    assert out.shape == (2, N, T, 9)
+    assert jnp.all(jnp.isfinite(out))
+
+
+def test_invalid_configs():
+    spec = build(num_members=3)[0].spec
+    with pytest.raises(ValueError, match="known"):
+        make_propagator(spec, "ts2")
+    with pytest.raises(ValueError, match="multiple"):
+        make_propagator(spec, "tsinf", num_particles=4)
+
+
+def test_single_member_all_modes_agree():
+    model, params, norm = build(num_members=1)
+    acts = actions_for()
+    ref = trajectories(model, params, norm, "mean", acts)
+    for mode in ("ts1", "tsinf", "expectation"):
+        got = trajectories(model, params, norm, mode, acts, num_particles=1, deterministic=True)
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_identical_members_all_modes_agree():
+    model, params, norm = build(num_members=3)
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x[:1], x.shape), params)
+    params = {**params, "max_logvar": params["max_logvar"], "min_logvar": params["min_logvar"]}
+    acts = actions_for()
+    ref = trajectories(model, params, norm, "mean", acts)[0]
+    for mode, p in (("ts1", 3), ("tsinf", 3), ("expectation", 1)):
+        got = trajectories(model, params, norm, mode, acts, num_particles=p, deterministic=True)
+        np.testing.assert_allclose(got, jnp.broadcast_to(ref, got.shape), rtol=1e-5, atol=1e-5)
+
+
+def test_zero_variance_sampling_equals_mean():
+    model, params, norm = build(num_members=3)
+    params = {
+        **params,
+        "max_logvar": params["max_logvar"] - 60,
+        "min_logvar": params["min_logvar"] - 60,
+    }
+    acts = actions_for()
+    for mode in ("ts1", "tsinf"):
+        sampled = trajectories(model, params, norm, mode, acts, key=3, num_particles=3)
+        det = trajectories(
+            model, params, norm, mode, acts, key=3, num_particles=3, deterministic=True
+        )
+        np.testing.assert_allclose(sampled, det, rtol=1e-5, atol=1e-5)
+    tsinf = trajectories(model, params, norm, "tsinf", acts, num_particles=3, deterministic=True)
+    np.testing.assert_allclose(tsinf, trajectories(model, params, norm, "mean", acts), rtol=1e-6)
+
+
+def test_ts1_hands_each_particle_to_one_member_balanced():
+    model, params, norm = build(num_members=3)
+    acts = actions_for(t=1)
+    got = trajectories(model, params, norm, "ts1", acts, num_particles=3, deterministic=True)
+    per_member = trajectories(model, params, norm, "mean", acts)  # [E, N, 1, S]
+    # distance of every particle's prediction to every member's: [P, N, E]
+    d = jnp.abs(got[:, :, None, 0] - jnp.moveaxis(per_member[:, :, 0], 0, 1)[None]).max(-1)
+    assert float(d.min(-1).max()) < 1e-4
+    counts = np.bincount(np.asarray(d.argmin(-1)).ravel(), minlength=3)
+    assert counts.tolist() == [N, N, N]  # balanced: P*N/E rows per member
+
+
+def test_sampling_spreads_particles():
+    model, params, norm = build(num_members=3)
+    acts = actions_for()
+    out = trajectories(model, params, norm, "tsinf", acts, num_particles=6)
+    assert float(jnp.std(out[:3] - out[3:], axis=0).mean()) > 0  # same members, different noise
