@@ -1,0 +1,227 @@
+"""Pure JAX rotor, battery, rigid-body and floor-contact models of the Crazyflie 2.x.
+
+Everything here is a pure function of arrays plus a :class:`Params` of constants derived once from
+:class:`sim.config.SimConfig`; the fast backend composes them into a substep and the MJX/C backends
+reuse the rotor and battery parts so all backends share one actuation model.
+
+Conventions: quaternions ``[w, x, y, z]`` rotating body to world (MuJoCo's); body x forward,
+y left, z up; linear velocity in the world frame, angular velocity in the body frame (as MuJoCo's
+free joint). The integrator is semi-implicit Euler, the same as MuJoCo's ``Euler``: velocities
+first, positions with the new velocities.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from sim import constants
+from sim.config import SimConfig
+
+
+class Params(NamedTuple):
+    """Constants of the model as numpy arrays (captured by traced code as small literals)."""
+
+    mass: float
+    gravity: float
+    inertia: np.ndarray  # [3, 3]
+    inertia_inv: np.ndarray  # [3, 3]
+    rotor_pos: np.ndarray  # [4, 3] rotor sites in the body frame
+    yaw_coef: np.ndarray  # [4] signed torque per thrust
+    leg_pos: np.ndarray  # [4, 3] contact points in the body frame
+    thrust_poly: tuple[float, float, float]
+    rpm_poly: tuple[float, float]
+    motor_tau: float
+    pwm_step: float
+    v_ref: float
+    rotor_drag: np.ndarray  # [3] per rotor speed, body frame (0 when switched off)
+
+
+def make_params(cfg: SimConfig) -> Params:
+    """Derives :class:`Params` from a config (pure)."""
+    inertia = np.asarray(cfg.inertia, np.float64).reshape(3, 3)
+    a = cfg.rotor_xy
+    xy = constants.ROTOR_SIGNS_XY * a
+    rotor_pos = np.concatenate([xy, np.zeros((4, 1))], axis=1)
+    leg_pos = np.concatenate([xy, np.full((4, 1), cfg.leg_z)], axis=1)
+    drag = np.array([cfg.rotor_drag_xy, cfg.rotor_drag_xy, cfg.rotor_drag_z])
+    return Params(
+        mass=float(cfg.mass),
+        gravity=float(cfg.gravity),
+        inertia=inertia.astype(np.float32),
+        inertia_inv=np.linalg.inv(inertia).astype(np.float32),
+        rotor_pos=rotor_pos.astype(np.float32),
+        yaw_coef=(constants.YAW_SIGNS * cfg.torque_per_thrust).astype(np.float32),
+        leg_pos=leg_pos.astype(np.float32),
+        thrust_poly=tuple(float(c) for c in cfg.thrust_poly),
+        rpm_poly=tuple(float(c) for c in cfg.rpm_poly),
+        motor_tau=float(cfg.motor_tau),
+        pwm_step=float(2 ** (16 - cfg.pwm_bits)),
+        v_ref=float(cfg.thrust_ref_voltage),
+        rotor_drag=(drag * float(cfg.rotor_drag)).astype(np.float32),
+    )
+
+
+# --- quaternions ---------------------------------------------------------------------------------
+
+
+def quat_mul(p, q):
+    """Hamilton product ``p ⊗ q`` of ``[..., 4]`` quaternions."""
+    pw, px, py, pz = jnp.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = jnp.moveaxis(q, -1, 0)
+    return jnp.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_to_mat(q):
+    """Rotation matrix ``[..., 3, 3]`` (body to world) of a unit quaternion ``[..., 4]``."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_integrate(q, omega_body, h):
+    """``q ⊗ exp(omega h / 2)``, renormalised (MuJoCo's ``mju_quatIntegrate``)."""
+    angle = jnp.sqrt(jnp.sum(omega_body * omega_body, -1, keepdims=True)) * h
+    safe = jnp.where(angle > 1e-12, angle, 1.0)
+    axis_scale = jnp.where(angle > 1e-12, jnp.sin(0.5 * angle) / safe * h, 0.5 * h)
+    dq = jnp.concatenate([jnp.cos(0.5 * angle), omega_body * axis_scale], -1)
+    out = quat_mul(q, dq)
+    return out / jnp.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def euler_from_quat(q):
+    """ZYX Euler angles ``[..., 3]`` = (roll, pitch, yaw) in radians of ``[..., 4]`` quaternions."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return jnp.stack([roll, pitch, yaw], -1)
+
+
+def quat_from_euler(rpy):
+    """Unit quaternion ``[..., 4]`` of ZYX Euler angles ``[..., 3]`` (radians)."""
+    r, p, y = jnp.moveaxis(0.5 * rpy, -1, 0)
+    cr, sr, cp, sp, cy, sy = jnp.cos(r), jnp.sin(r), jnp.cos(p), jnp.sin(p), jnp.cos(y), jnp.sin(y)
+    return jnp.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        -1,
+    )
+
+
+# --- rotors and battery ------------------------------------------------------------------------
+
+
+def quantise_pwm(pwm, p: Params):
+    """Effective PWM ``[..., 4]``: clipped to 0..65535, low byte dropped (float32)."""
+    pwm = jnp.clip(jnp.asarray(pwm, jnp.float32), 0.0, constants.PWM_MAX)
+    return jnp.floor(pwm / p.pwm_step) * p.pwm_step
+
+
+def thrust_command(u, vbat, scale, p: Params):
+    """Steady-state thrust (N) ``[..., 4]`` of PWM ``u`` at ``vbat`` (broadcastable, volts).
+
+    [F15] curve evaluated at the motor voltage ``u * vbat / v_ref``; a PWM of 0 stops the motor.
+    """
+    c2, c1, c0 = p.thrust_poly
+    ue = u * (vbat / p.v_ref)
+    f = (c2 * ue + c1) * ue + c0
+    return jnp.where(u > 0, f, 0.0) * scale
+
+
+def motor_update(thrust, thrust_cmd, h, p: Params):
+    """Exact first-order lag step (MuJoCo ``filterexact``) of rotor thrust ``[..., 4]``."""
+    alpha = 1.0 - np.exp(-h / p.motor_tau)
+    return thrust + (thrust_cmd - thrust) * alpha
+
+
+def rotor_speed(thrust, p: Params):
+    """Rotor speed (rad/s) ``[..., 4]`` producing ``thrust`` on the [F15] curves (0 when off)."""
+    c2, c1, c0 = p.thrust_poly
+    a, b = p.rpm_poly
+    u = (-c1 + jnp.sqrt(jnp.maximum(c1 * c1 + 4 * c2 * (thrust - c0), 0.0))) / (2 * c2)
+    w_low = b * jnp.sqrt(jnp.maximum(thrust, 0.0) / c0)  # below the curve's start, F ~ omega^2
+    return jnp.where(thrust > c0, a * u + b, w_low)
+
+
+def battery_update(v_oc, thrust, h, cfg: SimConfig):
+    """Open-circuit voltage after ``h`` seconds of load and the loaded terminal voltage.
+
+    Linear state of charge between ``battery_v_full`` and ``battery_v_empty`` over the capacity;
+    current proportional to total thrust; sag ``R_int * I``. Returns ``(v_oc, vbat)``.
+    """
+    current = cfg.battery_amps_per_newton * jnp.sum(thrust, -1)
+    if not cfg.battery_enabled:
+        return v_oc, v_oc
+    dv = (cfg.battery_v_full - cfg.battery_v_empty) / (cfg.battery_capacity_ah * 3600.0)
+    v_oc = v_oc - dv * current * h
+    return v_oc, v_oc - cfg.battery_r_int * current
+
+
+# --- rigid body --------------------------------------------------------------------------------
+
+
+def rotor_wrench(thrust, vel_body, p: Params):
+    """Body-frame force and torque ``([3], [3])`` of four rotor thrusts ``[4]`` plus rotor drag."""
+    force = jnp.stack([0.0 * thrust[0], 0.0 * thrust[0], jnp.sum(thrust)])
+    rx, ry = p.rotor_pos[:, 0], p.rotor_pos[:, 1]
+    torque = jnp.stack([jnp.sum(ry * thrust), -jnp.sum(rx * thrust), jnp.sum(p.yaw_coef * thrust)])
+    if np.any(p.rotor_drag):
+        force = force - p.rotor_drag * jnp.sum(rotor_speed(thrust, p)) * vel_body
+    return force, torque
+
+
+def contact_wrench(pos, rot, vel, omega, cfg: SimConfig, p: Params):
+    """Spring-damper floor contact at the four legs: world force ``[3]``, body torque ``[3]``.
+
+    Cheap stand-in for MuJoCo's soft contact (the MJX/C backends use the real one): normal force
+    ``k d - c v_z`` (never pulling), viscous friction capped by the Coulomb cone.
+    """
+    legs_w = pos + p.leg_pos @ rot.T  # [4, 3]
+    vel_pts = vel + jnp.cross(omega, p.leg_pos) @ rot.T  # [4, 3]
+    depth = cfg.leg_radius - legs_w[:, 2]
+    normal = cfg.contact_stiffness * depth - cfg.contact_damping * vel_pts[:, 2]
+    normal = jnp.where(depth > 0, jnp.maximum(normal, 0.0), 0.0)
+    vt = vel_pts[:, :2]
+    speed = jnp.sqrt(jnp.sum(vt * vt, -1) + 1e-12)
+    c_t = jnp.minimum(1.0, cfg.contact_friction * normal / speed)
+    f_world = jnp.concatenate([-c_t[:, None] * vt, normal[:, None]], -1)  # [4, 3]
+    f_body = f_world @ rot
+    torque = jnp.sum(jnp.cross(p.leg_pos, f_body), 0)
+    return jnp.sum(f_world, 0), torque
+
+
+def rigid_step(pos, quat, vel, omega, force_world, torque_body, h, p: Params):
+    """Semi-implicit Euler step of the free body (Newton + Euler's equations with full inertia).
+
+    Returns ``(pos, quat, vel, omega, acc_world)``; ``acc_world`` excludes nothing (gravity and
+    contact included), so the accelerometer's specific force is ``R^T (acc_world - g)``.
+    """
+    acc = force_world / p.mass + jnp.array([0.0, 0.0, -p.gravity])
+    iw = p.inertia @ omega
+    domega = p.inertia_inv @ (torque_body - jnp.cross(omega, iw))
+    vel = vel + h * acc
+    omega = omega + h * domega
+    pos = pos + h * vel
+    quat = quat_integrate(quat, omega, h)
+    return pos, quat, vel, omega, acc

@@ -1,0 +1,310 @@
+"""The fast batched backend: a pure-JAX Crazyflie 2.x env, ``jit``/``vmap``-able over worlds.
+
+``env = make_env(cfg, control_hz)`` returns an :class:`Env` with pure ``reset(key) -> EnvState`` and
+``step(EnvState, pwm[4]) -> EnvState`` for one world (``vmap`` both for batches). One control step
+is a ``lax.scan`` over ``physics_hz / control_hz`` substeps of: command delay -> 8-bit PWM ->
+battery-dependent thrust with first-order motor lag -> rotor wrench (+ rotor drag) -> spring-damper
+floor contact -> semi-implicit rigid body with full inertia -> IMU, low-pass, complementary filter.
+After the scan the observation snapshot (taken ``obs_latency_s`` before the step's end) is
+quantised, possibly dropped (previous observation repeated), and termination is checked. Once
+``done``, further steps return the state unchanged, so batched scans can run to a fixed length.
+
+MJX (:mod:`sim.mjx_env`) is the reference; this backend is parity-tested against it in the air.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from sim import constants
+from sim import dynamics as dyn
+from sim.config import SimConfig, hover_thrust, latency_split, pwm_for_thrust, substeps, validate
+from sim.sensors import DEG, SensorModel, SensorState, quantise_vbat
+
+
+@struct.dataclass
+class EnvState:
+    """One world (add a leading batch axis under ``vmap``).
+
+    Attributes:
+      obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
+        quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
+      vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
+      time: flight time (s). step_count: control steps taken. done: flight over.
+      reason: int32 index into ``constants.REASONS``.
+      pos, quat, vel, omega: true body state (world m, ``[w,x,y,z]``, world m/s, body rad/s).
+      thrust: ``[4]`` rotor thrust (N), the motor lag state. v_oc: battery open-circuit voltage.
+      thrust_scale: ``[4]`` per-motor thrust factor (asymmetry, collision shift).
+      sensor: IMU filter and estimator states. obs_pipe: ``[k, 9]`` observations in flight.
+      cmd_queue: ``[k + 2, 4]`` commands not yet (fully) applied, oldest first.
+      airborne: the body has lifted off. key: PRNG key of the world's noise.
+    """
+
+    obs: jnp.ndarray
+    vbat: jnp.ndarray
+    applied_pwm: jnp.ndarray
+    time: jnp.ndarray
+    step_count: jnp.ndarray
+    done: jnp.ndarray
+    reason: jnp.ndarray
+    pos: jnp.ndarray
+    quat: jnp.ndarray
+    vel: jnp.ndarray
+    omega: jnp.ndarray
+    thrust: jnp.ndarray
+    v_oc: jnp.ndarray
+    thrust_scale: jnp.ndarray
+    sensor: SensorState
+    obs_pipe: jnp.ndarray
+    cmd_queue: jnp.ndarray
+    airborne: jnp.ndarray
+    key: jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Env:
+    """A built environment: pure ``reset``/``step`` plus the numbers they were built with."""
+
+    reset: Callable[[jax.Array], EnvState]
+    step: Callable[[EnvState, jax.Array], EnvState]
+    cfg: SimConfig
+    control_hz: float
+    n_substeps: int
+    dt: float
+
+
+def hover_pwm(cfg: SimConfig, vbat: float | None = None) -> np.ndarray:
+    """Analytic hover PWM ``[4]`` per motor from mass and the [F15] thrust curve (off the grid).
+
+    ``vbat`` defaults to the curve's reference voltage; per-motor ``thrust_scale`` is honoured.
+    """
+    f = hover_thrust(cfg)
+    return np.array([pwm_for_thrust(cfg, f / s, vbat) for s in cfg.thrust_scale], np.float32)
+
+
+def takeoff_pwm(target, control_hz: float, duration_s: float = 0.25) -> jax.Array:
+    """The paper's open-loop takeoff ramp, ``[K, 4]`` PWMs on the 256 grid, K = duration * rate.
+
+    Args:
+      target: a :class:`SimConfig` (ramp from ``takeoff_start_frac`` to ``takeoff_end_frac`` of
+        :func:`hover_pwm` over ``takeoff_time_s``) or final PWMs ``[4]``/scalar (ramp from half).
+      control_hz: control rate. duration_s: ramp length when ``target`` is not a config.
+    """
+    if isinstance(target, SimConfig):
+        hover = hover_pwm(target)
+        start, end = hover * target.takeoff_start_frac, hover * target.takeoff_end_frac
+        duration_s = target.takeoff_time_s
+    else:
+        end = np.broadcast_to(np.asarray(target, np.float32), (4,))
+        start = 0.5 * end
+    k = max(int(round(duration_s * control_hz)), 1)
+    frac = np.arange(1, k + 1, dtype=np.float32)[:, None] / k
+    ramp = start[None] + (end - start)[None] * frac
+    ramp = np.clip(
+        np.floor(ramp / constants.PWM_GRID) * constants.PWM_GRID, 0, constants.PWM_GRID_MAX
+    )
+    return jnp.asarray(ramp, jnp.float32)
+
+
+def random_action(key, p_eq, sigma) -> jax.Array:
+    """Uniform PWMs on the 256 grid in ``[p_eq - sigma, p_eq + sigma]``, clipped to 0..65280.
+
+    Shapes broadcast: ``p_eq [..., 4]`` gives ``[..., 4]`` float32.
+    """
+    p_eq = jnp.asarray(p_eq, jnp.float32)
+    lo = jnp.clip(jnp.ceil((p_eq - sigma) / constants.PWM_GRID), 0, 255).astype(jnp.int32)
+    hi = jnp.clip(jnp.floor((p_eq + sigma) / constants.PWM_GRID), 0, 255).astype(jnp.int32)
+    hi = jnp.maximum(hi, lo)
+    k = jax.random.randint(key, p_eq.shape, lo, hi + 1)
+    return (k * constants.PWM_GRID).astype(jnp.float32)
+
+
+def rest_height(cfg: SimConfig) -> float:
+    """Height of the COM of a level body resting on its legs."""
+    return cfg.leg_radius - cfg.leg_z
+
+
+def check_termination(pos, quat, was_airborne, time, cfg: SimConfig):
+    """``(airborne, reason)`` of a pose; reason 0 while running (priority angle, crash, room, time).
+
+    Shared by every backend so they end flights alike. Crash: a leg touches the floor after
+    liftoff. Left the room: within ``body_radius`` of a wall or the ceiling, or non-finite state.
+    """
+    rpy = dyn.euler_from_quat(quat)
+    angle = jnp.maximum(jnp.abs(rpy[0]), jnp.abs(rpy[1])) > math.radians(cfg.max_angle_deg)
+    airborne = was_airborne | (pos[2] > rest_height(cfg) + cfg.liftoff_height)
+    legs_z = pos[2] + dyn.quat_to_mat(quat)[2] @ dyn.make_params(cfg).leg_pos.T
+    touching = jnp.any(legs_z < cfg.leg_radius + 1e-3)
+    crash = was_airborne & touching
+    half = np.asarray(cfg.room_size[:2], np.float32) / 2 - cfg.body_radius
+    left = (
+        jnp.any(jnp.abs(pos[:2]) > half)
+        | (pos[2] > cfg.room_size[2] - cfg.body_radius)
+        | ~jnp.all(jnp.isfinite(pos))
+        | ~jnp.all(jnp.isfinite(quat))
+    )
+    timecap = time >= cfg.max_time_s - 1e-4
+    reason = jnp.select(
+        [angle, crash, left, timecap],
+        [constants.ANGLE_LIMIT, constants.CRASH, constants.LEFT_ROOM, constants.TIME_CAP],
+        constants.RUNNING,
+    ).astype(jnp.int32)
+    return airborne, reason
+
+
+def initial_pose(key, cfg: SimConfig, settle_s: float = 0.2):
+    """``(pos [3], quat [4])`` at rest on the floor after a random drop.
+
+    The body starts with random attitude (std ``init_attitude_deg``, ``init_yaw_deg``), its lowest
+    leg touching, and settles for ``settle_s`` with motors off under the fast contact model, so a
+    flight does not begin with a landing transient.
+    """
+    k1, k2 = jax.random.split(key)
+    p = dyn.make_params(cfg)
+    std = jnp.array([cfg.init_attitude_deg, cfg.init_attitude_deg, cfg.init_yaw_deg]) / DEG
+    quat = dyn.quat_from_euler(std * jax.random.normal(k1, (3,)))
+    legs_rel = dyn.quat_to_mat(quat)[2] @ p.leg_pos.T
+    xy = cfg.init_xy * jax.random.normal(k2, (2,))
+    pos = jnp.concatenate([xy, (cfg.leg_radius - jnp.min(legs_rel))[None]])
+    h = 1.0 / cfg.physics_hz
+
+    def body(carry, _):
+        pos, quat, vel, omega = carry
+        rot = dyn.quat_to_mat(quat)
+        f_c, tau_c = dyn.contact_wrench(pos, rot, vel, omega, cfg, p)
+        return dyn.rigid_step(pos, quat, vel, omega, f_c, tau_c, h, p)[:4], None
+
+    zero = jnp.zeros(3)
+    n = int(round(settle_s * cfg.physics_hz))
+    (pos, quat, _, _), _ = jax.lax.scan(body, (pos, quat, zero, zero), None, length=n)
+    return pos, quat
+
+
+def make_env(cfg: SimConfig, control_hz: float) -> Env:
+    """Builds the fast env for one world at ``control_hz`` (must divide ``cfg.physics_hz``)."""
+    validate(cfg)
+    n_sub = substeps(cfg, control_hz)
+    h = 1.0 / cfg.physics_hz
+    p = dyn.make_params(cfg)
+    sensors = SensorModel(cfg)
+    k_obs, r_obs = latency_split(cfg.obs_latency_s, cfg.physics_hz, n_sub)
+    k_cmd, r_cmd = latency_split(cfg.cmd_delay_s, cfg.physics_hz, n_sub)
+    snap_j = n_sub - r_obs - 1
+    grav = jnp.array([0.0, 0.0, -cfg.gravity])
+
+    def reset(key) -> EnvState:
+        k_pose, k_bat, k_scale, k_est, k_next = jax.random.split(key, 5)
+        pos, quat = initial_pose(k_pose, cfg)
+        est_err = cfg.estimator_init_error_deg / DEG * jax.random.normal(k_est, (3,))
+        q_est = dyn.quat_mul(quat, dyn.quat_from_euler(est_err * jnp.array([1.0, 1.0, 0.0])))
+        sens = sensors.init(quat, q_est)
+        lo, hi = cfg.battery_v0_range
+        v_oc = jax.random.uniform(k_bat, (), minval=lo, maxval=hi)
+        scale = jnp.asarray(cfg.thrust_scale, jnp.float32) * (
+            1.0 + cfg.thrust_scale_std * jax.random.normal(k_scale, (4,))
+        )
+        obs = sensors.quantise_obs(sensors.read_obs(sens))
+        return EnvState(
+            obs=obs,
+            vbat=quantise_vbat(v_oc),
+            applied_pwm=jnp.zeros(4),
+            time=jnp.zeros(()),
+            step_count=jnp.zeros((), jnp.int32),
+            done=jnp.zeros((), bool),
+            reason=jnp.zeros((), jnp.int32),
+            pos=pos,
+            quat=quat,
+            vel=jnp.zeros(3),
+            omega=jnp.zeros(3),
+            thrust=jnp.zeros(4),
+            v_oc=v_oc,
+            thrust_scale=scale,
+            sensor=sens,
+            obs_pipe=jnp.tile(obs[None], (k_obs, 1)),
+            cmd_queue=jnp.zeros((k_cmd + 2, 4)),
+            airborne=jnp.zeros((), bool),
+            key=k_next,
+        )
+
+    def substep(carry, xs):
+        pos, quat, vel, omega, thrust, sens, v_oc, vbat, snap, t, queue, scale, i0 = carry
+        j, noise = xs
+        u = jnp.where(j >= r_cmd, queue[1], queue[0])
+        rot = dyn.quat_to_mat(quat)
+        f_body, tau_body = dyn.rotor_wrench(thrust, rot.T @ vel, p)
+        f_c, tau_c = dyn.contact_wrench(pos, rot, vel, omega, cfg, p)
+        omega0 = omega
+        pos, quat, vel, omega, acc = dyn.rigid_step(
+            pos, quat, vel, omega, rot @ f_body + f_c, tau_body + tau_c, h, p
+        )
+        specific = rot.T @ (acc - grav)
+        t = t + h
+        do_est = (i0 + j) % sensors.est_ratio == sensors.est_ratio - 1
+        sens = sensors.imu_step(sens, omega0, specific, jnp.sum(thrust), t, noise, do_est)
+        v_oc, vbat = dyn.battery_update(v_oc, thrust, h, cfg)
+        thrust = dyn.motor_update(thrust, dyn.thrust_command(u, vbat, scale, p), h, p)
+        snap = jax.tree.map(lambda a, b: jnp.where(j == snap_j, a, b), sens, snap)
+        return (pos, quat, vel, omega, thrust, sens, v_oc, vbat, snap, t, queue, scale, i0), None
+
+    def step(s: EnvState, pwm) -> EnvState:
+        key, k_noise, k_drop, k_cmd_drop, k_coll = jax.random.split(s.key, 5)
+        u_new = dyn.quantise_pwm(pwm, p)
+        if cfg.cmd_drop_prob > 0:
+            lost = jax.random.uniform(k_cmd_drop) < cfg.cmd_drop_prob
+            u_new = jnp.where(lost, s.cmd_queue[-1], u_new)
+        queue = jnp.concatenate([s.cmd_queue[1:], u_new[None]])
+        noise = jax.random.normal(k_noise, (n_sub, 6))
+        vbat0 = s.v_oc - cfg.battery_r_int * cfg.battery_amps_per_newton * jnp.sum(s.thrust)
+        vbat0 = vbat0 if cfg.battery_enabled else s.v_oc
+        carry = (s.pos, s.quat, s.vel, s.omega, s.thrust, s.sensor, s.v_oc, vbat0, s.sensor,
+                 s.time, queue, s.thrust_scale, s.step_count * n_sub)  # fmt: skip
+        carry, _ = jax.lax.scan(substep, carry, (jnp.arange(n_sub), noise))
+        pos, quat, vel, omega, thrust, sens, v_oc, vbat, snap, _, _, scale, _ = carry
+        t = (s.step_count + 1).astype(jnp.float32) * (n_sub * h)  # no float drift over a flight
+        fresh = sensors.quantise_obs(sensors.read_obs(snap))
+        if k_obs > 0:
+            delivered, pipe = s.obs_pipe[0], jnp.concatenate([s.obs_pipe[1:], fresh[None]])
+        else:
+            delivered, pipe = fresh, s.obs_pipe
+        if cfg.obs_drop_prob > 0:
+            dropped = jax.random.uniform(k_drop) < cfg.obs_drop_prob
+            delivered = jnp.where(dropped, s.obs, delivered)
+        airborne, reason = check_termination(pos, quat, s.airborne, t, cfg)
+        if cfg.collision_shift:
+            k_m, _ = jax.random.split(k_coll)
+            hit = jax.nn.one_hot(jax.random.randint(k_m, (), 0, 4), 4)
+            crashed = reason == constants.CRASH
+            scale = scale * (1.0 - cfg.collision_shift * hit * crashed)
+        new = EnvState(
+            obs=delivered,
+            vbat=quantise_vbat(vbat),
+            applied_pwm=queue[1],
+            time=t,
+            step_count=s.step_count + 1,
+            done=reason != constants.RUNNING,
+            reason=reason,
+            pos=pos,
+            quat=quat,
+            vel=vel,
+            omega=omega,
+            thrust=thrust,
+            v_oc=v_oc,
+            thrust_scale=scale,
+            sensor=sens,
+            obs_pipe=pipe,
+            cmd_queue=queue,
+            airborne=airborne,
+            key=key,
+        )
+        return jax.tree.map(lambda old, nw: jnp.where(s.done, old, nw), s, new)
+
+    return Env(
+        reset=reset, step=step, cfg=cfg, control_hz=float(control_hz), n_substeps=n_sub, dt=h
+    )

@@ -1,0 +1,50 @@
+"""Batched flight collection into the core dataset type."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax.data import dataset as ds_lib
+from sim import collect, constants
+from sim.config import SimConfig
+from sim.fast_env import hover_pwm, make_env, takeoff_pwm
+
+
+def test_random_collection_has_exact_points_and_schema():
+    env = make_env(SimConfig(max_time_s=2.0), 25)
+    ds = collect.collect_random(env, jax.random.key(0), 124, batch_flights=4)
+    ds_lib.validate(ds)
+    assert len(ds) == 124
+    for f in np.unique(ds.flight_ids):
+        rows = ds.select(ds.flight_ids == f)
+        np.testing.assert_array_equal(rows.steps, np.arange(len(rows)))
+        np.testing.assert_array_equal(rows.states[1:], rows.next_states[:-1])
+        np.testing.assert_allclose(np.diff(rows.timestamps), 1 / 25, atol=1e-5)
+    assert np.all(ds.actions % 256 == 0)
+    assert np.all((ds.vbat > 3.0) & (ds.vbat < 4.3))
+
+
+def test_policy_flights_one_compile_ramp_and_stop_at_done():
+    env = make_env(SimConfig(max_time_s=1.0), 50)
+    traces = []
+    p_eq = jnp.asarray(hover_pwm(env.cfg))
+
+    def policy(ps, obs, key):
+        traces.append(1)
+        return ps + 1, jnp.broadcast_to(p_eq, (obs.shape[0], 4))
+
+    for seed in range(2):
+        traj, ps = collect.run_flights(env, policy, jnp.zeros(()), jax.random.key(seed), 3, 60)
+    assert len(traces) == 1 and int(ps) == 60
+    ramp = np.asarray(takeoff_pwm(env.cfg, 50))
+    np.testing.assert_array_equal(np.asarray(traj.actions[: len(ramp), 0]), ramp)
+    n = np.asarray(traj.num_steps)
+    assert np.all(n <= 50)  # the 1 s time cap ends every flight by step 50
+    assert all(int(r) != constants.RUNNING for r in np.asarray(traj.reason))
+    np.testing.assert_allclose(np.asarray(traj.flight_time), n / 50, atol=1e-4)
+    ds = collect.trajectory_to_dataset(traj, flight_id_offset=10)
+    assert len(ds) == n.sum() and set(np.unique(ds.flight_ids)) == {10, 11, 12}
+    skipped = collect.trajectory_to_dataset(traj, skip_steps=len(ramp))
+    assert len(skipped) == n.sum() - 3 * len(ramp) and skipped.steps.min() == len(ramp)
