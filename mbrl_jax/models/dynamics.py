@@ -103,7 +103,9 @@ def fit_normalizer(spec: DynamicsSpec, data: Stacked, min_std: float = 1e-3) -> 
     """Computes the statistics from stacked training data (host side, float64 accumulations)."""
     s = np.asarray(data.states, np.float64).reshape(-1, spec.in_state_dim)
     a = np.asarray(data.actions, np.float64).reshape(-1, spec.action_dim)
-    t = np.asarray(raw_targets(spec, data.states[:, 0], data.next_states), np.float64)
+    s0 = np.asarray(data.states, np.float64)[:, 0, : spec.state_dim]
+    nxt = np.asarray(data.next_states, np.float64)
+    t = np.where(spec.delta_mask, nxt - s0, nxt)  # raw_targets on the host: no per-shape compile
     lo, hi = a.min(0), a.max(0)
     hi = np.where(hi - lo < 1.0, lo + 1.0, hi)  # a motor held constant: avoid a zero range
     f32 = lambda v: jnp.asarray(v, jnp.float32)
