@@ -46,6 +46,13 @@ class DynamicsSpec:
     state_dim: int = STATE_DIM
     action_dim: int = 4
 
+    def __post_init__(self):
+        bad = [d for d in self.delta_dims if not 0 <= d < self.state_dim]
+        if bad:
+            raise ValueError(
+                f"DynamicsSpec.delta_dims {list(bad)} outside [0, state_dim={self.state_dim})"
+            )
+
     @property
     def in_state_dim(self) -> int:
         return self.state_dim + len(self.extra_channels)

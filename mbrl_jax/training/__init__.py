@@ -1,0 +1,51 @@
+"""Training of the dynamics ensemble: configs, the jitted epoch, ``fit`` and checkpoints."""
+
+from mbrl_jax.training.config import (
+    ModelConfig,
+    TrainConfig,
+    TrainHyper,
+    as_train_config,
+    dynamics_spec,
+    prune_rules,
+    train_hyper,
+)
+from mbrl_jax.training.fit import (
+    TrainResult,
+    fit,
+    fit_stacked,
+    format_metrics,
+    prepare_dataset,
+    split_validation,
+)
+from mbrl_jax.training.trainer import (
+    EvalData,
+    TrainData,
+    Trainer,
+    TrainState,
+    get_trainer,
+    make_optimizer,
+    make_trainer,
+)
+
+__all__ = [
+    "EvalData",
+    "ModelConfig",
+    "TrainConfig",
+    "TrainData",
+    "TrainHyper",
+    "TrainResult",
+    "TrainState",
+    "Trainer",
+    "as_train_config",
+    "dynamics_spec",
+    "fit",
+    "fit_stacked",
+    "format_metrics",
+    "get_trainer",
+    "make_optimizer",
+    "make_trainer",
+    "prepare_dataset",
+    "prune_rules",
+    "split_validation",
+    "train_hyper",
+]

@@ -1,0 +1,249 @@
+"""Model and training configs: plain typed dataclasses (hydra ConfigStore schemas ``model/`` and
+``train``, registered by :mod:`mbrl_jax.config`), and the pure functions that derive from them.
+
+Defaults are the paper's (Lambert et al. 2019 sec. IV): an ensemble of 2x250 swish MLPs over a
+4-step history, Euler angles predicted as a change of state, trained with Adam at lr 5e-4, batch
+32, 60 epochs. Nothing here imports hydra or jax; a config is read once, at factory time.
+
+A config may arrive as the dataclass, as a hydra ``DictConfig`` or as one frozen by
+:func:`mbrl_jax.config.freeze` (lists become tuples, dicts tuples of ``(key, value)`` pairs);
+:func:`as_train_config` and :func:`dynamics_spec` accept all three.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from mbrl_jax.data.dataset import ACTION_DIM, EULER, STATE_DIM
+from mbrl_jax.data.prune import DEFAULT_RULES, RULES
+from mbrl_jax.models.dynamics import DynamicsSpec
+
+NORMALIZER_MODES = ("recompute", "keep")
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """The probabilistic ensemble and its input/output layout (``conf/model/*.yaml``).
+
+    Attributes:
+      num_members: E, ensemble members (PETS: 5).
+      hidden: hidden layer widths (paper: two of 250).
+      activation: ``swish`` (paper, beta=1), ``relu``, ``tanh`` or ``elu``.
+      history: H, steps of (state, action) history in the input (paper: 4, best of 1..10).
+      extra_channels: extra per-step input channels (``['vbat']``, the appendix's battery test).
+      delta_dims: state dims predicted as a change of state (paper: the Euler angles 3, 4, 5);
+        the others are predicted as the absolute next value.
+      init_max_logvar / init_min_logvar: initial soft log-variance bounds, in normalised target
+        units (PETS appendix A.1: 0.5 / -10; the authors' code starts at +1 / -1).
+      state_dim / action_dim: the predicted state and the action widths (9 and 4 for the
+        Crazyflie; other values for toy systems).
+    """
+
+    num_members: int = 5
+    hidden: list[int] = dataclasses.field(default_factory=lambda: [250, 250])
+    activation: str = "swish"
+    history: int = 4
+    extra_channels: list[str] = dataclasses.field(default_factory=list)
+    delta_dims: list[int] = dataclasses.field(
+        default_factory=lambda: list(range(EULER.start, EULER.stop))
+    )
+    init_max_logvar: float = 0.5
+    init_min_logvar: float = -10.0
+    state_dim: int = STATE_DIM
+    action_dim: int = ACTION_DIM
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """How :func:`mbrl_jax.training.fit` trains a model (the ``train`` node of the config).
+
+    Attributes:
+      epochs: passes over each member's bootstrap sample (paper: 60).
+      batch_size: rows per member per Adam step (paper: 32).
+      lr: Adam learning rate (paper: 5e-4).
+      weight_decay: L2 coefficient on the network weights (not on the log-variance bounds),
+        added to the gradient before Adam; 0 as in the paper.
+      bound_penalty: coefficient on ``sum(max_logvar) - sum(min_logvar)`` (PETS: 0.01).
+      bootstrap: each member trains on its own resample (with replacement) of the training rows;
+        ``False`` gives every member all rows (members still differ by init and shuffling).
+      val_fraction: share of the stacked (s, a, s') tuples held out at random for validation
+        (the paper's split); 0 disables validation and early stopping.
+      early_stopping: stop when the validation NLL has not improved by ``min_delta`` for
+        ``patience`` epochs and return the best epoch's parameters (off: all ``epochs`` run and
+        the last parameters are returned, as in the paper).
+      patience / min_delta: see ``early_stopping``.
+      bucket_rows: the training and validation rows are padded to a multiple of this (with a
+        zero weight), so a dataset that grows between rollouts reuses the compiled epoch until it
+        crosses a bucket boundary. Must be a multiple of ``batch_size``.
+      normalizer: ``recompute`` (default): statistics from this fit's training split, even when
+        warm-starting from previous parameters (the data grows ~20x over a run and its spread
+        changes from random to on-policy actions; the warm start is re-fitted within a few
+        epochs); ``keep``: reuse the normaliser passed to ``fit`` (computed when none is given).
+      min_std: floor on normaliser standard deviations (constant channels).
+      prune: names of the pruning rules of :mod:`mbrl_jax.data.prune` applied by ``fit``, in
+        order (all four by default, as the authors' code); ``[]`` prunes nothing.
+      prune_params: keyword arguments per rule name (thresholds); rules not listed use the
+        function defaults.
+      progress: show a tqdm bar over epochs.
+    """
+
+    epochs: int = 60
+    batch_size: int = 32
+    lr: float = 5e-4
+    weight_decay: float = 0.0
+    bound_penalty: float = 0.01
+    bootstrap: bool = True
+    val_fraction: float = 0.1
+    early_stopping: bool = False
+    patience: int = 5
+    min_delta: float = 0.0
+    bucket_rows: int = 1024
+    normalizer: str = "recompute"
+    min_std: float = 1e-3
+    prune: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_RULES))
+    prune_params: dict[str, dict[str, Any]] = dataclasses.field(
+        default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()}
+    )
+    progress: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainHyper:
+    """The part of a :class:`TrainConfig` that shapes compiled code (hashable: a cache key)."""
+
+    lr: float = 5e-4
+    batch_size: int = 32
+    weight_decay: float = 0.0
+    bound_penalty: float = 0.01
+    bootstrap: bool = True
+
+
+def _plain(v: Any) -> Any:
+    """DictConfig / frozen tuples -> plain Python containers."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        DictConfig = ListConfig = ()  # noqa: N806
+    if DictConfig and isinstance(v, DictConfig | ListConfig):
+        return OmegaConf.to_container(v, resolve=True)
+    return v
+
+
+def _as_dict(v: Any) -> dict:
+    """A mapping, or a frozen tuple of ``(key, value)`` pairs, -> dict (one level)."""
+    v = _plain(v)
+    if isinstance(v, Mapping):
+        return dict(v)
+    if isinstance(v, tuple | list) and all(isinstance(p, tuple) and len(p) == 2 for p in v):
+        return dict(v)
+    raise TypeError(f"expected a mapping, got {v!r}")
+
+
+def _fields_of(cfg: Any, cls: type) -> dict[str, Any]:
+    cfg = _plain(cfg)
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, Mapping):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown keys {unknown}; known: {sorted(known)}")
+        return dict(cfg)
+    raise TypeError(f"expected a {cls.__name__}, a mapping or a DictConfig, got {type(cfg)}")
+
+
+def as_train_config(cfg: Any = None) -> TrainConfig:
+    """Any accepted form (dataclass, frozen, ``DictConfig``, mapping, ``None``) -> a validated
+    plain :class:`TrainConfig` with list/dict fields."""
+    if cfg is None:
+        return TrainConfig()
+    f = _fields_of(cfg, TrainConfig)
+    if "prune" in f:
+        f["prune"] = [str(r) for r in _plain(f["prune"])]
+    if "prune_params" in f:
+        f["prune_params"] = {k: _as_dict(v) for k, v in _as_dict(f["prune_params"]).items()}
+    out = TrainConfig(**f)
+    validate_train_config(out)
+    return out
+
+
+def validate_train_config(cfg: TrainConfig) -> None:
+    """Raises ``ValueError`` naming the first field with an invalid value."""
+    checks = [
+        ("epochs", cfg.epochs >= 1, ">= 1"),
+        ("batch_size", cfg.batch_size >= 1, ">= 1"),
+        ("lr", cfg.lr > 0, "> 0"),
+        ("weight_decay", cfg.weight_decay >= 0, ">= 0"),
+        ("val_fraction", 0.0 <= cfg.val_fraction < 1.0, "in [0, 1)"),
+        ("patience", cfg.patience >= 1, ">= 1"),
+        ("min_std", cfg.min_std > 0, "> 0"),
+        (
+            "bucket_rows",
+            cfg.bucket_rows >= cfg.batch_size and cfg.bucket_rows % cfg.batch_size == 0,
+            f"a positive multiple of batch_size ({cfg.batch_size})",
+        ),
+        ("normalizer", cfg.normalizer in NORMALIZER_MODES, f"one of {list(NORMALIZER_MODES)}"),
+    ]
+    for name, ok, what in checks:
+        if not ok:
+            raise ValueError(f"TrainConfig.{name} = {getattr(cfg, name)!r}: must be {what}")
+    for rule in list(cfg.prune) + list(cfg.prune_params):
+        if rule not in RULES:
+            raise ValueError(f"TrainConfig.prune: unknown rule '{rule}'; known: {sorted(RULES)}")
+
+
+def train_hyper(cfg: Any) -> TrainHyper:
+    """The compile-relevant hyperparameters of a train config."""
+    cfg = as_train_config(cfg)
+    return TrainHyper(
+        lr=float(cfg.lr),
+        batch_size=int(cfg.batch_size),
+        weight_decay=float(cfg.weight_decay),
+        bound_penalty=float(cfg.bound_penalty),
+        bootstrap=bool(cfg.bootstrap),
+    )
+
+
+def prune_rules(cfg: Any) -> dict[str, dict[str, Any]]:
+    """``{rule: kwargs}`` in the order of ``cfg.prune``, for :func:`mbrl_jax.data.prune.prune`."""
+    cfg = as_train_config(cfg)
+    return {name: dict(cfg.prune_params.get(name, {})) for name in cfg.prune}
+
+
+def dynamics_spec(model_cfg: Any = None) -> DynamicsSpec:
+    """A :class:`ModelConfig` (any accepted form) -> the model's static :class:`DynamicsSpec`."""
+    f = _fields_of(ModelConfig() if model_cfg is None else model_cfg, ModelConfig)
+    spec = DynamicsSpec(
+        history=int(f.get("history", 4)),
+        extra_channels=tuple(str(c) for c in _plain(f.get("extra_channels", ()))),
+        delta_dims=tuple(int(d) for d in _plain(f.get("delta_dims", ModelConfig().delta_dims))),
+        num_members=int(f.get("num_members", 5)),
+        hidden=tuple(int(h) for h in _plain(f.get("hidden", (250, 250)))),
+        activation=str(f.get("activation", "swish")),
+        init_max_logvar=float(f.get("init_max_logvar", 0.5)),
+        init_min_logvar=float(f.get("init_min_logvar", -10.0)),
+        state_dim=int(f.get("state_dim", STATE_DIM)),
+        action_dim=int(f.get("action_dim", ACTION_DIM)),
+    )
+    validate_spec(spec)
+    return spec
+
+
+def validate_spec(spec: DynamicsSpec) -> None:
+    """Raises ``ValueError`` naming the first field of a spec that cannot build a model."""
+    if spec.history < 1:
+        raise ValueError(f"ModelConfig.history = {spec.history}: must be >= 1")
+    if spec.num_members < 1:
+        raise ValueError(f"ModelConfig.num_members = {spec.num_members}: must be >= 1")
+    if not spec.hidden or min(spec.hidden) < 1:
+        raise ValueError(f"ModelConfig.hidden = {list(spec.hidden)}: need widths >= 1")
+    bad = [d for d in spec.delta_dims if not 0 <= d < spec.state_dim]
+    if bad:
+        raise ValueError(f"ModelConfig.delta_dims: {bad} outside [0, {spec.state_dim})")
+    if spec.init_min_logvar >= spec.init_max_logvar:
+        raise ValueError("ModelConfig.init_min_logvar must be < init_max_logvar")
+    for c in spec.extra_channels:
+        if c != "vbat":
+            raise ValueError(f"ModelConfig.extra_channels: unknown channel '{c}'; known: ['vbat']")

@@ -1,0 +1,274 @@
+"""High-level training: a transition dataset in, a trained ensemble with its normaliser out.
+
+:func:`fit` runs the paper's pipeline (Lambert et al. 2019 sec. IV) once per retraining:
+
+1. prune the logged rows with the rules named in ``cfg.prune`` (:mod:`mbrl_jax.data.prune`);
+2. stack each surviving row with its ``H-1`` predecessors of the same flight into ξ_t
+   (``model.spec.history``, ``model.spec.extra_channels``), never across flights or pruned gaps;
+3. hold out a random subset of the stacked (s, a, s') tuples for validation;
+4. compute the normaliser once, from the training split (or keep the one passed in, see
+   ``TrainConfig.normalizer``);
+5. train with :mod:`mbrl_jax.training.trainer` (jitted epochs in a plain Python loop with a tqdm
+   bar, validation after each epoch, optional early stopping that keeps the best parameters).
+
+:func:`fit_stacked` starts at step 3 for data that are already stacked (or whose state layout is
+not the Crazyflie's, e.g. a toy system with ``DynamicsSpec(state_dim=2, action_dim=1)``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from mbrl_jax.data.dataset import TransitionDataset
+from mbrl_jax.data.history import Stacked, stack_history
+from mbrl_jax.data.prune import prune
+from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
+from mbrl_jax.models.ensemble import Params
+from mbrl_jax.training.config import TrainConfig, as_train_config, prune_rules
+from mbrl_jax.training.trainer import (
+    EvalData,
+    Trainer,
+    TrainState,
+    bucket_size,
+    get_trainer,
+    pad_rows,
+)
+
+
+class TrainResult(NamedTuple):
+    """What one fit returns.
+
+    Attributes:
+      params: trained parameters (the best validation epoch's with early stopping, else the
+        last epoch's).
+      normalizer: the statistics the parameters expect (store them together).
+      opt_state: Adam's state at the returned parameters (for checkpoints and resumption).
+      history: per-epoch metrics as numpy arrays: ``train_loss``, ``train_nll``, ``train_mse``
+        ``[epochs]``; with validation also ``val_nll`` ``[epochs]``, ``val_rmse``,
+        ``val_nll_dim`` ``[epochs, S]`` (see :func:`~mbrl_jax.training.trainer.make_trainer`'s
+        ``evaluate`` for the units).
+      val_metrics: validation metrics of the returned parameters (empty without validation).
+      best_epoch: 1-based epoch the returned parameters come from.
+      epochs_run: epochs trained (fewer than ``cfg.epochs`` when stopped early).
+      num_train / num_val: stacked rows in each split.
+      prune_removed: ``{rule: rows it removed}`` (``{}`` for :func:`fit_stacked`).
+      fingerprint: the input dataset's :meth:`TransitionDataset.fingerprint` (``''`` for stacked
+        input).
+      spec: the model's spec.
+    """
+
+    params: Params
+    normalizer: Normalizer
+    opt_state: Any
+    history: dict[str, np.ndarray]
+    val_metrics: dict[str, np.ndarray]
+    best_epoch: int
+    epochs_run: int
+    num_train: int
+    num_val: int
+    prune_removed: dict[str, int]
+    fingerprint: str
+    spec: DynamicsSpec
+
+
+def select_rows(data: Stacked, index: np.ndarray) -> Stacked:
+    """The stacked rows at ``index``."""
+    return Stacked(*(np.asarray(f)[index] for f in data))
+
+
+def split_validation(data: Stacked, fraction: float, key: jax.Array) -> tuple[Stacked, Stacked]:
+    """Random (s, a, s') tuples held out for validation (the paper's split).
+
+    Returns:
+      ``(train, val)``; ``val`` has ``round(fraction * m)`` rows (at least 1 when ``fraction``
+      > 0 and ``m >= 2``) and ``train`` keeps at least one row.
+    """
+    m = len(data.rows)
+    n_val = int(round(fraction * m))
+    if fraction > 0 and m >= 2:
+        n_val = min(max(n_val, 1), m - 1)
+    else:
+        n_val = 0
+    # uniform keys drawn at a bucketed length, so a growing dataset does not compile a new sort
+    u = np.asarray(jax.random.uniform(key, (bucket_size(m, 1024),)))[:m]
+    perm = np.argsort(u, kind="stable")
+    return select_rows(data, np.sort(perm[n_val:])), select_rows(data, np.sort(perm[:n_val]))
+
+
+def _eval_data(trainer: Trainer, norm: Normalizer, data: Stacked, bucket: int) -> EvalData:
+    n = len(data.rows)
+    rows = bucket_size(n, bucket)
+    s, a, ns = pad_rows((data.states, data.actions, data.next_states), rows)
+    x, y = trainer.encode(norm, s, a, ns)
+    return EvalData(x=x, y=y, mask=(jnp.arange(rows) < n).astype(jnp.float32))
+
+
+def fit_stacked(
+    model: DynamicsModel,
+    data: Stacked,
+    cfg: TrainConfig | Any,
+    key: jax.Array,
+    init_params: Params | None = None,
+    *,
+    init_normalizer: Normalizer | None = None,
+    init_opt_state: Any | None = None,
+    val_data: Stacked | None = None,
+) -> TrainResult:
+    """Trains ``model`` on stacked rows (steps 3-5 of the module doc).
+
+    Args:
+      model: the dynamics model; reuse one object across fits to reuse compiled epochs.
+      data: ``Stacked`` rows, ``states [m, H, S']``, ``actions [m, H, A]``, ``next_states [m, S]``.
+      cfg: a :class:`TrainConfig` (or a ``DictConfig`` / frozen / mapping form of one).
+      key: PRNG key for the split, the init, the bootstrap and the shuffling.
+      init_params: warm start from these parameters (default: a fresh init).
+      init_normalizer: with ``cfg.normalizer == 'keep'``, reuse it instead of recomputing.
+      init_opt_state: resume Adam's moments (default: fresh; only meaningful with init_params).
+      val_data: an explicit validation set; then ``cfg.val_fraction`` is ignored.
+
+    Returns:
+      a :class:`TrainResult`.
+    """
+    cfg = as_train_config(cfg)
+    spec = model.spec
+    trainer = get_trainer(model, cfg)
+    k_split, k_init, k_boot, k_epoch = jax.random.split(key, 4)
+    if val_data is None:
+        train, val = split_validation(data, cfg.val_fraction, k_split)
+    else:
+        train, val = data, val_data
+    n, n_val = len(train.rows), len(val.rows)
+    if n == 0:
+        raise ValueError("no training rows left (after pruning, history stacking and the split)")
+
+    if cfg.normalizer == "keep" and init_normalizer is not None:
+        norm = init_normalizer
+    else:
+        norm = fit_normalizer(spec, train, min_std=cfg.min_std)
+
+    rows = bucket_size(n, cfg.bucket_rows)
+    x, y = trainer.encode(norm, *pad_rows((train.states, train.actions, train.next_states), rows))
+    tdata = trainer.make_train_data(x, y, jnp.asarray(n, jnp.int32), k_boot)
+    vdata = _eval_data(trainer, norm, val, cfg.bucket_rows) if n_val else None
+
+    params = trainer.init_params(k_init) if init_params is None else init_params
+    state = trainer.init(params)
+    if init_opt_state is not None:
+        state = TrainState(params, init_opt_state, state.epoch)
+
+    history: dict[str, list] = {"train_loss": [], "train_nll": [], "train_mse": []}
+    if vdata is not None:
+        history.update(val_nll=[], val_rmse=[], val_nll_dim=[])
+    best = (np.inf, 0, state, {})  # (val nll, epoch, state, val metrics)
+    stale, last_vm = 0, {}
+    bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False)
+    epochs_run = 0
+    for ep in bar:
+        state, m = trainer.epoch(state, tdata, k_epoch)
+        m = jax.device_get(m)
+        epochs_run = ep + 1
+        history["train_loss"].append(m["loss"])
+        history["train_nll"].append(m["nll"])
+        history["train_mse"].append(m["mse"])
+        postfix = {"loss": f"{float(m['loss']):.3f}"}
+        if vdata is not None:
+            vm = last_vm = jax.device_get(trainer.evaluate(state.params, norm, vdata))
+            history["val_nll"].append(vm["nll"])
+            history["val_rmse"].append(vm["rmse"])
+            history["val_nll_dim"].append(vm["nll_dim"])
+            postfix["val_nll"] = f"{float(vm['nll']):.3f}"
+            if float(vm["nll"]) < best[0] - cfg.min_delta:
+                best, stale = (float(vm["nll"]), epochs_run, state, vm), 0
+            else:
+                stale += 1
+        bar.set_postfix(postfix)
+        if cfg.early_stopping and vdata is not None and stale >= cfg.patience:
+            break
+    bar.close()
+
+    if cfg.early_stopping and vdata is not None:
+        _, best_epoch, state, val_metrics = best
+    else:
+        best_epoch = epochs_run
+        val_metrics = last_vm
+    return TrainResult(
+        params=state.params,
+        normalizer=norm,
+        opt_state=state.opt_state,
+        history={k: np.asarray(v) for k, v in history.items()},
+        val_metrics=val_metrics,
+        best_epoch=best_epoch,
+        epochs_run=epochs_run,
+        num_train=n,
+        num_val=n_val,
+        prune_removed={},
+        fingerprint="",
+        spec=spec,
+    )
+
+
+def prepare_dataset(
+    dataset: TransitionDataset, spec: DynamicsSpec, cfg: TrainConfig | Any
+) -> tuple[Stacked, dict[str, int]]:
+    """Steps 1-2 of the module doc: pruned, history-stacked rows and ``{rule: rows removed}``."""
+    cfg = as_train_config(cfg)
+    pruned, removed = prune(dataset, prune_rules(cfg))
+    return stack_history(pruned, spec.history, tuple(spec.extra_channels)), removed
+
+
+def fit(
+    model: DynamicsModel,
+    dataset: TransitionDataset,
+    cfg: TrainConfig | Any,
+    key: jax.Array,
+    init_params: Params | None = None,
+    *,
+    init_normalizer: Normalizer | None = None,
+    init_opt_state: Any | None = None,
+) -> TrainResult:
+    """Prunes, stacks, splits, normalises and trains (the whole module doc).
+
+    Args:
+      model: the dynamics model (its spec fixes the history length and extra channels).
+      dataset: all logged transitions so far (the paper retrains on all data each rollout).
+      cfg: a :class:`TrainConfig` (or a ``DictConfig`` / frozen / mapping form of one).
+      key: PRNG key.
+      init_params: warm start (default: fresh init, as the paper).
+      init_normalizer: reused only with ``cfg.normalizer == 'keep'``.
+      init_opt_state: resume Adam's moments.
+
+    Returns:
+      a :class:`TrainResult` with ``prune_removed`` and the dataset's ``fingerprint`` filled in.
+    """
+    cfg = as_train_config(cfg)
+    stacked, removed = prepare_dataset(dataset, model.spec, cfg)
+    if len(stacked.rows) == 0:
+        raise ValueError(
+            f"no row of {len(dataset)} has a full history of {model.spec.history} steps after "
+            f"pruning (removed per rule: {removed})"
+        )
+    result = fit_stacked(
+        model,
+        stacked,
+        cfg,
+        key,
+        init_params,
+        init_normalizer=init_normalizer,
+        init_opt_state=init_opt_state,
+    )
+    return result._replace(prune_removed=removed, fingerprint=dataset.fingerprint())
+
+
+def format_metrics(metrics: dict[str, np.ndarray], names: tuple[str, ...] | None = None) -> str:
+    """A one-table text report of per-dim validation RMSE (raw units) and NLL (nats)."""
+    rmse, nll_dim = np.asarray(metrics["rmse"]), np.asarray(metrics["nll_dim"])
+    names = names or tuple(f"s{i}" for i in range(rmse.size))
+    lines = [f"{'dim':>8} {'rmse':>10} {'nll':>8}"]
+    lines += [f"{n:>8} {r:10.4f} {v:8.3f}" for n, r, v in zip(names, rmse, nll_dim, strict=True)]
+    lines.append(f"{'all':>8} {'':>10} {float(metrics['nll']):8.3f}  (val nll, normalised)")
+    return "\n".join(lines)

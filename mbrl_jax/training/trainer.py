@@ -1,0 +1,289 @@
+"""The compiled core of ensemble training: one jitted epoch, one jitted evaluation.
+
+:func:`make_trainer` closes over a model and the compile-relevant hyperparameters and returns a
+:class:`Trainer` of pure functions over explicit pytrees (optax style):
+
+* ``encode(norm, states, actions, next_states) -> (x, y)``: raw stacked rows to normalised
+  inputs ``[N, D]`` and targets ``[N, S]``;
+* ``make_train_data(x, y, n, key) -> TrainData``: the per-member bootstrap (each member its own
+  resample, with replacement, of the ``n`` valid rows);
+* ``init(params) -> TrainState``: Adam's state for some parameters; ``init_params(key)``: the
+  model's jitted init;
+* ``epoch(state, data, key) -> (state, metrics)``: one pass of every member over its bootstrap
+  sample, a ``lax.scan`` over minibatches, all members at once through the ensemble's vmapped
+  parameter axis; the key shuffles each member's sample;
+* ``evaluate(params, norm, data) -> metrics``: validation NLL and per-dim RMSE in raw units.
+
+Row counts are padded to a bucket (``TrainConfig.bucket_rows``) and carried as a traced ``n``
+with zero-weight padding, so a dataset that grows between rollouts reuses the compiled epoch as
+long as it stays in its bucket. Minibatches made only of padding skip the Adam step (``lax.cond``)
+so they cost nothing and do not move the moments. Each traced function counts its traces in
+``Trainer.traces`` (a diagnostic for recompilation tests; tracing is a Python side effect).
+
+Shapes: ``E`` members, ``N`` padded training rows, ``V`` padded validation rows, ``B`` batch,
+``D`` input width, ``S`` predicted state dims.
+"""
+
+from __future__ import annotations
+
+import collections
+import functools
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mbrl_jax.models.dynamics import (
+    DynamicsModel,
+    Normalizer,
+    normalize_input,
+    normalize_target,
+    raw_targets,
+)
+from mbrl_jax.models.ensemble import Params, ensemble_loss, gaussian_nll
+from mbrl_jax.training.config import TrainHyper, train_hyper
+
+HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+class TrainState(NamedTuple):
+    """What one epoch carries to the next.
+
+    Attributes:
+      params: the ensemble's parameters (``[E, ...]`` leaves under ``'net'``).
+      opt_state: optax state of :func:`make_optimizer`.
+      epoch: ``[]`` int32, epochs completed (also folds into the shuffling key).
+    """
+
+    params: Params
+    opt_state: optax.OptState
+    epoch: jax.Array
+
+
+class TrainData(NamedTuple):
+    """Normalised, padded training rows and each member's bootstrap sample.
+
+    Attributes:
+      x: ``[N, D]`` normalised inputs; rows ``>= n`` are padding.
+      y: ``[N, S]`` normalised targets.
+      n: ``[]`` int32, number of valid rows.
+      boot: ``[E, N]`` int32; member ``e``'s ``k``-th sample is row ``boot[e, k]`` for ``k < n``
+        (entries ``>= n`` are 0 and carry zero weight).
+    """
+
+    x: jax.Array
+    y: jax.Array
+    n: jax.Array
+    boot: jax.Array
+
+
+class EvalData(NamedTuple):
+    """Normalised, padded validation rows: ``x [V, D]``, ``y [V, S]``, ``mask [V]`` (1 = valid)."""
+
+    x: jax.Array
+    y: jax.Array
+    mask: jax.Array
+
+
+class Trainer(NamedTuple):
+    """Pure training functions for one model and one :class:`TrainHyper` (see module doc)."""
+
+    model: DynamicsModel
+    hyper: TrainHyper
+    optimizer: optax.GradientTransformation
+    init: Callable[[Params], TrainState]
+    init_params: Callable[[jax.Array], Params]
+    encode: Callable[..., tuple[jax.Array, jax.Array]]
+    make_train_data: Callable[..., TrainData]
+    epoch: Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict]]
+    evaluate: Callable[[Params, Normalizer, EvalData], dict]
+    traces: collections.Counter
+
+
+def make_optimizer(hyper: TrainHyper | Any) -> optax.GradientTransformation:
+    """Adam (Kingma & Ba 2015) with optional L2 weight decay on the network weights.
+
+    The structure is the same for every value of ``weight_decay`` (so a checkpoint's optimiser
+    state restores into it): ``chain(add_decayed_weights(wd, mask=net), adam(lr))``.
+    """
+    if not isinstance(hyper, TrainHyper):
+        hyper = train_hyper(hyper)
+    net_only = lambda params: {k: k == "net" for k in params}
+    return optax.chain(
+        optax.add_decayed_weights(hyper.weight_decay, mask=net_only),
+        optax.adam(hyper.lr),
+    )
+
+
+def bucket_size(n: int, bucket: int) -> int:
+    """Smallest positive multiple of ``bucket`` that holds ``n`` rows."""
+    return max(1, -(-int(n) // bucket)) * bucket
+
+
+def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
+    """Builds the jitted training functions of ``model`` for a train config.
+
+    Args:
+      model: from :func:`mbrl_jax.models.dynamics.make_dynamics`.
+      cfg: a :class:`~mbrl_jax.training.config.TrainConfig` (any accepted form) or a
+        :class:`TrainHyper`; only its compile-relevant part is used.
+
+    Returns:
+      a :class:`Trainer`. Each call compiles anew: use :func:`get_trainer` to share compiled
+      functions between fits of the same model object.
+    """
+    hyper = cfg if isinstance(cfg, TrainHyper) else train_hyper(cfg)
+    spec = model.spec
+    ensemble = model.ensemble
+    tx = make_optimizer(hyper)
+    traces: collections.Counter = collections.Counter()
+    num_members, bsz = spec.num_members, hyper.batch_size
+
+    def init(params: Params) -> TrainState:
+        return TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
+
+    @jax.jit
+    def encode(norm: Normalizer, states, actions, next_states):
+        """``[N, H, S'], [N, H, A], [N, S]`` raw rows -> ``(x [N, D], y [N, S])`` normalised."""
+        traces["encode"] += 1
+        x = normalize_input(norm, states, actions)
+        y = normalize_target(norm, raw_targets(spec, states[:, 0], next_states))
+        return x, y
+
+    @jax.jit
+    def make_train_data(x, y, n, key) -> TrainData:
+        """Pads nothing (``x`` is already bucketed); draws the ``[E, N]`` bootstrap indices."""
+        traces["make_train_data"] += 1
+        rows = x.shape[0]
+        n = jnp.asarray(n, jnp.int32)
+        valid = jnp.arange(rows) < n
+        if hyper.bootstrap:
+            boot = jax.random.randint(key, (num_members, rows), 0, jnp.maximum(n, 1))
+        else:
+            boot = jnp.broadcast_to(jnp.arange(rows, dtype=jnp.int32), (num_members, rows))
+        boot = jnp.where(valid, boot, 0).astype(jnp.int32)
+        return TrainData(x=x, y=y, n=n, boot=boot)
+
+    def loss_fn(params, x, y, w):
+        return ensemble_loss(ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty)
+
+    def sgd_step(carry, rows, w, data: TrainData):
+        """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``."""
+
+        def update(c):
+            p, o = c
+            x, y = data.x[rows], data.y[rows]  # [E, B, D], [E, B, S]
+            (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w)
+            updates, o = tx.update(grads, o, p)
+            return (optax.apply_updates(p, updates), o), jnp.stack([loss, aux["nll"], aux["mse"]])
+
+        def skip(c):
+            return c, jnp.zeros(3, jnp.float32)
+
+        count = w[0].sum()  # every member has the same number of valid rows per batch
+        carry, metrics = jax.lax.cond(count > 0, update, skip, carry)
+        return carry, (metrics, count)
+
+    @jax.jit
+    def epoch(state: TrainState, data: TrainData, key: jax.Array):
+        """One pass of each member over its bootstrap sample in random order.
+
+        Returns:
+          the new state and ``{'loss', 'nll', 'mse'}``: row-weighted means over the epoch's
+          minibatches of the loss (NLL + bound penalty), NLL and MSE in normalised units.
+        """
+        traces["epoch"] += 1
+        rows_total = data.x.shape[0]
+        nb = rows_total // bsz
+        valid = jnp.arange(rows_total) < data.n
+        u = jax.random.uniform(jax.random.fold_in(key, state.epoch), (num_members, rows_total))
+        order = jnp.argsort(jnp.where(valid, u, 2.0), axis=1)  # valid positions first
+        rows = jnp.take_along_axis(data.boot, order, axis=1)
+        w = (order < data.n).astype(jnp.float32)
+        rows = rows.reshape(num_members, nb, bsz).transpose(1, 0, 2)  # [nb, E, B]
+        w = w.reshape(num_members, nb, bsz).transpose(1, 0, 2)
+
+        def body(carry, batch):
+            return sgd_step(carry, *batch, data)
+
+        (params, opt_state), (m, counts) = jax.lax.scan(
+            body, (state.params, state.opt_state), (rows, w)
+        )
+        total = jnp.maximum(counts.sum(), 1.0)
+        mean = (m * counts[:, None]).sum(0) / total
+        metrics = {"loss": mean[0], "nll": mean[1], "mse": mean[2]}
+        return TrainState(params, opt_state, state.epoch + 1), metrics
+
+    @jax.jit
+    def evaluate(params: Params, norm: Normalizer, data: EvalData) -> dict:
+        """Validation metrics of every member on the valid rows of ``data``.
+
+        Returns:
+          ``nll`` []: mean over members and rows of the per-row NLL summed over dims, in
+          normalised units without the constant (the training objective's NLL term; early
+          stopping watches it); ``nll_member`` [E]: the same per member; ``nll_dim`` [S]: full
+          Gaussian NLL per dim in raw units (nats, with ``log 2π / 2``), averaged over members;
+          ``rmse`` [S]: RMSE of the ensemble-mean prediction of ``s_{t+1}`` in raw units;
+          ``rmse_member`` [E, S]: each member's RMSE in raw units.
+        """
+        traces["evaluate"] += 1
+        mean, logvar = ensemble.apply(params, data.x)  # [E, V, S]
+        w = data.mask[None, :, None]
+        count = jnp.maximum(data.mask.sum(), 1.0)
+        nll_elem = gaussian_nll(mean, logvar, data.y)
+        nll_dim_member = (nll_elem * w).sum(1) / count  # [E, S]
+        nll_member = nll_dim_member.sum(-1)
+        raw_err = (mean - data.y) * norm.target_std  # [E, V, S]
+        rmse_member = jnp.sqrt((raw_err**2 * w).sum(1) / count)
+        ens_err = raw_err.mean(0)
+        rmse = jnp.sqrt((ens_err**2 * w[0]).sum(0) / count)
+        nll_dim = nll_dim_member.mean(0) + jnp.log(norm.target_std) + HALF_LOG_2PI
+        return {
+            "nll": nll_member.mean(),
+            "nll_member": nll_member,
+            "nll_dim": nll_dim,
+            "rmse": rmse,
+            "rmse_member": rmse_member,
+        }
+
+    return Trainer(
+        model=model,
+        hyper=hyper,
+        optimizer=tx,
+        init=init,
+        init_params=jax.jit(model.init),
+        encode=encode,
+        make_train_data=make_train_data,
+        epoch=epoch,
+        evaluate=evaluate,
+        traces=traces,
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_trainer(model: DynamicsModel, hyper: TrainHyper) -> Trainer:
+    return make_trainer(model, hyper)
+
+
+def get_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
+    """:func:`make_trainer`, cached on (model object, compile-relevant hyperparameters).
+
+    ``fit`` uses it, so repeated fits of the same model object (one per rollout) share compiled
+    epochs: keep one model object for a whole run.
+    """
+    hyper = cfg if isinstance(cfg, TrainHyper) else train_hyper(cfg)
+    return _cached_trainer(model, hyper)
+
+
+def pad_rows(arrays: tuple[np.ndarray, ...], rows: int) -> tuple[np.ndarray, ...]:
+    """Zero-pads each array's leading axis to ``rows`` (host side)."""
+    out = []
+    for a in arrays:
+        a = np.asarray(a)
+        pad = np.zeros((rows - a.shape[0], *a.shape[1:]), a.dtype)
+        out.append(np.concatenate([a, pad]) if pad.shape[0] else a)
+    return tuple(out)

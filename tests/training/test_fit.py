@@ -1,0 +1,130 @@
+"""fit / fit_stacked: a known nonlinear system is learnt; the pipeline wires data correctly."""
+
+import jax
+import numpy as np
+import pytest
+
+from mbrl_jax.data.history import stack_history
+from mbrl_jax.models.dynamics import DynamicsSpec, make_dynamics
+from mbrl_jax.training import TrainConfig, fit, fit_stacked, format_metrics, split_validation
+
+from .conftest import synthetic_flights
+
+PEND_SPEC = DynamicsSpec(
+    num_members=3, hidden=(64, 64), history=1, state_dim=2, action_dim=1, delta_dims=(0,)
+)
+
+
+@pytest.fixture(scope="module")
+def pendulum_fit(pendulum_train):
+    model = make_dynamics(PEND_SPEC)
+    cfg = TrainConfig(epochs=30, lr=2e-3, progress=False, prune=[])
+    return model, fit_stacked(model, pendulum_train, cfg, jax.random.key(0))
+
+
+def test_learns_damped_pendulum_to_stated_one_step_error(pendulum_fit, pendulum_test):
+    """θ as a change of state, θ' as the absolute next value (the paper's split of targets).
+
+    Stated bound, on fresh trajectories: one-step RMSE of the ensemble mean below 0.002 rad in θ
+    and 0.03 rad/s in θ', and below 5% of the error of predicting "no change" (0.093 rad,
+    0.29 rad/s). Measured when written: about 0.0003 rad and 0.004 rad/s.
+    """
+    model, result = pendulum_fit
+    te = pendulum_test
+    mean, var = model.predict(result.params, result.normalizer, te.states, te.actions)
+    rmse = np.sqrt(((np.asarray(mean).mean(0) - te.next_states) ** 2).mean(0))
+    persist = np.sqrt(((te.states[:, 0] - te.next_states) ** 2).mean(0))
+    assert rmse[0] < 0.002 and rmse[1] < 0.03, rmse
+    assert np.all(rmse < 0.05 * persist), (rmse, persist)
+    # the predicted spread is calibrated to within an order of magnitude of the error
+    sd = np.sqrt(np.asarray(var).mean((0, 1)))
+    assert np.all(sd < 10 * rmse) and np.all(sd > 0.1 * rmse), (sd, rmse)
+    # validation metrics are in raw units and agree with the test error's scale
+    assert result.val_metrics["rmse"].shape == (2,)
+    assert np.all(result.val_metrics["rmse"] < 3 * rmse + 1e-3)
+    assert result.history["train_loss"][-1] < result.history["train_loss"][0]
+
+
+def test_history_records_every_epoch(pendulum_fit):
+    _, r = pendulum_fit
+    assert r.epochs_run == r.best_epoch == 30
+    assert r.history["train_loss"].shape == (30,) and r.history["val_nll"].shape == (30,)
+    assert r.history["val_rmse"].shape == (30, 2) and r.history["val_nll_dim"].shape == (30, 2)
+    assert r.num_train + r.num_val == 2000 and r.num_val == 200
+    np.testing.assert_allclose(r.val_metrics["nll"], r.history["val_nll"][-1])
+    text = format_metrics(r.val_metrics, ("theta", "omega"))
+    assert "theta" in text and "omega" in text
+
+
+def test_split_is_a_random_partition(pendulum_train):
+    tr, va = split_validation(pendulum_train, 0.25, jax.random.key(3))
+    rows = np.concatenate([tr.rows, va.rows])
+    assert len(va.rows) == 500 and np.array_equal(np.sort(rows), np.arange(2000))
+    assert va.rows.max() > 1500 and va.rows.min() < 500  # not a tail slice
+    tr0, va0 = split_validation(pendulum_train, 0.0, jax.random.key(3))
+    assert len(va0.rows) == 0 and len(tr0.rows) == 2000
+
+
+def test_fit_pipeline_prunes_stacks_and_reports():
+    ds = synthetic_flights(num_flights=6, steps=60, seed=0)
+    a = ds.actions.copy()
+    a[10] = a[9]  # one dropped packet in flight 0
+    a[100, 2] = 65535.0  # one PWM out of range in flight 1
+    ds = ds._replace(actions=a)
+    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=4))
+    cfg = TrainConfig(epochs=3, progress=False, val_fraction=0.2)
+    r = fit(model, ds, cfg, jax.random.key(0))
+    assert r.prune_removed == {
+        "dropped_packets": 1,
+        "euler_jumps": 0,
+        "accel_jumps": 0,
+        "pwm_range": 1,
+    }
+    # 6 flights x (60 - 3) inputs, minus the 4 inputs each pruned row removes (itself + 3 after)
+    assert r.num_train + r.num_val == 6 * 57 - 2 * 4
+    assert r.fingerprint == ds.fingerprint()
+    assert r.normalizer.state_mean.shape == (9,) and r.val_metrics["rmse"].shape == (9,)
+    assert r.val_metrics["rmse_member"].shape == (2, 9)
+    r_all = fit(model, ds, TrainConfig(epochs=1, progress=False, prune=[]), jax.random.key(0))
+    assert r_all.prune_removed == {} and r_all.num_train + r_all.num_val == 6 * 57
+
+
+def test_normalizer_recompute_by_default_keep_on_request():
+    ds = synthetic_flights(num_flights=4, steps=40, seed=1)
+    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=2))
+    cfg = TrainConfig(epochs=2, progress=False)
+    first = fit(model, ds, cfg, jax.random.key(0))
+    bigger = synthetic_flights(num_flights=8, steps=40, seed=2)
+    warm = fit(
+        model, bigger, cfg, jax.random.key(1), first.params, init_normalizer=first.normalizer
+    )
+    assert not np.allclose(warm.normalizer.state_mean, first.normalizer.state_mean)
+    kept = fit(
+        model,
+        bigger,
+        TrainConfig(epochs=2, progress=False, normalizer="keep"),
+        jax.random.key(1),
+        first.params,
+        init_normalizer=first.normalizer,
+    )
+    for a, b in zip(kept.normalizer, first.normalizer, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_warm_start_starts_from_given_params():
+    ds = synthetic_flights(num_flights=6, steps=50, seed=3)
+    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=2))
+    cfg = TrainConfig(epochs=15, lr=2e-3, progress=False, normalizer="keep")
+    first = fit(model, ds, cfg, jax.random.key(0))
+    one = TrainConfig(epochs=1, lr=2e-3, progress=False, normalizer="keep")
+    warm = fit(model, ds, one, jax.random.key(5), first.params, init_normalizer=first.normalizer)
+    cold = fit(model, ds, one, jax.random.key(5))
+    assert warm.history["val_nll"][0] < cold.history["val_nll"][0] - 1.0
+
+
+def test_no_rows_left_is_a_clear_error():
+    ds = synthetic_flights(num_flights=2, steps=3, seed=0)
+    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(8,), history=4))
+    with pytest.raises(ValueError, match="full history of 4 steps"):
+        fit(model, ds, TrainConfig(epochs=1, progress=False), jax.random.key(0))
+    assert len(stack_history(ds, 3).rows) == 2
