@@ -33,13 +33,16 @@ the physics is advanced to "now". Every change of the applied PWMs is appended t
 ``t_monotonic,m1,m2,m3,m4,cause`` (flushed at once), so tests can check when motors stopped against
 host events on the same system-wide ``CLOCK_MONOTONIC``.
 
-Fault injection (times in seconds after *takeoff*, the first non-zero applied PWM since reset):
-``--loss`` (drop streaming packets both ways: app/commander in, log data and echo out),
+Fault injection (times in seconds after *takeoff*: the first non-zero applied PWM since the
+last ``sim.reset`` or connection):
+``--loss`` (drop streaming packets both ways: app, commander and echo in; log data and echo out),
 ``--latency-ms`` (one-way delay on the same), ``--link-drop-at/--link-drop-for`` (answer
 nothing), ``--log-stop-at`` (log data stops, commands still apply), ``--freeze-sensor-at``
 (log values stop changing), ``--stuck-motor I --stuck-pwm P --stuck-at T``, ``--vbat-drop-at T
---vbat-low V``. The process exits by itself after ``--max-seconds`` or ``--idle-exit`` seconds
-without traffic.
+--vbat-low V``. The same faults can be set at run time through sim-only parameters
+(:data:`FAULT_PARAMS`: ``sim.loss`` per mille, ``sim.latencyMs``, ``sim.linkDropAt`` ms, ...;
+65535 = never), and ``sim.reset = 1`` puts the body back on the floor (faults are kept). The
+process exits by itself after ``--max-seconds``, or ``--idle-exit`` seconds without traffic.
 """
 
 from __future__ import annotations
@@ -109,7 +112,8 @@ def make_physics(spec: str, seed: int) -> Physics:
     """``module:Class`` (default the C backend) built as ``Class(sim_cfg, seed)``.
 
     Radio effects of the sim config are switched off (this server adds its own), as are its
-    angle and time limits (the host's safety layer and the flight length decide those).
+    episode ends (angle, crash, room, time): like a real robot, the body is simulated until the
+    process ends, and the host's safety layer decides when a flight stops.
     """
     module, _, cls = spec.partition(":")
     physics_cls = getattr(importlib.import_module(module), cls)
@@ -123,6 +127,8 @@ def make_physics(spec: str, seed: int) -> Physics:
         cmd_drop_prob=0.0,
         max_angle_deg=180.0,
         max_time_s=1e9,
+        liftoff_height=1e9,  # never "crashed": a fallen body keeps lying on the floor, simulated
+        room_size=[1000.0, 1000.0, 1000.0],
     )
     cfg = SimConfig(**{k: v for k, v in overrides.items() if k in fields})
     return physics_cls(cfg, seed)
@@ -143,6 +149,23 @@ class Faults:
     stuck_at: float = 0.0
     vbat_drop_at: float = -1.0
     vbat_low: float = 3.0
+
+
+NEVER = 0xFFFF  # a uint16 fault time of 65535 ms means "never" (for link_drop_for: "forever")
+# sim-only params that set the faults at run time: name -> (Faults field, type, value scale)
+FAULT_PARAMS = {
+    "sim.loss": ("loss", "uint16_t", 1e-3),  # per mille
+    "sim.latencyMs": ("latency_ms", "uint16_t", 1.0),
+    "sim.linkDropAt": ("link_drop_at", "uint16_t", 1e-3),  # ms after takeoff
+    "sim.linkDropFor": ("link_drop_for", "uint16_t", 1e-3),
+    "sim.logStopAt": ("log_stop_at", "uint16_t", 1e-3),
+    "sim.freezeAt": ("freeze_sensor_at", "uint16_t", 1e-3),
+    "sim.stuckMotor": ("stuck_motor", "uint8_t", 1.0),  # 0 none, 1..4 motor
+    "sim.stuckPwm": ("stuck_pwm", "uint16_t", 1.0),
+    "sim.stuckAt": ("stuck_at", "uint16_t", 1e-3),
+    "sim.vbatDropAt": ("vbat_drop_at", "uint16_t", 1e-3),
+    "sim.vbatLowMv": ("vbat_low", "uint16_t", 1e-3),
+}
 
 
 def _after(t_rel: float | None, at: float) -> bool:
@@ -217,6 +240,7 @@ class SimCrazyflie:
         max_seconds: float = 600.0,
     ):
         self.physics = physics
+        self.physics_hz = float(getattr(getattr(physics, "cfg", None), "physics_hz", 500))
         self.faults = faults or Faults()
         self.fw = Firmware(needs_arming, has_app)
         self.rng = random.Random(seed)
@@ -249,6 +273,7 @@ class SimCrazyflie:
             for i, a in enumerate("xyz")
         ]
         log += [("pm.vbat", "float", lambda: s()[1])]
+        log += [("stateEstimate.z", "float", self._true_z)]  # sim: true height, for tests
         log += [(f"motor.m{i + 1}", "uint32_t", lambda i=i: self.pwm[i]) for i in range(4)]
         if self.fw.has_app:
             log += [
@@ -261,6 +286,7 @@ class SimCrazyflie:
         if self.fw.has_app:
             params += [("mbrl.wdMs", "uint16_t", 0), ("mbrl.stopped", "uint8_t", PARAM_RO)]
         params += [("sim.reset", "uint8_t", 0)]
+        params += [(n, t, 0) for n, (_, t, _) in FAULT_PARAMS.items()]
         self.param_toc = params
         self.log_entries = [self._toc_entry(n, LOG_TYPES[t]) for n, t, _ in log]
         self.param_entries = [self._toc_entry(n, PARAM_TYPES[t] | f) for n, t, f in params]
@@ -278,6 +304,12 @@ class SimCrazyflie:
             return fw.mp_enable
         if name.startswith("motorPowerSet.m"):
             return fw.mp[int(name[-1]) - 1]
+        if name in FAULT_PARAMS:
+            field, _, scale = FAULT_PARAMS[name]
+            v = getattr(self.faults, field)
+            if field == "stuck_motor":
+                return v + 1
+            return NEVER if v < 0 or math.isinf(v) else int(round(v / scale + 1e-9))
         return {"mbrl.wdMs": fw.wd_ms, "mbrl.stopped": int(fw.latched), "sim.reset": 0}[name]
 
     def _param_set(self, name: str, value: int, now: float) -> None:
@@ -288,6 +320,11 @@ class SimCrazyflie:
             fw.mp[int(name[-1]) - 1] = value
         elif name == "mbrl.wdMs":
             fw.wd_ms = value
+        elif name in FAULT_PARAMS:
+            field, ctype, scale = FAULT_PARAMS[name]
+            never = ctype == "uint16_t" and value == NEVER and field != "stuck_pwm"
+            v = (-1.0 if field != "link_drop_for" else math.inf) if never else value * scale
+            setattr(self.faults, field, int(v) - 1 if field == "stuck_motor" else v)
         elif name == "sim.reset" and value:
             self._reset_body()
         self._event("param " + name, now)
@@ -297,7 +334,7 @@ class SimCrazyflie:
         self.physics.reset()
         self.fw.reset()
         self.pwm = (0, 0, 0, 0)
-        self.t_phys = time.monotonic()
+        self.t_reset = self.t_phys = time.monotonic()
         self.t_takeoff: float | None = None
         self.frozen: tuple[np.ndarray, float] | None = None
         self.physics_done_reported = False
@@ -308,14 +345,13 @@ class SimCrazyflie:
         return None if self.t_takeoff is None else now - self.t_takeoff
 
     def _advance(self, now: float) -> None:
-        """Advances physics to ``now``, re-deciding the motors at its end."""
-        dt = now - self.t_phys
-        while dt > 1e-6:
-            step = min(dt, 0.005)
-            if not self.physics.done:
-                self.physics.advance(step)
-            dt -= step
-        self.t_phys = max(self.t_phys, now)
+        """Advances physics to ``now`` in whole substeps, re-deciding the motors at its end."""
+        h = 1.0 / self.physics_hz
+        n = int((now - self.t_reset - self.physics.time) / h)
+        while n > 0 and not self.physics.done:
+            k = min(n, 10)
+            self.physics.advance(k * h)
+            n -= k
         if self.physics.done and not self.physics_done_reported:
             self.physics_done_reported = True
             self._event(f"physics done: {self.physics.reason}", now)
@@ -333,6 +369,10 @@ class SimCrazyflie:
                 self.t_takeoff = now
             if self.record:
                 self.record.write(f"{now:.6f},{pwm[0]},{pwm[1]},{pwm[2]},{pwm[3]},{cause}\n")
+
+    def _true_z(self) -> float:
+        true_state = getattr(self.physics, "true_state", None)
+        return float(true_state()["pos"][2]) if true_state is not None else 0.0
 
     def _sample_values(self) -> tuple[np.ndarray, float]:
         return self._sample
@@ -388,7 +428,7 @@ class SimCrazyflie:
             self.client = addr
         header, payload = data[0], data[1:]
         port, channel = header >> 4, header & 0x03
-        stream = (port, channel) in ((13, 2), (3, 0)) or port == 7
+        stream = (port, channel) in ((13, 2), (3, 0), (15, 0)) or port == 7
         if stream and self.faults.loss and self.rng.random() < self.faults.loss:
             return
         if stream and self.faults.latency_ms > 0:
@@ -471,8 +511,9 @@ class SimCrazyflie:
         if ch != 1 or not p:
             return
         cmd = p[0]
-        if cmd == 5:  # reset
+        if cmd == 5:  # reset: cflib sends it on every connect; fault times restart at takeoff
             self.blocks.clear()
+            self.t_takeoff = None
             self._send(5, 1, b"\x05\x00\x00")
             return
         bid = p[1] if len(p) > 1 else 0

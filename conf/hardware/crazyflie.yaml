@@ -16,6 +16,7 @@ takeoff_ramp_s: 0.25         # paper: 250 ms open-loop ramp-up
 takeoff_ramp_start: 0.5
 angle_limit_deg: 40          # paper: stop at |pitch| or |roll| > 40 deg
 link_timeout_s: 0.1
+max_frozen_samples: 10
 max_missed_deadlines: 5
 low_battery_v: 3.1
 low_battery_samples: 5

@@ -34,6 +34,7 @@ class HardwareConfig:
       takeoff_ramp_start: ramp starts at this fraction of ``equilibrium_pwm``.
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg).
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
+      max_frozen_samples: stop after this many consecutive bit-identical samples (0: off).
       max_missed_deadlines: stop after this many consecutive missed control deadlines.
       low_battery_v: stop when ``low_battery_samples`` consecutive samples are below this.
       low_battery_samples: debounce of the battery check (the voltage sags under load).
@@ -63,6 +64,7 @@ class HardwareConfig:
     takeoff_ramp_start: float = 0.5
     angle_limit_deg: float = 40.0
     link_timeout_s: float = 0.1
+    max_frozen_samples: int = 10
     max_missed_deadlines: int = 5
     low_battery_v: float = 3.1
     low_battery_samples: int = 5

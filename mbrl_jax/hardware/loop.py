@@ -126,7 +126,11 @@ def fly(
     """
     period = 1.0 / cfg.control_hz
     monitor = StateMonitor(
-        cfg.angle_limit_deg, cfg.low_battery_v, cfg.low_battery_samples, cfg.link_timeout_s
+        cfg.angle_limit_deg,
+        cfg.low_battery_v,
+        cfg.low_battery_samples,
+        cfg.link_timeout_s,
+        cfg.max_frozen_samples,
     )
     echo_mode = cfg.command_mode == "app"
     record = getattr(controller, "record", None)

@@ -40,6 +40,7 @@ class StopReason(enum.Enum):
     ACTION_RANGE = "planner output out of range"
     LINK_LOST = "link lost"
     STALE_STATE = "no log data within the link timeout"
+    FROZEN_STATE = "log data frozen (identical samples)"
     MISSED_DEADLINES = "missed control deadlines"
     LOW_BATTERY = "low battery"
     SIGNAL = "signal received"
@@ -89,12 +90,14 @@ def check_action(pwm, pwm_min: float, pwm_max: float) -> tuple[np.ndarray, Safet
 
 
 class StateMonitor:
-    """Checks each log sample: angle limit, low battery (debounced), staleness, link loss.
+    """Checks each log sample: link, staleness, frozen sensors, angle limit, low battery.
 
     Args:
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it.
       low_battery_v, low_battery_samples: stop after that many consecutive samples below.
       link_timeout_s: stop when the newest sample is older than this.
+      max_frozen_samples: stop when this many consecutive new samples carry a bit-identical
+        state (a live IMU is never that quiet; 0 disables).
     """
 
     def __init__(
@@ -103,12 +106,15 @@ class StateMonitor:
         low_battery_v: float,
         low_battery_samples: int,
         link_timeout_s: float,
+        max_frozen_samples: int = 0,
     ):
         self.angle_limit = angle_limit_deg
         self.low_v, self.low_n = low_battery_v, low_battery_samples
         self.timeout = link_timeout_s
-        self._low_count = 0
+        self.max_frozen = max_frozen_samples
+        self._low_count = self._frozen_count = 0
         self._last_count = -1
+        self._last_state: np.ndarray | None = None
 
     def check(self, sample, count: int, now: float, lost: str = "") -> SafetyStop | None:
         """``sample``: newest :class:`~.packets.StateSample` or None; ``count``: samples so far."""
@@ -127,6 +133,13 @@ class StateMonitor:
             self._last_count = count
             low = math.isfinite(sample.vbat) and sample.vbat < self.low_v
             self._low_count = self._low_count + 1 if low else 0
+            same = self._last_state is not None and np.array_equal(sample.state, self._last_state)
+            self._frozen_count = self._frozen_count + 1 if same else 0
+            self._last_state = np.array(sample.state)
+        if self.max_frozen and self._frozen_count >= self.max_frozen:
+            return SafetyStop(
+                StopReason.FROZEN_STATE, f"{self._frozen_count} identical samples in a row"
+            )
         if self._low_count >= self.low_n:
             return SafetyStop(
                 StopReason.LOW_BATTERY,

@@ -7,7 +7,7 @@ parameter (a human does it for a real one: ``between_flights``), writes one jour
 (``flight_XXXX.mbrlog``) and its dataset export (``flight_XXXX.npz``), and stops the session on a
 fault that is not a normal end of a learning flight (only the angle limit is one).
 
-:func:`appendix_row` gives one row of the paper's appendix table from a rollout's flights.
+:func:`rollout_row` gives a rollout's row of the paper's appendix table (as the sim experiment).
 """
 
 from __future__ import annotations
@@ -29,11 +29,6 @@ logger = logging.getLogger(__name__)
 
 # stop reasons that end a flight but not the session (the paper's learning flights end so)
 FLIGHT_ENDINGS = (StopReason.COMPLETED, StopReason.CONTROLLER_DONE, StopReason.ANGLE_LIMIT)
-
-APPENDIX_HEADER = (
-    f"{'R':>3} {'mean time (ms)':>15} {'std (ms)':>9} {'points':>7} {'trained':>8} "
-    f"{'RMS pitch':>10} {'RMS roll':>9}"
-)
 
 
 def open_link(cfg: HardwareConfig) -> CrazyflieLink:
@@ -114,23 +109,37 @@ def run_flights(
     return results
 
 
-def appendix_row(rollout: int, results: list[FlightResult], n_trained: int) -> str:
-    """``R, mean/std flight time (ms), collected points, trained points, RMS pitch & roll``.
+def rollout_row(
+    rollout: int,
+    results: list[FlightResult],
+    n_trained: int,
+    cfg: HardwareConfig,
+    wall_s: float = float("nan"),
+):
+    """The sim experiment's appendix-table row (:mod:`mbrl_jax.experiment.report`) of a rollout.
 
-    RMS angles are over the controller phase (after the ramp) of all flights of the rollout.
+    Flight time is counted from the end of the take-off ramp; RMS pitch & roll over the
+    controller phase of all flights; collected points are the paired dataset rows.
     """
-    times = np.array([r.duration_s * 1e3 for r in results]) if results else np.zeros(1)
+    from mbrl_jax.experiment import report
+
+    names = tuple(r.name for r in StopReason)
     points, angles = 0, []
     for r in results:
         fl = flightlog.read_flight(r.journal)
         points += len(flightlog.flight_to_dataset(fl))
         if len(fl.steps["step"]):
-            angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, 3:5])
-    ang = np.concatenate(angles) if angles else np.zeros((0, 2))
-    rms = np.sqrt(np.mean(ang**2, axis=0)) if len(ang) else np.full(2, np.nan)
-    return (
-        f"{rollout:>3} {times.mean():>15.0f} {times.std():>9.0f} {points:>7d} "
-        f"{n_trained:>8d} {rms[1]:>10.2f} {rms[0]:>9.2f}"
+            angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, [4, 3]])
+    return report.summarize_flights(
+        rollout,
+        np.array([max(0.0, r.duration_s - cfg.takeoff_ramp_s) for r in results]),
+        np.array([names.index(r.reason.name) for r in results]),
+        names,
+        np.concatenate(angles) if angles else np.zeros((0, 2)),
+        points,
+        n_trained,
+        cfg.max_flight_s - cfg.takeoff_ramp_s,
+        wall_s,
     )
 
 

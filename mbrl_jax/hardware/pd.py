@@ -1,0 +1,62 @@
+"""Two plain controllers for hardware tests and first flights: constant hover PWMs, attitude PD.
+
+Both follow the loop's ``Controller`` duck type (``reset()``, ``act(obs [9]) -> pwm [4]``). They
+are real controllers, not stand-ins for the MPC: the PD holds a simulated Crazyflie level, which
+is what the connect / take off / hover / stop tests fly, and gives a baseline on hardware.
+
+Conventions (``sim/config.py``, firmware ``power_distribution_quadrotor.c``): body x forward,
+y left, z up; motors M1 front-right, M2 back-right, M3 back-left, M4 front-left; a torque about
++x (``r``), +y (``p``), +z (``y``) in PWM units is mixed as
+``m1 = T - r - p - y, m2 = T - r + p + y, m3 = T + r + p - y, m4 = T + r - p + y``; roll and
+pitch are ZYX Euler angles (positive roll: left side up; positive pitch: nose down).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MIX = np.array(
+    [[-1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]]
+)  # [4 motors, (r, p, y)]
+
+
+class HoverController:
+    """Always ``pwm`` (``[4]``): open-loop hover, e.g. to measure the equilibrium PWMs."""
+
+    def __init__(self, pwm):
+        self.pwm = np.asarray(pwm, np.float64).reshape(4)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        del obs
+        return self.pwm.copy()
+
+
+class AttitudePD:
+    """PD on roll, pitch (angle + rate) and yaw rate around constant equilibrium thrust.
+
+    Args:
+      equilibrium_pwm: ``[4]`` hover PWMs (thrust is not controlled: the body drifts vertically).
+      kp: PWM per degree of roll/pitch.
+      kd: PWM per deg/s of roll/pitch rate.
+      kd_yaw: PWM per deg/s of yaw rate.
+      limit: the torque terms are clipped to +-limit PWM.
+    """
+
+    def __init__(self, equilibrium_pwm, kp: float = 150.0, kd: float = 15.0, kd_yaw: float = 10.0,
+                 limit: float = 8000.0):  # fmt: skip
+        self.eq = np.asarray(equilibrium_pwm, np.float64).reshape(4)
+        self.kp, self.kd, self.kd_yaw, self.limit = kp, kd, kd_yaw, limit
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        """``obs [9]`` (deg/s, deg, m/s^2) -> ``pwm [4]``."""
+        wx, wy, wz, roll, pitch = (float(v) for v in np.asarray(obs)[:5])
+        torque = np.array(
+            [-self.kp * roll - self.kd * wx, -self.kp * pitch - self.kd * wy, -self.kd_yaw * wz]
+        )
+        return self.eq + MIX @ np.clip(torque, -self.limit, self.limit)

@@ -1,0 +1,204 @@
+"""Fly a Crazyflie (or the simulated one over UDP) from a script.
+
+Fly F flights with a checkpointed model (MPC), or a plain controller, or run the paper's learning
+loop on the robot (random-action flights, then: retrain on all flights so far, fly a rollout of
+F flights, print the appendix-table row, repeat)::
+
+    python -m sim.udp_crazyflie --port 19850 &                # the simulated Crazyflie
+    python scripts/fly.py hardware=sim_udp controller=pd flights=2
+    python scripts/fly.py hardware=crazyflie checkpoint=outputs/run/checkpoints flights=10
+    python scripts/fly.py hardware=sim_udp learn=true rollouts=3 flights=5
+
+Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.npz``, the
+dataset format ``scripts/learn.py`` reads). Exit status: 0 when the last flight ended normally
+(time up or the angle limit), 1 on any other safety stop (message printed), 2 on a config error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import sys
+import time
+from typing import Any
+
+import hydra
+import numpy as np
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import mbrl_jax.config  # noqa: E402, F401 - registers the config groups' schemas
+from mbrl_jax.hardware import flightlog, session  # noqa: E402
+from mbrl_jax.hardware.config import HardwareConfig, validate  # noqa: E402
+from mbrl_jax.hardware.pd import AttitudePD, HoverController  # noqa: E402
+from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
+from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
+
+CONTROLLERS = ("mpc", "pd", "hover", "random")
+
+
+@dataclasses.dataclass
+class FlyConfig:
+    """``scripts/fly.py``'s config; ``hardware`` comes from the ``conf/hardware/`` group.
+
+    Attributes:
+      flights: F, flights to fly (per rollout with ``learn``).
+      controller: ``mpc`` (needs ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant
+        equilibrium PWMs) or ``random`` (uniform PWMs in ``equilibrium +- sigma``, the paper's
+        initial data).
+      checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint``.
+      learn: run the learning loop on the robot instead.
+      rollouts: R, rollouts of the learning loop.
+      initial_flights: random-action flights before the first model.
+      planner / cost / model / train: MPC and retraining settings (the planner's action box is
+        centred on ``hardware.equilibrium_pwm`` with half-width ``hardware.sigma``).
+    """
+
+    defaults: list[Any] = dataclasses.field(
+        default_factory=lambda: ["_self_", {"hardware": "crazyflie"}]
+    )
+    hardware: HardwareConfig = MISSING
+    flights: int = 10
+    controller: str = "mpc"
+    checkpoint: str = ""
+    learn: bool = False
+    rollouts: int = 12
+    initial_flights: int = 5
+    planner: RandomShooterConfig = dataclasses.field(default_factory=RandomShooterConfig)
+    cost: CostConfig = dataclasses.field(default_factory=CostConfig)
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    seed: int = 0
+
+
+ConfigStore.instance().store(name="fly", node=FlyConfig)
+
+
+class RandomActions:
+    """Uniform PWMs on the 256 grid in ``p_eq +- sigma`` each step (the paper's initial data)."""
+
+    def __init__(self, p_eq, sigma: float, rng: np.random.Generator):
+        self.lo = np.ceil((np.asarray(p_eq) - sigma) / 256.0)
+        self.hi = np.floor((np.asarray(p_eq) + sigma) / 256.0)
+        self.rng = rng
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        del obs
+        return self.rng.integers(self.lo, self.hi + 1).astype(np.float64) * 256.0
+
+
+def planner_for(cfg: FlyConfig) -> RandomShooterConfig:
+    """The planner config with its action box taken from the hardware config (a new object)."""
+    hw = cfg.hardware
+    return dataclasses.replace(cfg.planner, p_eq=tuple(hw.equilibrium_pwm), sigma=hw.sigma)
+
+
+def mpc_from_checkpoint(cfg: FlyConfig):
+    from mbrl_jax.planning.controller import MPCController
+    from mbrl_jax.training.checkpoint import CheckpointManager
+
+    with CheckpointManager(cfg.checkpoint, create=False) as mngr:
+        ck = mngr.restore()
+    print(f"model: {cfg.checkpoint} step {ck.step} (rollout {ck.rollout})", flush=True)
+    return MPCController(ck.model(), ck.params, ck.normalizer, planner_for(cfg), cfg.cost, cfg.seed)
+
+
+def make_controller(cfg: FlyConfig):
+    hw = cfg.hardware
+    if cfg.controller == "pd":
+        return AttitudePD(hw.equilibrium_pwm)
+    if cfg.controller == "hover":
+        return HoverController(hw.equilibrium_pwm)
+    if cfg.controller == "random":
+        return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(cfg.seed))
+    if not cfg.checkpoint:
+        raise ValueError("controller=mpc needs checkpoint=<dir> (or controller=pd|hover|random)")
+    return mpc_from_checkpoint(cfg)
+
+
+def learn(cfg: FlyConfig) -> list:
+    """The paper's loop on the robot; prints the appendix table of :mod:`mbrl_jax.experiment`."""
+    import jax
+
+    from mbrl_jax.experiment import report
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.planning.controller import MPCController
+    from mbrl_jax.training.config import dynamics_spec
+    from mbrl_jax.training.fit import fit
+
+    hw = cfg.hardware
+    link = session.open_link(hw)
+    rows, results = [], []
+    try:
+        rng = np.random.default_rng(cfg.seed)
+        t = time.monotonic()
+        results = session.run_flights(
+            hw, RandomActions(hw.equilibrium_pwm, hw.sigma, rng), cfg.initial_flights, link
+        )
+        rows.append(session.rollout_row(0, results, 0, hw, time.monotonic() - t))
+        model, ctrl, key = make_dynamics(dynamics_spec(cfg.model)), None, jax.random.key(cfg.seed)
+        for r in range(1, cfg.rollouts + 1):
+            if not results or results[-1].reason not in session.FLIGHT_ENDINGS:
+                break
+            t = time.monotonic()
+            data = flightlog.load_flights(hw.log_dir)
+            key, k = jax.random.split(key)
+            fitted = fit(model, data, cfg.train, k)
+            if ctrl is None:
+                ctrl = MPCController(
+                    model, fitted.params, fitted.normalizer, planner_for(cfg), cfg.cost, cfg.seed
+                )
+            else:
+                ctrl.set_params(fitted.params, fitted.normalizer)
+            results = session.run_flights(hw, ctrl, cfg.flights, link)
+            rows.append(session.rollout_row(r, results, len(data), hw, time.monotonic() - t))
+            print(report.format_header())
+            for row in rows:
+                print(report.format_row(row), flush=True)
+    finally:
+        link.close()
+    return results
+
+
+@hydra.main(config_path="../conf", config_name="fly", version_base=None)
+def main(dcfg) -> None:
+    cfg: FlyConfig = OmegaConf.to_object(dcfg)
+    logging.getLogger("cflib").setLevel(logging.WARNING)
+    try:
+        validate(cfg.hardware)
+        if cfg.controller not in CONTROLLERS:
+            raise ValueError(f"controller={cfg.controller!r}, known: {CONTROLLERS}")
+        controller = None if cfg.learn else make_controller(cfg)
+    except (ValueError, OSError) as e:
+        print(f"fly.py: config error: {e}", file=sys.stderr, flush=True)
+        sys.exit(2)
+    print(
+        f"fly.py: {cfg.hardware.uri} mode={cfg.hardware.command_mode} "
+        f"{cfg.hardware.control_hz:g} Hz, logs in {cfg.hardware.log_dir}",
+        flush=True,
+    )
+    try:
+        if cfg.learn:
+            results = learn(cfg)
+        else:
+            results = session.run_flights(cfg.hardware, controller, cfg.flights)
+    except Exception as e:  # noqa: BLE001 - the link (motors stopped) is closed by now
+        print(f"fly.py: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        sys.exit(1)
+    last = results[-1] if results else None
+    if last is None or last.reason not in session.FLIGHT_ENDINGS:
+        print(
+            f"fly.py: stopped: {last.message if last else 'no flight'}", file=sys.stderr, flush=True
+        )
+        sys.exit(1)
+    print(f"fly.py: {len(results)} flight(s) done, motors off", flush=True)
+
+
+if __name__ == "__main__":
+    main()
