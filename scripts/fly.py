@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import mbrl_jax.config  # noqa: E402, F401 - registers the config groups' schemas
 from mbrl_jax.hardware import flightlog, session  # noqa: E402
 from mbrl_jax.hardware.config import HardwareConfig, validate  # noqa: E402
-from mbrl_jax.hardware.pd import AttitudePD, HoverController  # noqa: E402
+from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # noqa: E402
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
 from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
 
@@ -75,22 +75,6 @@ class FlyConfig:
 
 
 ConfigStore.instance().store(name="fly", node=FlyConfig)
-
-
-class RandomActions:
-    """Uniform PWMs on the 256 grid in ``p_eq +- sigma`` each step (the paper's initial data)."""
-
-    def __init__(self, p_eq, sigma: float, rng: np.random.Generator):
-        self.lo = np.ceil((np.asarray(p_eq) - sigma) / 256.0)
-        self.hi = np.floor((np.asarray(p_eq) + sigma) / 256.0)
-        self.rng = rng
-
-    def reset(self) -> None:
-        pass
-
-    def act(self, obs) -> np.ndarray:
-        del obs
-        return self.rng.integers(self.lo, self.hi + 1).astype(np.float64) * 256.0
 
 
 def planner_for(cfg: FlyConfig) -> RandomShooterConfig:

@@ -47,9 +47,12 @@ def main(dcfg: DictConfig) -> None:
     out = HydraConfig.get().runtime.output_dir
     resume = bool(cfg.resume or cfg.resume_dir)
     run_dir = cfg.resume_dir or (latest_run(cfg.experiment.name, out) if cfg.resume else out)
-    exp = Experiment(cfg, run_dir, OmegaConf.to_yaml(dcfg, resolve=True))
     try:
-        exp.run(resume=resume, progress=cfg.progress)
+        exp = Experiment(cfg, run_dir, OmegaConf.to_yaml(dcfg, resolve=True), resume=resume)
+    except RuntimeError as e:
+        raise SystemExit(f"error: {e}") from None
+    try:
+        exp.run(progress=cfg.progress)
     except KeyboardInterrupt:
         sys.exit(130)
     print(f"results in {run_dir}")

@@ -156,10 +156,19 @@ def _flight_records(traj, rollout: int, offset: int) -> list[dict]:
 class Experiment:
     """Builds the simulator, model, policy and trainer of a config once; runs rollouts."""
 
-    def __init__(self, cfg: Any, run_dir: str, config_text: str | None = None):
+    def __init__(
+        self, cfg: Any, run_dir: str, config_text: str | None = None, resume: bool = False
+    ):
         self.cfg = cfg
         self.run_dir = os.path.abspath(run_dir)
         self.paths = _paths(self.run_dir)
+        self.resume = resume
+        if not resume and os.path.exists(self.paths["progress"]):
+            raise RuntimeError(
+                f"{self.run_dir} holds a run already; pass resume=true to continue it"
+            )
+        if resume and not os.path.exists(self.paths["progress"]):
+            raise RuntimeError(f"{self.run_dir}: nothing to resume (no finished rollout there)")
         os.makedirs(self.run_dir, exist_ok=True)
         self.config_text = config_text if config_text is not None else to_yaml(cfg)
         self.hz = float(cfg.control.hz)
@@ -182,8 +191,9 @@ class Experiment:
         self.ckpt = CheckpointManager(
             self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
         )
-        with open(self.paths["config"], "w") as f:
-            f.write(self.config_text)
+        if not resume:
+            with open(self.paths["config"], "w") as f:
+                f.write(self.config_text)
 
     # -- pieces ------------------------------------------------------------------------------
 
@@ -234,13 +244,10 @@ class Experiment:
 
     # -- the loop ----------------------------------------------------------------------------
 
-    def run(self, resume: bool = False, progress: bool = True) -> list[RolloutRow]:
+    def run(self, progress: bool = True) -> list[RolloutRow]:
         exp = self.cfg.experiment
-        state = load_state(self.run_dir) if resume else RunState(-1, ds_lib.empty_dataset(), [], [])
-        if not resume and os.path.exists(self.paths["progress"]):
-            raise RuntimeError(
-                f"{self.run_dir} holds a run already; pass resume=true to continue it"
-            )
+        fresh = RunState(-1, ds_lib.empty_dataset(), [], [])
+        state = load_state(self.run_dir) if self.resume else fresh
         params = norm = None
         if state.rollout >= 0:
             ck = self.ckpt.restore(state.rollout)

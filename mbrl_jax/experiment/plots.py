@@ -68,7 +68,7 @@ def time_vs_points(rows: list[RolloutRow], path: str, label: str = "") -> str:
     ax.set_xlabel("trained points (log)")
     ax.set_ylabel("mean flight time (s)")
     ax.grid(alpha=0.3, which="both")
-    if label:
+    if label and pts:
         ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -120,7 +120,8 @@ def sweep_time_vs_points(series: dict[str, list[RolloutRow]], path: str) -> str:
     ax.set_xlabel("trained points (log)")
     ax.set_ylabel("mean flight time (s)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     return _save(fig, path)
 
 
