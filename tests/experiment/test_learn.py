@@ -63,9 +63,8 @@ def test_end_to_end_writes_table_plots_and_checkpoints(full_run):
     collected = sum(int(r["collected_points"]) for r in rows)
     assert len(ds) == collected
     # each rollout's model was trained on everything before it
-    assert [int(r["trained_points"]) for r in rows] == [0, int(rows[0]["collected_points"]),
-                                                         int(rows[0]["collected_points"])
-                                                         + int(rows[1]["collected_points"])]  # fmt: skip
+    c0, c1 = int(rows[0]["collected_points"]), int(rows[1]["collected_points"])
+    assert [int(r["trained_points"]) for r in rows] == [0, c0, c0 + c1]
     assert ckpt.restore(2).fingerprint == ds.fingerprint()
 
 
