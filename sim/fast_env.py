@@ -28,6 +28,8 @@ from sim import dynamics as dyn
 from sim.config import SimConfig, hover_thrust, latency_split, pwm_for_thrust, substeps, validate
 from sim.sensors import DEG, SensorModel, SensorState, quantise_vbat
 
+Integrator = Callable[..., tuple]
+
 
 @struct.dataclass
 class EnvState:
@@ -187,9 +189,36 @@ def initial_pose(key, cfg: SimConfig, settle_s: float = 0.2):
     return pos, quat
 
 
-def make_env(cfg: SimConfig, control_hz: float) -> Env:
-    """Builds the fast env for one world at ``control_hz`` (must divide ``cfg.physics_hz``)."""
+def make_integrator(cfg: SimConfig) -> Integrator:
+    """The fast backend's physics substep: rotor wrench + drag, spring-damper floor, rigid body.
+
+    ``integrate(pos, quat, vel, omega, thrust, thrust_cmd) -> (pos, quat, vel, omega, thrust,
+    acc_world, rot)`` advances one physics step; ``acc_world`` and ``rot`` describe the state
+    *before* the step (what an IMU sampled at its start reads, as MuJoCo's sensors do).
+    """
+    p = dyn.make_params(cfg)
+    h = 1.0 / cfg.physics_hz
+
+    def integrate(pos, quat, vel, omega, thrust, thrust_cmd):
+        rot = dyn.quat_to_mat(quat)
+        f_body, tau_body = dyn.rotor_wrench(thrust, rot.T @ vel, p)
+        f_c, tau_c = dyn.contact_wrench(pos, rot, vel, omega, cfg, p)
+        pos, quat, vel, omega, acc = dyn.rigid_step(
+            pos, quat, vel, omega, rot @ f_body + f_c, tau_body + tau_c, h, p
+        )
+        return pos, quat, vel, omega, dyn.motor_update(thrust, thrust_cmd, h, p), acc, rot
+
+    return integrate
+
+
+def make_env(cfg: SimConfig, control_hz: float, integrator: Integrator | None = None) -> Env:
+    """Builds the env for one world at ``control_hz`` (must divide ``cfg.physics_hz``).
+
+    ``integrator`` replaces the physics substep (see :func:`make_integrator`); the MJX backend
+    passes one built on ``mjx.step``, keeping actuation, sensors and episode logic identical.
+    """
     validate(cfg)
+    integrate = make_integrator(cfg) if integrator is None else integrator
     n_sub = substeps(cfg, control_hz)
     h = 1.0 / cfg.physics_hz
     p = dyn.make_params(cfg)
@@ -237,19 +266,14 @@ def make_env(cfg: SimConfig, control_hz: float) -> Env:
         pos, quat, vel, omega, thrust, sens, v_oc, vbat, snap, t, queue, scale, i0 = carry
         j, noise = xs
         u = jnp.where(j >= r_cmd, queue[1], queue[0])
-        rot = dyn.quat_to_mat(quat)
-        f_body, tau_body = dyn.rotor_wrench(thrust, rot.T @ vel, p)
-        f_c, tau_c = dyn.contact_wrench(pos, rot, vel, omega, cfg, p)
-        omega0 = omega
-        pos, quat, vel, omega, acc = dyn.rigid_step(
-            pos, quat, vel, omega, rot @ f_body + f_c, tau_body + tau_c, h, p
-        )
+        v_oc, vbat = dyn.battery_update(v_oc, thrust, h, cfg)
+        cmd = dyn.thrust_command(u, vbat, scale, p)
+        omega0, thrust0 = omega, thrust
+        pos, quat, vel, omega, thrust, acc, rot = integrate(pos, quat, vel, omega, thrust, cmd)
         specific = rot.T @ (acc - grav)
         t = t + h
         do_est = (i0 + j) % sensors.est_ratio == sensors.est_ratio - 1
-        sens = sensors.imu_step(sens, omega0, specific, jnp.sum(thrust), t, noise, do_est)
-        v_oc, vbat = dyn.battery_update(v_oc, thrust, h, cfg)
-        thrust = dyn.motor_update(thrust, dyn.thrust_command(u, vbat, scale, p), h, p)
+        sens = sensors.imu_step(sens, omega0, specific, jnp.sum(thrust0), t, noise, do_est)
         snap = jax.tree.map(lambda a, b: jnp.where(j == snap_j, a, b), sens, snap)
         return (pos, quat, vel, omega, thrust, sens, v_oc, vbat, snap, t, queue, scale, i0), None
 

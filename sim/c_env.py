@@ -1,0 +1,304 @@
+"""The C backend: one Crazyflie flown by MuJoCo's C engine in (faster than) real time.
+
+Built for the UDP simulated Crazyflie (``sim/udp_crazyflie.py``) and CPU users. Time-driven, not
+step-driven: the host sets PWMs whenever it likes and advances physics by any duration.
+
+Physics is ``mj_step`` on the MJCF of :mod:`sim.mujoco_model`: each rotor is a MuJoCo actuator
+whose state is its thrust (``dyntype="filterexact"``, time constant ``motor_tau``), with gear
+``(0, 0, 1, 0, 0, ±thrustToTorque)`` at its site, so thrust and yaw torque stay inside the engine.
+Around it, per physics substep, Python applies what the engine cannot: the command delay, the
+8-bit PWM and battery-dependent thrust target (``ctrl``), the battery, and rotor drag
+(``xfrc_applied``). The IMU, low-pass filters and complementary filter are the fast backend's own
+functions (:class:`sim.sensors.SensorModel`), run jitted over the recorded substeps in chunks of
+``CHUNK``. Observations keep per-substep history so ``observe()`` returns the sample from
+``obs_latency_s`` ago, quantised, and repeats the previous one with ``obs_drop_prob``.
+
+Usage::
+
+    cf = CrazyflieC(SimConfig(), seed=0)
+    cf.reset()
+    while not cf.done:
+        obs, vbat = cf.observe()
+        cf.set_pwm(policy(obs))
+        cf.advance(0.02)
+"""
+
+from __future__ import annotations
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from sim import constants
+from sim import dynamics as dyn
+from sim.config import SimConfig, validate
+from sim.fast_env import check_termination
+from sim.mujoco_model import load_model
+from sim.sensors import SensorModel, quantise_vbat
+
+CHUNK = 32  # substeps of IMU samples processed per jitted call
+
+
+class CrazyflieC:
+    """A single simulated Crazyflie 2.x on MuJoCo's C engine.
+
+    Attributes (read-only): ``time`` (s since reset), ``done``, ``reason`` (index into
+    ``constants.REASONS``), ``applied_pwm`` [4], ``model``/``data`` (MuJoCo), ``cfg``.
+    """
+
+    def __init__(self, cfg: SimConfig | None = None, seed: int = 0):
+        self.cfg = cfg = SimConfig() if cfg is None else cfg
+        validate(cfg)
+        self.model = load_model(cfg)
+        self.data = mujoco.MjData(self.model)
+        self.ids = constants.resolve_ids(self.model)
+        self._p = dyn.make_params(cfg)
+        self._sensors = SensorModel(cfg)
+        self._h = 1.0 / cfg.physics_hz
+        self._lat = int(round(cfg.obs_latency_s * cfg.physics_hz))
+        self._delay = int(round(cfg.cmd_delay_s * cfg.physics_hz))
+        self._key = jax.random.key(seed)
+        self._process = jax.jit(self._process_chunk)
+        self._term = jax.jit(lambda pos, q, air, t: check_termination(pos, q, air, t, cfg))
+        self._reset_fn = jax.jit(self._sample_reset)
+        self.reset()
+
+    # ---------------------------------------------------------------------------------- setup
+    def _sample_reset(self, key):
+        from sim.fast_env import initial_pose
+
+        cfg = self.cfg
+        k_pose, k_bat, k_scale, k_est, k_next = jax.random.split(key, 5)
+        pos, quat = initial_pose(k_pose, cfg)
+        err = cfg.estimator_init_error_deg * jnp.pi / 180 * jax.random.normal(k_est, (3,))
+        q_est = dyn.quat_mul(quat, dyn.quat_from_euler(err * jnp.array([1.0, 1.0, 0.0])))
+        lo, hi = cfg.battery_v0_range
+        v_oc = jax.random.uniform(k_bat, (), minval=lo, maxval=hi)
+        scale = jnp.asarray(cfg.thrust_scale) * (
+            1.0 + cfg.thrust_scale_std * jax.random.normal(k_scale, (4,))
+        )
+        return pos, quat, self._sensors.init(quat, q_est), v_oc, scale, k_next
+
+    def reset(self) -> None:
+        """New flight on the floor: random attitude, battery and motor asymmetry; motors off."""
+        self._key, k = jax.random.split(self._key)
+        pos, quat, sens, v_oc, scale, self._noise_key = self._reset_fn(k)
+        self.set_body(np.asarray(pos), np.asarray(quat))
+        self._sens = sens
+        self._v_oc = float(v_oc)
+        self._scale = np.asarray(scale, np.float64)
+        self._step_i = 0
+        self._u = np.zeros(4)
+        self._pending: collections.deque = collections.deque()
+        self.applied_pwm = np.zeros(4)
+        self.done, self.reason, self._airborne = False, constants.RUNNING, False
+        self._buf = _Samples()
+        first = np.asarray(self._sensors.quantise_obs(self._sensors.read_obs(sens)))
+        self._hist = collections.deque([(first, self._vbat_loaded())], maxlen=self._lat + 1)
+        self._last_obs = (first, float(quantise_vbat(self._v_oc)))
+        self._drop_u = 1.0
+
+    def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
+        """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        a, v = self.ids.root_qpos, self.ids.root_qvel
+        d.qpos[a : a + 3], d.qpos[a + 3 : a + 7] = pos, quat
+        d.qvel[v : v + 3], d.qvel[v + 3 : v + 6] = vel, omega
+        d.act[:] = 0.0 if thrust is None else np.broadcast_to(thrust, (4,))
+        self._airborne = bool(np.asarray(pos)[2] > self._rest_z() + self.cfg.liftoff_height)
+        mujoco.mj_forward(m, d)
+
+    # -------------------------------------------------------------------------------- control
+    def set_pwm(self, pwm) -> None:
+        """Commands PWMs ``[4]`` (0..65535; low byte dropped); they apply after ``cmd_delay_s``."""
+        u = np.floor(np.clip(np.asarray(pwm, np.float64), 0, constants.PWM_MAX) / self._p.pwm_step)
+        self._pending.append((self._step_i + self._delay, u * self._p.pwm_step))
+
+    def kill_motors(self) -> None:
+        """Emergency stop: PWMs 0 now, pending commands dropped."""
+        self._pending.clear()
+        self._u = np.zeros(4)
+        self.applied_pwm = self._u
+
+    # -------------------------------------------------------------------------------- physics
+    def advance(self, seconds: float, sensors: bool = True) -> None:
+        """Runs physics for ``seconds`` (rounded to substeps). No-op once ``done``.
+
+        ``sensors=False`` skips the IMU and runs ``mj_step(m, d, n)`` between command changes
+        (battery and drag held per segment): the physics-only fast path for benchmarks.
+        """
+        n = int(round(seconds * self.cfg.physics_hz))
+        if self.done or n <= 0:
+            return
+        if not sensors:
+            self._advance_physics_only(n)
+        else:
+            for _ in range(n):
+                self._substep()
+                if len(self._buf) == CHUNK:
+                    self._flush()
+            self._flush()
+        if sensors:
+            air, reason = self._term_out  # computed with the last chunk
+        else:
+            air, reason = self._term(*self._pose(), self._airborne, self.time)
+        self._airborne, self.reason = bool(air), int(reason)
+        self.done = self.reason != constants.RUNNING
+
+    def _pose(self):
+        a = self.ids.root_qpos
+        return self.data.qpos[a : a + 3].copy(), self.data.qpos[a + 3 : a + 7].copy()
+
+    def _apply_pending(self):
+        while self._pending and self._pending[0][0] <= self._step_i:
+            self._u = self._pending.popleft()[1]
+        self.applied_pwm = self._u
+
+    def _vbat_loaded(self) -> float:
+        if not self.cfg.battery_enabled:
+            return self._v_oc
+        current = self.cfg.battery_amps_per_newton * float(np.sum(self.data.act))
+        return self._v_oc - self.cfg.battery_r_int * current
+
+    def _actuate(self, steps: int):
+        """Sets ctrl, rotor drag and the battery for the next ``steps`` substeps."""
+        cfg, p, d = self.cfg, self._p, self.data
+        thrust = d.act.copy()
+        if cfg.battery_enabled:
+            current = cfg.battery_amps_per_newton * float(thrust.sum())
+            dv = (cfg.battery_v_full - cfg.battery_v_empty) / (cfg.battery_capacity_ah * 3600.0)
+            self._v_oc -= dv * current * self._h * steps
+        vbat = self._vbat_loaded()
+        c2, c1, c0 = p.thrust_poly
+        ue = self._u * (vbat / p.v_ref)
+        d.ctrl[:] = np.where(self._u > 0, (c2 * ue + c1) * ue + c0, 0.0) * self._scale
+        if cfg.rotor_drag:
+            rot = d.xmat[self.ids.body].reshape(3, 3)
+            v = self.data.qvel[self.ids.root_qvel : self.ids.root_qvel + 3]
+            speed = float(np.sum(_rotor_speed_np(thrust, p)))
+            d.xfrc_applied[self.ids.body, :3] = rot @ (-p.rotor_drag * speed * (rot.T @ v))
+        return vbat
+
+    def _substep(self):
+        d, v = self.data, self.ids.root_qvel
+        self._apply_pending()
+        vbat = self._actuate(1)
+        omega0 = d.qvel[v + 3 : v + 6].copy()
+        thrust_sum = float(np.sum(d.act))
+        mujoco.mj_step(self.model, d)
+        # after mj_step, xmat and qacc still describe the pre-step state (forward, then integrate)
+        rot = d.xmat[self.ids.body].copy()
+        self._buf.add(omega0, rot, d.qacc[v : v + 3].copy(), thrust_sum, vbat)
+        self._step_i += 1
+
+    def _advance_physics_only(self, n: int):
+        while n > 0:
+            self._apply_pending()
+            nxt = self._pending[0][0] - self._step_i if self._pending else n
+            seg = max(1, min(n, nxt))
+            self._actuate(seg)
+            mujoco.mj_step(self.model, self.data, seg)
+            self._step_i += seg
+            n -= seg
+
+    # -------------------------------------------------------------------------------- sensors
+    def _process_chunk(self, sens, key, omega, rot, acc, thrust, t0, i0, valid, pose):
+        sm, g = self._sensors, jnp.array([0.0, 0.0, -self.cfg.gravity])
+        pos, quat, air, t_end = pose
+        key, k = jax.random.split(key)
+        noise = jax.random.normal(k, (CHUNK, 6))
+
+        def body(s, xs):
+            om, r, a, th, j, nz, ok = xs
+            specific = r.reshape(3, 3).T @ (a - g)
+            t = t0 + (j + 1) * self._h
+            do_est = (i0 + j) % sm.est_ratio == sm.est_ratio - 1
+            s2 = sm.imu_step(s, om, specific, th, t, nz, do_est)
+            s2 = jax.tree.map(lambda x, y: jnp.where(ok, x, y), s2, s)
+            return s2, sm.quantise_obs(sm.read_obs(s2))
+
+        xs = (omega, rot, acc, thrust, jnp.arange(CHUNK), noise, valid)
+        sens, obs = jax.lax.scan(body, sens, xs)
+        air, reason = check_termination(pos, quat, air, t_end, self.cfg)
+        key, k_drop = jax.random.split(key)
+        return sens, key, obs, (air, reason), jax.random.uniform(k_drop)
+
+    def _flush(self):
+        n = len(self._buf)
+        if n == 0:
+            return
+        om, rot, acc, th, vb = self._buf.arrays()
+        i0 = self._step_i - n
+        pose = (*self._pose(), self._airborne, self.time)
+        self._sens, self._noise_key, obs, term, drop_u = self._process(
+            self._sens, self._noise_key, om, rot, acc, th, i0 * self._h, i0, np.arange(CHUNK) < n,
+            pose,
+        )  # fmt: skip
+        obs = np.asarray(obs)
+        self._term_out, self._drop_u = (bool(term[0]), int(term[1])), float(drop_u)
+        for j in range(n):
+            self._hist.append((obs[j], vb[j]))
+        self._buf = _Samples()
+
+    def observe(self) -> tuple[np.ndarray, float]:
+        """The log block now: ``(obs [9], vbat volts)``, ``obs_latency_s`` old, maybe a repeat."""
+        if self.cfg.obs_drop_prob > 0 and self._drop_u < self.cfg.obs_drop_prob:
+            self._drop_u = 1.0  # a drop hits the first observe() after an advance
+            return self._last_obs
+        obs, vbat = self._hist[0]
+        self._last_obs = (np.asarray(obs, np.float32), float(quantise_vbat(vbat)))
+        return self._last_obs
+
+    @property
+    def time(self) -> float:
+        return self._step_i * self._h
+
+    def true_state(self) -> dict[str, np.ndarray]:
+        """Ground truth: ``pos, quat, vel`` (world), ``omega`` (body), ``thrust`` [4], ``v_oc``."""
+        a, v = self.ids.root_qpos, self.ids.root_qvel
+        d = self.data
+        return {
+            "pos": d.qpos[a : a + 3].copy(),
+            "quat": d.qpos[a + 3 : a + 7].copy(),
+            "vel": d.qvel[v : v + 3].copy(),
+            "omega": d.qvel[v + 3 : v + 6].copy(),
+            "thrust": d.act.copy(),
+            "v_oc": np.array(self._v_oc),
+        }
+
+    def _rest_z(self) -> float:
+        return self.cfg.leg_radius - self.cfg.leg_z
+
+
+def _rotor_speed_np(thrust, p: dyn.Params) -> np.ndarray:
+    """numpy twin of :func:`sim.dynamics.rotor_speed` (no JAX dispatch in the substep loop)."""
+    c2, c1, c0 = p.thrust_poly
+    a, b = p.rpm_poly
+    u = (-c1 + np.sqrt(np.maximum(c1 * c1 + 4 * c2 * (thrust - c0), 0.0))) / (2 * c2)
+    return np.where(thrust > c0, a * u + b, b * np.sqrt(np.maximum(thrust, 0.0) / c0))
+
+
+class _Samples:
+    """Per-substep IMU inputs of the current chunk, padded to ``CHUNK`` rows."""
+
+    def __init__(self):
+        self.omega = np.zeros((CHUNK, 3), np.float32)
+        self.rot = np.zeros((CHUNK, 9), np.float32)
+        self.acc = np.zeros((CHUNK, 3), np.float32)
+        self.thrust = np.zeros(CHUNK, np.float32)
+        self.vbat: list[float] = []
+
+    def __len__(self):
+        return len(self.vbat)
+
+    def add(self, omega, rot, acc, thrust, vbat):
+        i = len(self.vbat)
+        self.omega[i], self.rot[i], self.acc[i], self.thrust[i] = omega, rot, acc, thrust
+        self.vbat.append(vbat)
+
+    def arrays(self):
+        return self.omega, self.rot, self.acc, self.thrust, self.vbat

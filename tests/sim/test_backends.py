@@ -1,0 +1,88 @@
+"""The three backends (fast JAX, MJX reference, MuJoCo C) agree from the same state and PWMs."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sim import constants
+from sim.c_env import CrazyflieC
+from sim.config import hover_thrust
+from sim.fast_env import hover_pwm, make_env
+from tests.sim.conftest import clean_cfg, in_air, rollout
+
+HZ = 50
+# full actuation path on, noise off so trajectories are comparable
+CFG = clean_cfg(
+    rotor_drag=True,
+    battery_enabled=True,
+    quantisation="fp16",
+    pwm_bits=8,
+    obs_latency_s=0.008,
+    cmd_delay_s=0.004,
+)
+
+
+def _pwm_sequence(n):
+    wiggle = np.array([800.0, 0.0, -300.0, 500.0]) * np.sin(np.arange(n) / 5.0)[:, None]
+    return (np.tile(hover_pwm(CFG), (n, 1)) + wiggle).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def fast_run():
+    env = make_env(CFG, HZ)
+    s0 = in_air(env.reset(jax.random.key(0)), thrust=hover_thrust(CFG))
+    return s0, jax.jit(lambda s: rollout(env, s, jnp.asarray(_pwm_sequence(40))))(s0)
+
+
+def test_fast_matches_mjx_reference(fast_run):
+    from sim.mjx_env import make_mjx_env
+
+    s0, fast = fast_run
+    env = make_mjx_env(CFG, HZ)
+    ref = jax.jit(lambda s: rollout(env, s, jnp.asarray(_pwm_sequence(15))))(s0)
+    np.testing.assert_allclose(np.asarray(fast.pos[:15]), np.asarray(ref.pos), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(fast.quat[:15]), np.asarray(ref.quat), atol=1e-5)
+    # observations agree to the fp16 quantum of the log block
+    np.testing.assert_allclose(np.asarray(fast.obs[:15]), np.asarray(ref.obs), atol=0.02)
+
+
+def test_fast_matches_c_backend(fast_run):
+    s0, fast = fast_run
+    cf = CrazyflieC(CFG, seed=0)
+    cf.set_body(np.asarray(s0.pos), np.asarray(s0.quat), thrust=hover_thrust(CFG))
+    cf._v_oc, cf._sens = float(s0.v_oc), s0.sensor  # same battery and filter state
+    obs, pos = [], []
+    for u in _pwm_sequence(40):
+        cf.set_pwm(u)
+        cf.advance(1.0 / HZ)
+        obs.append(cf.observe()[0])
+        pos.append(cf.true_state()["pos"])
+        if cf.done:
+            break
+    n = len(obs)
+    np.testing.assert_allclose(np.array(pos), np.asarray(fast.pos[:n]), atol=1e-4)
+    np.testing.assert_allclose(np.array(obs), np.asarray(fast.obs[:n]), atol=0.02)
+    assert cf.reason == int(fast.reason[n - 1])
+
+
+def test_c_backend_floor_kill_and_physics_only():
+    cf = CrazyflieC(clean_cfg(max_time_s=100.0), seed=1)
+    cf.advance(0.5)
+    obs, vbat = cf.observe()
+    assert abs(obs[8] - 9.81) < 0.02 and abs(vbat - 3.85) < 1e-3 and not cf.done
+    u = hover_pwm(cf.cfg) * 1.3
+    cf.set_pwm(u)
+    cf.advance(0.5, sensors=False)
+    assert cf.true_state()["pos"][2] > 0.1 and cf._airborne
+    np.testing.assert_array_equal(cf.applied_pwm, np.floor(u))
+    cf.kill_motors()
+    cf.advance(2.0, sensors=False)
+    assert cf.done and cf.reason == constants.CRASH
+    t = cf.time
+    cf.advance(1.0)
+    assert cf.time == t  # frozen once done
+    cf.reset()
+    assert not cf.done and cf.time == 0.0
