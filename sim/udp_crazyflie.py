@@ -331,8 +331,11 @@ class SimCrazyflie:
 
     # ---- body ------------------------------------------------------------------------------
     def _reset_body(self) -> None:
+        """Back on the floor, app state and emergency-stop lock cleared; arming is kept."""
         self.physics.reset()
+        armed = self.fw.armed
         self.fw.reset()
+        self.fw.armed = armed
         self.pwm = (0, 0, 0, 0)
         self.t_reset = self.t_phys = time.monotonic()
         self.t_takeoff: float | None = None

@@ -1,4 +1,4 @@
-"""Two plain controllers for hardware tests and first flights: constant hover PWMs, attitude PD.
+"""Plain controllers for hardware tests and first flights: hover PWMs, attitude PD, random PWMs.
 
 Both follow the loop's ``Controller`` duck type (``reset()``, ``act(obs [9]) -> pwm [4]``). They
 are real controllers, not stand-ins for the MPC: the PD holds a simulated Crazyflie level, which
@@ -60,3 +60,23 @@ class AttitudePD:
             [-self.kp * roll - self.kd * wx, -self.kp * pitch - self.kd * wy, -self.kd_yaw * wz]
         )
         return self.eq + MIX @ np.clip(torque, -self.limit, self.limit)
+
+
+class RandomActions:
+    """Uniform PWMs on the 256 grid in ``p_eq +- sigma`` each step (the paper's initial data).
+
+    Args:
+      p_eq: ``[4]`` centre PWMs. sigma: half-width. rng: a seeded ``np.random.Generator``.
+    """
+
+    def __init__(self, p_eq, sigma: float, rng: np.random.Generator):
+        self.lo = np.ceil((np.asarray(p_eq, np.float64) - sigma) / 256.0)
+        self.hi = np.floor((np.asarray(p_eq, np.float64) + sigma) / 256.0)
+        self.rng = rng
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        del obs
+        return self.rng.integers(self.lo, self.hi + 1).astype(np.float64) * 256.0

@@ -45,6 +45,19 @@ def _reset_robot(link: CrazyflieLink, cfg: HardwareConfig) -> None:
         time.sleep(0.1)  # the write is applied in order; let fresh samples of the reset body in
 
 
+def warm_up(controller: Controller) -> None:
+    """Calls ``reset``/``record``/``act`` once on a level resting state, then ``reset``: jitted
+    controllers (the MPC) compile here, not inside the first flight's deadlines."""
+    obs = np.zeros(9, np.float32)
+    obs[8] = 9.81
+    controller.reset()
+    record = getattr(controller, "record", None)
+    if record is not None:
+        record(obs, np.full(4, 30000.0, np.float32))
+    controller.act(obs)
+    controller.reset()
+
+
 def run_flights(
     cfg: HardwareConfig,
     controller: Controller,
@@ -70,6 +83,7 @@ def run_flights(
     results: list[FlightResult] = []
     watchdog = cfg.max_missed_deadlines / cfg.control_hz
     try:
+        warm_up(controller)
         with Guardian(lambda stop: link.stop(fault=True, estop=cfg.estop_on_fault), watchdog) as g:
             for _ in range(n_flights):
                 fid = flightlog.next_flight_id(cfg.log_dir)
