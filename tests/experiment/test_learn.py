@@ -30,8 +30,10 @@ ENV.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 
 def _learn(args, **kw):
+    flags = [a for a in args if a == "-m"]  # hydra's flags go before the overrides
+    overrides = [a for a in args if a != "-m"]
     return subprocess.run(
-        [sys.executable, LEARN, "experiment=tiny", *args],
+        [sys.executable, LEARN, *flags, "experiment=tiny", *overrides],
         cwd=kw.pop("cwd", ROOT), env=ENV, capture_output=True, text=True, timeout=600, **kw,
     )  # fmt: skip
 
