@@ -58,6 +58,9 @@ class RandomShooterConfig:
         Gaussian.
       quantize: round the returned action to the 256 grid.
       precision: ``float32``, ``tf32`` (GPU TensorCore fp32 inputs) or ``bfloat16`` matmuls.
+      backend: rollout implementation: ``xla``, ``pallas`` (the fused GPU kernel of
+        :mod:`mbrl_jax.planning.fused`; propagation ``mean`` and quadratic costs only) or ``auto``
+        (``pallas`` where it applies on a GPU, else ``xla``).
     """
 
     name: str = "random_shooter"
@@ -72,6 +75,7 @@ class RandomShooterConfig:
     deterministic: bool = False
     quantize: bool = True
     precision: str = "float32"
+    backend: str = "auto"
 
 
 @dataclasses.dataclass
@@ -105,6 +109,7 @@ class CEMConfig:
     quantize: bool = True
     return_mean_elites: bool = False
     precision: str = "float32"
+    backend: str = "auto"
 
 
 @dataclasses.dataclass
@@ -135,6 +140,7 @@ class MPPIConfig:
     deterministic: bool = False
     quantize: bool = True
     precision: str = "float32"
+    backend: str = "auto"
 
 
 @dataclasses.dataclass

@@ -22,15 +22,26 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mbrl_jax.data.dataset import PITCH, RATES, ROLL, YAW
+from mbrl_jax.data.dataset import PITCH, RATES, ROLL, STATE_DIM, YAW
 from mbrl_jax.planning.config import CostConfig
 
 
 class Cost(NamedTuple):
-    """Pure cost functions on raw states; see the module docstring for shapes."""
+    """Pure cost functions on raw states; see the module docstring for shapes.
+
+    Attributes:
+      stage, terminal: the cost (see the module docstring).
+      state_weights: where the state part of ``stage`` is ``Σ_j w_j s_j²``, the ``[S]`` weights
+        (and ``terminal`` is ``terminal_weight`` times it); the fused rollout kernel needs it.
+      terminal_weight: the terminal factor of that form.
+      action: the action part of ``stage``, ``[..., A] -> [...]`` (``None``: no action term).
+    """
 
     stage: Callable[[jax.Array, jax.Array], jax.Array]
     terminal: Callable[[jax.Array], jax.Array]
+    state_weights: tuple[float, ...] | None = None
+    terminal_weight: float = 0.0
+    action: Callable[[jax.Array], jax.Array] | None = None
 
 
 def hover_state_cost(state, angle_weight=10.0, rate_weight=1.0, yaw_weight=0.0):
@@ -53,10 +64,13 @@ def make_hover_cost(cfg: CostConfig) -> Cost:
     w = dict(angle_weight=cfg.angle_weight, rate_weight=cfg.rate_weight, yaw_weight=cfg.yaw_weight)
     p_eq = tuple(float(v) for v in cfg.p_eq)
 
+    def action_cost(action):
+        return cfg.action_weight * action_deviation_cost(action, p_eq, cfg.action_scale)
+
     def stage(state, action):
         c = hover_state_cost(state, **w)
         if cfg.action_weight:
-            c = c + cfg.action_weight * action_deviation_cost(action, p_eq, cfg.action_scale)
+            c = c + action_cost(action)
         return c
 
     def terminal(state):
@@ -64,7 +78,17 @@ def make_hover_cost(cfg: CostConfig) -> Cost:
             return jnp.zeros(state.shape[:-1], state.dtype)
         return cfg.terminal_weight * hover_state_cost(state, **w)
 
-    return Cost(stage=stage, terminal=terminal)
+    weights = [0.0] * STATE_DIM
+    weights[RATES] = [cfg.rate_weight] * 3
+    weights[ROLL] = weights[PITCH] = cfg.angle_weight
+    weights[YAW] = cfg.yaw_weight
+    return Cost(
+        stage=stage,
+        terminal=terminal,
+        state_weights=tuple(float(v) for v in weights),
+        terminal_weight=float(cfg.terminal_weight),
+        action=action_cost if cfg.action_weight else None,
+    )
 
 
 def make_level_cost(cfg: CostConfig) -> Cost:

@@ -47,5 +47,6 @@ def make_model_planner(
         num_particles=planner_cfg.num_particles,
         deterministic=planner_cfg.deterministic,
         precision=planner_cfg.precision,
+        backend=getattr(planner_cfg, "backend", "auto"),
     )
     return make_planner(planner_cfg, rollout.score, spec.action_dim), rollout

@@ -32,6 +32,7 @@ from mbrl_jax.models.propagation import (
     normalize_actions,
     normalize_states,
 )
+from mbrl_jax.planning import fused
 from mbrl_jax.planning.costs import Cost
 
 
@@ -79,6 +80,7 @@ def make_rollout(
     num_particles: int | None = None,
     deterministic: bool = False,
     precision: str = "float32",
+    backend: str = "auto",
 ) -> Rollout:
     """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
 
@@ -88,7 +90,12 @@ def make_rollout(
       horizon: T model steps.
       propagation, num_particles, deterministic, precision: see
         :func:`mbrl_jax.models.propagation.make_propagator`.
+      backend: ``xla`` (this module's scan), ``pallas`` (the fused kernel of
+        :mod:`mbrl_jax.planning.fused`, propagation ``mean`` with a quadratic state cost), or
+        ``auto`` (``pallas`` where it applies and the default device is a GPU).
     """
+    if backend not in ("auto", "xla", "pallas"):
+        raise ValueError(f"unknown backend '{backend}'; known: ['auto', 'pallas', 'xla']")
     spec = model.spec if isinstance(model, DynamicsModel) else model
     prop = make_propagator(spec, propagation, num_particles, deterministic, precision)
     h, s, sx, a_dim = spec.history, spec.state_dim, spec.in_state_dim, spec.action_dim
@@ -151,4 +158,11 @@ def make_rollout(
         ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
         return jnp.transpose(ys, (1, 2, 0, 3))
 
+    use_kernel = backend == "pallas" or (backend == "auto" and jax.default_backend() == "gpu")
+    if use_kernel and fused.supports(spec, cost, prop.mode):
+        score = fused.make_fused_score(
+            spec, cost, t_len, precision=precision, interpret=jax.default_backend() != "gpu"
+        )
+    elif backend == "pallas":
+        raise ValueError("backend 'pallas' needs propagation 'mean' and a quadratic state cost")
     return Rollout(score=score, trajectories=trajectories, propagator=prop, horizon=t_len)

@@ -44,3 +44,13 @@ def test_unknown_cost_lists_known():
         make_cost(CostConfig(name="nope"))
     for name in COSTS:
         assert name in str(err.value)
+
+
+def test_quadratic_form_matches_stage():
+    cfg = CostConfig(angle_weight=7.0, yaw_weight=0.5, action_weight=0.3, terminal_weight=2.0)
+    cost = make_cost(cfg)
+    s = jnp.arange(1.0, 10.0)
+    a = jnp.array([30000.0, 31000.0, 40000.0, 36000.0])
+    quad = float(jnp.sum(jnp.asarray(cost.state_weights) * s**2))
+    assert float(cost.stage(s, a)) == pytest.approx(quad + float(cost.action(a)), rel=1e-6)
+    assert float(cost.terminal(s)) == pytest.approx(cost.terminal_weight * quad, rel=1e-6)

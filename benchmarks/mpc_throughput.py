@@ -1,0 +1,467 @@
+"""MPC planning throughput: the project's planners against PyTorch and mbrl-lib, same process.
+
+Workload W (issue 2): one random-shooter plan, N=5000 candidates, T=12, E=5 members of
+52→250→250→18, every candidate through every member (propagation ``mean``), hover cost, argmin:
+``2·(52·250 + 250·250 + 250·18)·E·N·T`` = 48 GFLOP per plan.
+
+Prints one JSON line per (implementation, configuration) with ``impl, device, N, T, E, B,
+planner, propagation, precision, plans_per_s, p50_ms, p99_ms, flops, tflops`` (achieved, from
+p50), and a closing table. Baselines run in the same process on the same device:
+
+* ``jax``: the project's planner (:mod:`mbrl_jax.planning`), per precision (``--precisions``);
+  lower precisions also report ``rel_cost_err``, the fp32 cost of the action they chose relative
+  to the fp32 plan's cost on the same candidates (must be ≤ 1e-3: ``precision_ok``);
+* ``jax_pallas``: the project's planner with the fused Pallas rollout (GPU only);
+* ``jax_naive``: a straightforward JAX version (einsum per layer, ``lax.scan``, concatenated
+  history), the reference point the project must beat;
+* ``torch_eager`` / ``torch_compile``: plain PyTorch (:mod:`benchmarks.torch_baselines`);
+* ``mbrl_lib``: mbrl-lib's ``GaussianMLP`` in a horizon loop, where ``mbrl`` is installed.
+
+Usage::
+
+    python benchmarks/mpc_throughput.py --quick          # W only, few reps (< 1 min on 2 CPUs)
+    python benchmarks/mpc_throughput.py                  # W, all implementations
+    python benchmarks/mpc_throughput.py --matrix         # + the issue-6 matrix (one axis at a time)
+    python benchmarks/mpc_throughput.py --matrix full    # + the full product (long)
+
+Numbers are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import os
+import platform
+import sys
+import time
+
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # leave GPU memory for torch
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics  # noqa: E402
+from mbrl_jax.models.ensemble import member_weights  # noqa: E402
+from mbrl_jax.planning.base import batch_planner, grid_bounds  # noqa: E402
+from mbrl_jax.planning.config import (  # noqa: E402
+    PLANNER_CONFIGS,
+    CostConfig,
+    RandomShooterConfig,
+)
+from mbrl_jax.planning.costs import make_cost  # noqa: E402
+from mbrl_jax.planning.random_shooter import sample_candidates  # noqa: E402
+from mbrl_jax.planning.registry import make_model_planner  # noqa: E402
+from mbrl_jax.planning.rollout import ModelProblem, make_rollout  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    n: int = 5000
+    t: int = 12
+    e: int = 5
+    b: int = 1
+    planner: str = "random_shooter"
+    propagation: str = "mean"
+
+    @property
+    def is_w(self) -> bool:
+        return self == Case()
+
+
+def model_flops(case: Case, spec: DynamicsSpec, iterations: int = 1) -> float:
+    """Nominal FLOPs of one plan: 2·Σ(in·out) per row and step; rows = particles·N·B."""
+    dims = [spec.in_dim, *spec.hidden, 2 * spec.state_dim]
+    per_row = 2 * sum(a * b for a, b in itertools.pairwise(dims))
+    rows = (case.e if case.propagation == "mean" else 1) * case.n * case.b
+    return float(per_row * rows * case.t * iterations)
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    if d.platform == "cpu":
+        return f"cpu: {platform.processor() or platform.machine()} x{os.cpu_count()}"
+    return f"{d.platform}: {d.device_kind}"
+
+
+def make_problem(spec: DynamicsSpec, seed: int = 0):
+    """Random-init ensemble, a plausible normaliser and a hover-like history."""
+    model = make_dynamics(spec)
+    params = model.init(jax.random.key(seed))
+    k = jax.random.split(jax.random.key(seed + 1), 3)
+    s, sx = spec.state_dim, spec.in_state_dim
+    norm = Normalizer(
+        state_mean=jnp.zeros(sx).at[8].set(9.81),
+        state_std=jnp.concatenate([jnp.full(3, 20.0), jnp.full(3, 5.0), jnp.full(sx - 6, 2.0)]),
+        action_low=jnp.full(4, 20000.0),
+        action_high=jnp.full(4, 65535.0),
+        target_mean=0.1 * jax.random.normal(k[0], (s,)),
+        target_std=jnp.concatenate([jnp.full(3, 20.0), jnp.full(3, 1.0), jnp.full(s - 6, 2.0)]),
+    )
+    states = jax.random.normal(k[1], (spec.history, sx)) * jnp.asarray(norm.state_std) * 0.3
+    past = 36344.0 + 500.0 * jax.random.normal(k[2], (spec.history - 1, 4))
+    return model, params, norm, states, past
+
+
+def timeit(fn, reps: int, warmup: int = 2, budget_s: float = 1e9) -> np.ndarray:
+    """Per-call wall times in ms of ``fn()`` (which must block until its result is ready)."""
+    for _ in range(warmup):
+        fn()
+    out, start = [], time.perf_counter()
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+        if time.perf_counter() - start > budget_s and len(out) >= 3:
+            break
+    return np.asarray(out)
+
+
+def record(impl, case, precision, ms, flops, device, **extra):
+    p50 = float(np.percentile(ms, 50))
+    line = {
+        "impl": impl,
+        "device": device,
+        "N": case.n,
+        "T": case.t,
+        "E": case.e,
+        "B": case.b,
+        "planner": case.planner,
+        "propagation": case.propagation,
+        "precision": precision,
+        "plans_per_s": round(1e3 * case.b / float(np.mean(ms)), 2),
+        "p50_ms": round(p50, 4),
+        "p99_ms": round(float(np.percentile(ms, 99)), 4),
+        "reps": len(ms),
+        "flops": flops,
+        "tflops": round(flops / (p50 * 1e-3) / 1e12, 4),
+        **extra,
+    }
+    print(json.dumps(line), flush=True)
+    return line
+
+
+def planner_cfg(case: Case, precision: str, backend: str = "xla"):
+    cls = PLANNER_CONFIGS[case.planner]
+    cfg = cls(num_samples=case.n, horizon=case.t, propagation=case.propagation)
+    cfg = dataclasses.replace(cfg, precision=precision, backend=backend)
+    if case.propagation == "ts1":
+        cfg = dataclasses.replace(cfg, num_particles=1)
+    if case.planner == "cem":
+        cfg = dataclasses.replace(cfg, num_elites=max(1, case.n // 10))
+    return cfg
+
+
+def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=None):
+    """The project's planner; ``check``: (fp32 rollout, fp32 plan cost) for the precision check."""
+    spec = DynamicsSpec(num_members=case.e)
+    model, params, norm, states, past = make_problem(spec)
+    cfg = planner_cfg(case, precision, backend)
+    planner, rollout = make_model_planner(model, cfg, CostConfig())
+    problem = ModelProblem(params, norm, states, past)
+    if case.b > 1:
+        planner = batch_planner(planner)
+        bs = lambda x: jnp.broadcast_to(x, (case.b, *x.shape))
+        problem = ModelProblem(params, norm, bs(states), bs(past))
+        state0 = planner.init(case.b)
+        keys = [jax.random.split(jax.random.key(i), case.b) for i in range(reps + 4)]
+    else:
+        state0 = planner.init()
+        keys = [jax.random.key(i) for i in range(reps + 4)]
+    plan = jax.jit(planner.plan, donate_argnums=(0,) if device.startswith("gpu") else ())
+    box = {"s": state0, "i": 0}
+
+    def call():
+        box["s"], res = plan(box["s"], problem, keys[box["i"] % len(keys)])
+        box["i"] += 1
+        jax.block_until_ready(res.action)
+        return res
+
+    t0 = time.perf_counter()
+    call()
+    compile_s = time.perf_counter() - t0
+    ms = timeit(call, reps, warmup=1, budget_s=budget_s)
+    iters = getattr(cfg, "iterations", 1)
+    extra = {"compile_s": round(compile_s, 2), "backend": backend}
+    if check is not None and case.b == 1 and case.planner == "random_shooter":
+        extra.update(precision_check(cfg, planner, problem, check))
+    impl = "jax_pallas" if backend == "pallas" else "jax"
+    return record(impl, case, precision, ms, model_flops(case, spec, iters), device, **extra)
+
+
+def precision_check(cfg, planner, problem, ref_rollout):
+    """Relative fp32 cost gap of this precision's chosen candidate vs the fp32 argmin."""
+    key = jax.random.key(123)
+    k_sample, k_roll = jax.random.split(key)
+    cand = sample_candidates(k_sample, cfg)
+    ref = np.asarray(jax.jit(ref_rollout.score)(problem, cand[:, None], k_roll))
+    _, res = jax.jit(planner.plan)(planner.init(), problem, key)
+    mine = np.asarray(jax.jit(ref_rollout.score)(problem, res.action[None, None], k_roll))[0]
+    err = abs(float(mine) - float(ref.min())) / max(abs(float(ref.min())), 1e-12)
+    return {"rel_cost_err": float(f"{err:.3g}"), "precision_ok": bool(err <= 1e-3)}
+
+
+def bench_jax_naive(case, reps, device, budget_s=1e9):
+    spec = DynamicsSpec(num_members=case.e)
+    _, params, norm, states, past = make_problem(spec)
+    cfg = RandomShooterConfig(num_samples=case.n, horizon=case.t)
+    plan = jax.jit(make_naive_plan(spec, cfg, CostConfig()))
+    keys = [jax.random.key(i) for i in range(reps + 4)]
+    box = {"i": 0}
+
+    def call():
+        out = plan(params, norm, states, past, keys[box["i"] % len(keys)])
+        box["i"] += 1
+        jax.block_until_ready(out)
+
+    ms = timeit(call, reps, budget_s=budget_s)
+    return record("jax_naive", case, "default", ms, model_flops(case, spec), device)
+
+
+def torch_planner(case, kind, device):
+    import torch
+
+    from benchmarks import torch_baselines as tb
+
+    spec = DynamicsSpec(num_members=case.e)
+    _, params, norm, states, past = make_problem(spec)
+    layers = [(np.asarray(w), np.asarray(b)) for w, b in member_weights(params)]
+    norm_np = {k: np.asarray(v) for k, v in norm._asdict().items()}
+    cfg = RandomShooterConfig(num_samples=case.n, horizon=case.t)
+    cw = np.zeros(spec.state_dim, np.float32)
+    cost_cfg = CostConfig()
+    cw[:3], cw[3:5] = cost_cfg.rate_weight, cost_cfg.angle_weight
+    dev = "cuda" if device.startswith("gpu") else "cpu"
+    cls = tb.MbrlLibPlanner if kind == "mbrl_lib" else tb.TorchPlanner
+    kw = {} if kind == "mbrl_lib" else {"compile": kind == "torch_compile"}
+    planner = cls(
+        layers,
+        norm_np,
+        spec.delta_mask,
+        cw,
+        spec.history,
+        case.n,
+        case.t,
+        cfg.p_eq,
+        cfg.sigma,
+        *grid_bounds(cfg.pwm_min, cfg.pwm_max),
+        device=dev,
+        **kw,
+    )
+    to = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=dev)
+    return planner, to(states), to(past), dev, (params, norm, states, past, spec)
+
+
+def bench_torch(case, kind, reps, device, budget_s=1e9):
+    import torch
+
+    planner, states, past, dev, _ = torch_planner(case, kind, device)
+    gen = torch.Generator(device=dev).manual_seed(0)
+    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
+    precision = "float32"
+    if dev == "cuda":
+        precision = "tf32" if torch.backends.cuda.matmul.allow_tf32 else "float32"
+
+    def call():
+        a, _ = planner.plan(states, past, gen)
+        sync()
+
+    t0 = time.perf_counter()
+    call()
+    compile_s = time.perf_counter() - t0
+    ms = timeit(call, reps, budget_s=budget_s)
+    spec = DynamicsSpec(num_members=case.e)
+    return record(
+        kind, case, precision, ms, model_flops(case, spec), device, compile_s=round(compile_s, 2)
+    )
+
+
+def cross_check(case, kinds, device):
+    """Costs of identical candidates under every implementation agree (printed, max rel diff)."""
+    spec = DynamicsSpec(num_members=case.e)
+    model, params, norm, states, past = make_problem(spec)
+    cfg = RandomShooterConfig(num_samples=min(case.n, 256), horizon=case.t)
+    cand = sample_candidates(jax.random.key(7), cfg)
+    ro = make_rollout(model, make_cost(CostConfig()), case.t)
+    problem = ModelProblem(params, norm, states, past)
+    ref = np.asarray(jax.jit(ro.score)(problem, cand[:, None], jax.random.key(0)))
+    out = {}
+    for kind in kinds:
+        planner, st, pa, _, _ = torch_planner(case, kind, device)
+        got = planner.score(np.asarray(cand), np.asarray(states), np.asarray(past))
+        out[kind] = float(np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1e-6)))
+    print(json.dumps({"cross_check_max_rel_diff": out, "device": device}), flush=True)
+
+
+def have(module: str) -> bool:
+    try:
+        __import__(module)
+        return True
+    except Exception:
+        return False
+
+
+def matrix_cases(mode: str) -> list[Case]:
+    axes = {
+        "n": (1000, 5000, 20000),
+        "t": (1, 6, 9, 12),
+        "e": (1, 5),
+        "propagation": ("mean", "ts1"),
+        "planner": ("random_shooter", "cem", "mppi"),
+        "b": (1, 10, 64),
+    }
+    if mode == "full":
+        keys = list(axes)
+        return [Case(**dict(zip(keys, v, strict=True))) for v in itertools.product(*axes.values())]
+    cases = []
+    for k, vals in axes.items():  # one axis at a time around W
+        for v in vals:
+            c = dataclasses.replace(Case(), **{k: v})
+            if c not in cases and not c.is_w:
+                cases.append(c)
+    return cases
+
+
+def print_table(lines):
+    cols = ["impl", "precision", "N", "T", "E", "B", "planner", "propagation", "plans_per_s"]
+    cols += ["p50_ms", "p99_ms", "tflops"]
+    rows = [[str(ln.get(c, "")) for c in cols] for ln in lines]
+    widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+    fmt = " | ".join(f"{{:{w}}}" for w in widths)
+    print("\n" + (lines[0]["device"] if lines else ""))
+    print(fmt.format(*cols))
+    print("-+-".join("-" * w for w in widths))
+    for r in rows:
+        print(fmt.format(*r))
+    w = [ln for ln in lines if ln.get("is_w")]
+    mine = [ln for ln in w if ln["impl"] in ("jax", "jax_pallas")]
+    if not mine:
+        return
+    best = min(mine, key=lambda ln: ln["p50_ms"])
+    for other in ("torch_eager", "torch_compile", "mbrl_lib", "jax_naive"):
+        for ln in (x for x in w if x["impl"] == other):
+            ratio = ln["p50_ms"] / best["p50_ms"]
+            print(f"W: {best['impl']} ({best['precision']}) is {ratio:.2f}x {other} (p50)")
+    fp32 = [ln for ln in mine if ln["precision"] == "float32"]
+    if fp32 and best not in fp32:
+        b32 = min(fp32, key=lambda ln: ln["p50_ms"])
+        for ln in (x for x in w if x["impl"] in ("torch_eager", "mbrl_lib", "jax_naive")):
+            ratio = ln["p50_ms"] / b32["p50_ms"]
+            print(f"W: {b32['impl']} (float32) is {ratio:.2f}x {ln['impl']} (p50)")
+
+
+def make_naive_plan(spec: DynamicsSpec, cfg: RandomShooterConfig, cost_cfg: CostConfig):
+    """The straightforward JAX plan: einsum per layer, ``lax.scan``, concatenated history."""
+    cost = make_cost(cost_cfg)
+    delta = jnp.asarray(spec.delta_mask)
+    s, h = spec.state_dim, spec.history
+
+    def plan(params, norm, states, past, key):
+        cand = sample_candidates(key, cfg)
+        layers = member_weights(params)
+        e, n = spec.num_members, cand.shape[0]
+        scale = lambda a: 2.0 * (a - norm.action_low) / (norm.action_high - norm.action_low) - 1
+        s_n = (states - norm.state_mean) / norm.state_std
+        s_hist = jnp.broadcast_to(s_n, (e, n, *states.shape))
+        a_n = scale(cand)
+        a_hist = jnp.concatenate([a_n[:, None], jnp.broadcast_to(scale(past), (n, h - 1, 4))], 1)
+
+        def step(carry, _):
+            s_hist, a_hist, c = carry
+            a_flat = jnp.broadcast_to(a_hist.reshape(n, -1), (e, n, 4 * h))
+            x = jnp.concatenate([s_hist.reshape(e, n, -1), a_flat], -1)
+            for w, b in layers[:-1]:
+                x = jax.nn.swish(jnp.einsum("end,edh->enh", x, w) + b[:, None])
+            w, b = layers[-1]
+            y = (jnp.einsum("end,edh->enh", x, w) + b[:, None])[..., :s]
+            y = y * norm.target_std + norm.target_mean
+            cur = s_hist[:, :, 0, :s] * norm.state_std[:s] + norm.state_mean[:s]
+            nxt = jnp.where(delta, cur + y, y)
+            c = c + cost.stage(nxt, cand)
+            nxt_n = (nxt - norm.state_mean[:s]) / norm.state_std[:s]
+            nxt_n = jnp.concatenate([nxt_n, s_hist[:, :, 0, s:]], -1)
+            s_hist = jnp.concatenate([nxt_n[:, :, None], s_hist[:, :, :-1]], 2)
+            a_hist = jnp.concatenate([a_n[:, None], a_hist[:, :-1]], 1)
+            return (s_hist, a_hist, c), None
+
+        c0 = jnp.zeros((e, n))
+        (_, _, c), _ = jax.lax.scan(step, (s_hist, a_hist, c0), None, length=cfg.horizon)
+        c = c.mean(0)
+        i = jnp.argmin(c)
+        return cand[i], c[i]
+
+    return plan
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="W only, few reps, no torch.compile")
+    ap.add_argument("--matrix", nargs="?", const="oaat", choices=["oaat", "full"], default=None)
+    all_impls = "jax,jax_pallas,jax_naive,torch_eager,torch_compile,mbrl_lib"
+    ap.add_argument("--impls", default=all_impls)
+    ap.add_argument("--precisions", default=None, help="comma list; default by device")
+    ap.add_argument("--reps", type=int, default=None)
+    ap.add_argument("--budget-s", type=float, default=None, help="max timing seconds per case")
+    ap.add_argument("--out", default=None, help="also append the JSON lines to this file")
+    args = ap.parse_args(argv)
+
+    device = device_name()
+    gpu = not device.startswith("cpu")
+    impls = args.impls.split(",")
+    if args.quick:
+        impls = [i for i in impls if i != "torch_compile"]
+    if not gpu:
+        impls = [i for i in impls if i != "jax_pallas"]
+    if not have("torch"):
+        impls = [i for i in impls if not i.startswith("torch") and i != "mbrl_lib"]
+    if not have("mbrl.models"):
+        impls = [i for i in impls if i != "mbrl_lib"]
+    default_prec = "float32,tf32,bfloat16" if gpu else "float32,bfloat16"
+    precisions = (args.precisions or default_prec).split(",")
+    reps = args.reps or (5 if args.quick else (200 if gpu else 15))
+    budget = args.budget_s or (4.0 if args.quick else (20.0 if gpu else 60.0))
+    print(json.dumps({"device": device, "jax": jax.__version__, "impls": impls}), flush=True)
+
+    lines = []
+    w = Case()
+    ref_rollout = make_rollout(DynamicsSpec(num_members=w.e), make_cost(CostConfig()), w.t)
+    torch_reps = reps if gpu else max(3, reps // 4)
+    for impl in impls:
+        if impl in ("jax", "jax_pallas"):
+            backend = "pallas" if impl == "jax_pallas" else "xla"
+            for prec in precisions:
+                if backend == "pallas" and prec == "float32":
+                    continue  # the kernel runs tf32 or bf16 matmuls
+                check = None if prec == "float32" else ref_rollout
+                lines.append(bench_jax(w, prec, reps, device, backend, budget, check))
+                lines[-1]["is_w"] = True
+        elif impl == "jax_naive":
+            lines.append(bench_jax_naive(w, reps, device, budget))
+        else:
+            lines.append(bench_torch(w, impl, torch_reps, device, budget))
+        lines[-1]["is_w"] = True
+    torch_kinds = [i for i in impls if i in ("torch_eager", "mbrl_lib")]
+    if torch_kinds:
+        cross_check(w, torch_kinds, device)
+
+    if args.matrix:
+        prec = "bfloat16" if "bfloat16" in precisions else precisions[0]
+        for case in matrix_cases(args.matrix):
+            backend = "auto" if gpu else "xla"
+            lines.append(bench_jax(case, prec, reps, device, backend, budget))
+            simple = case.planner == "random_shooter" and case.propagation == "mean" and case.b == 1
+            if simple and "torch_eager" in impls:
+                lines.append(bench_torch(case, "torch_eager", max(3, reps // 4), device, budget))
+    print_table(lines)
+    if args.out:
+        with open(args.out, "a") as f:
+            for ln in lines:
+                f.write(json.dumps(ln) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,203 @@
+"""Fused rollout kernel (Pallas, Triton backend): all T steps of a tile of rows in one launch.
+
+Propagation ``mean`` (every candidate through every member) makes every (member, candidate)
+trajectory independent for the whole horizon. One kernel program takes one member ``e`` and a
+tile of ``block_rows`` candidates and runs the whole rollout with the state history, the member's
+weights and the accumulated cost on chip; the only traffic to HBM is the candidates in and one
+cost per row out. The XLA path (:mod:`mbrl_jax.planning.rollout`) instead writes and reads every
+layer's ``[E·N, 250]`` activations at every step.
+
+Layout (every dim padded to a power of two, as Triton needs; zero padding is exact because
+``swish(0) = 0`` and padded weights are zero):
+
+* the state history is kept as H separate ``[rows, 16]`` lag tiles and shifted by renaming, so
+  the first layer is ``Σ_k s_{t-k} W_s[k]`` (no concatenation, no data movement);
+* the action part of the first layer: constant candidates (the random shooter) use the
+  cumulative weights ``Σ_{k≤min(t,H-1)} W_a[k]``, time-varying ones keep action lags too; the
+  known past actions' contribution is folded into a per-step bias outside the kernel;
+* the output layer is the folded mean head of :func:`mbrl_jax.models.propagation.fuse`, giving
+  the next normalised state directly; the cost is the quadratic state form
+  ``Σ_j w_j s_j²`` of :class:`~mbrl_jax.planning.costs.Cost` on raw states.
+
+Use it through :func:`mbrl_jax.planning.rollout.make_rollout` with ``backend='pallas'`` (or
+``'auto'`` on a GPU). ``interpret=True`` runs the same kernel on any backend (slowly), for tests.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+from mbrl_jax.models.dynamics import DynamicsSpec
+from mbrl_jax.models.ensemble import ACTIVATIONS
+from mbrl_jax.models.propagation import fuse, normalize_actions, normalize_states
+from mbrl_jax.planning.costs import Cost
+
+KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
+
+
+def _pow2(n: int, lo: int = 16) -> int:
+    return max(lo, 1 << (max(int(n), 1) - 1).bit_length())
+
+
+def _pad(x, shape):
+    return jnp.pad(x, [(0, s - d) for d, s in zip(x.shape, shape, strict=True)])
+
+
+def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:
+    """Whether the kernel computes this rollout (mean propagation, quadratic state cost)."""
+    return propagation == "mean" and cost.state_weights is not None and spec.history >= 1
+
+
+def _compiler_params(num_warps: int, num_stages: int):
+    try:
+        from jax.experimental.pallas import triton as plgpu
+
+        return plgpu.CompilerParams(num_warps=num_warps, num_stages=num_stages)
+    except (ImportError, AttributeError):  # pragma: no cover - older/newer Pallas
+        return None
+
+
+def make_fused_score(
+    spec: DynamicsSpec,
+    cost: Cost,
+    horizon: int,
+    precision: str = "bfloat16",
+    block_rows: int = 64,
+    num_warps: int = 4,
+    num_stages: int = 1,
+    interpret: bool = False,
+):
+    """``score(problem, actions [N, T|1, A], key) -> [N]`` through the fused kernel.
+
+    Same contract as :attr:`mbrl_jax.planning.rollout.Rollout.score` with propagation ``mean``.
+    ``precision``: matmul operands in bf16 (fp32 accumulation), tf32, or fp32.
+    """
+    if cost.state_weights is None:
+        raise ValueError("the fused kernel needs a cost with quadratic state_weights")
+    if precision not in KERNEL_PRECISIONS:
+        raise ValueError(f"unknown precision '{precision}'; known: {list(KERNEL_PRECISIONS)}")
+    e, h, s, sx, a = (
+        spec.num_members,
+        spec.history,
+        spec.state_dim,
+        spec.in_state_dim,
+        spec.action_dim,
+    )
+    t_len, tm = int(horizon), int(block_rows)
+    sp, ap, hp = _pow2(sx), _pow2(a), _pow2(h, 1)
+    widths = [_pow2(w) for w in spec.hidden]
+    cd = jnp.bfloat16 if precision == "bfloat16" else jnp.float32
+    prec = jax.lax.Precision.HIGHEST if precision == "float32" else jax.lax.Precision.DEFAULT
+    act = ACTIVATIONS[spec.activation]
+    n_hidden = len(widths)
+    step_w = [1.0] * (t_len - 1) + [1.0 + cost.terminal_weight]
+
+    def dot(x, w):
+        return jnp.dot(x.astype(cd), w, preferred_element_type=jnp.float32, precision=prec)
+
+    def kernel(const, a_ref, wa_ref, ab_ref, s0_ref, ws_ref, *refs):
+        hid = refs[: 2 * (n_hidden - 1)]
+        wmu_ref, bmu_ref, vec_ref, o_ref = refs[2 * (n_hidden - 1) :]
+        delta, mean, std, cw = (vec_ref[i] for i in range(4))
+        s_lags = [jnp.broadcast_to(s0_ref[k][None, :], (tm, sp)) for k in range(h)]
+        if const:
+            c = a_ref[...]
+        else:
+            a_lags = [jnp.zeros((tm, ap), jnp.float32) for _ in range(h)]
+        total = jnp.zeros((tm,), jnp.float32)
+        for t in range(t_len):
+            j = min(t, h - 1)
+            if const:
+                pre = dot(c, wa_ref[j]) + ab_ref[j][None, :]
+            else:
+                a_lags = [a_ref[t], *a_lags[:-1]]
+                pre = ab_ref[j][None, :]
+                for k in range(h):
+                    pre = pre + dot(a_lags[k], wa_ref[k])
+            for k in range(h):
+                pre = pre + dot(s_lags[k], ws_ref[k])
+            x = act(pre)
+            for i in range(n_hidden - 1):
+                x = act(dot(x, hid[2 * i][...]) + hid[2 * i + 1][...][None, :])
+            new = delta[None, :] * s_lags[0] + dot(x, wmu_ref[...]) + bmu_ref[...][None, :]
+            raw = new * std[None, :] + mean[None, :]
+            total = total + step_w[t] * jnp.sum(raw * raw * cw[None, :], axis=1)
+            s_lags = [new, *s_lags[:-1]]
+        o_ref[...] = total
+
+    def prepare(problem, actions):
+        """Padded, folded kernel operands (cheap XLA ops on weights; runs inside the jit)."""
+        fm = fuse(spec, problem.params, problem.norm)
+        f1 = widths[0]
+        ws = _pad(fm.w_s.reshape(e, h, sx, -1), (e, hp, sp, f1)).astype(cd)
+        wa = fm.w_a.reshape(e, h, a, -1)
+        past = normalize_actions(fm, problem.past_actions)  # [H-1, A]
+        # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]
+        past_term = lambda j, k: jnp.einsum("a,eaf->ef", past[k - j - 1], wa[:, k])
+        bias = jnp.stack(
+            [fm.b_in + sum((past_term(j, k) for k in range(j + 1, h)), 0.0) for j in range(h)], 1
+        )  # [E, H, F]
+        ab = _pad(bias, (e, hp, f1)).astype(jnp.float32)
+        const = actions.shape[1] == 1
+        if const:
+            wa = jnp.cumsum(wa, axis=1)
+        wa = _pad(wa, (e, hp, ap, f1)).astype(cd)
+        hid = []
+        for i in range(1, n_hidden):
+            w, b = fm.hidden[i - 1]
+            hid += [
+                _pad(w, (e, widths[i - 1], widths[i])).astype(cd),
+                _pad(b, (e, widths[i])).astype(jnp.float32),
+            ]
+        wmu = _pad(fm.w_mu, (e, widths[-1], sp)).astype(cd)
+        bmu = _pad(fm.b_mu, (e, sp))
+        delta = jnp.concatenate([fm.delta, jnp.ones(sx - s)])  # extra channels: carried
+        vec = jnp.stack(
+            [
+                _pad(delta, (sp,)),
+                _pad(fm.state_mean[:s], (sp,)),
+                _pad(fm.state_std[:s], (sp,)),
+                _pad(jnp.asarray(cost.state_weights, jnp.float32), (sp,)),
+            ]
+        )
+        s0 = _pad(normalize_states(fm, problem.states), (hp, sp))
+        return fm, const, wa, ab, s0, ws, hid, wmu, bmu, vec
+
+    def score(problem, actions, key):
+        del key  # propagation ``mean`` is deterministic
+        n = actions.shape[0]
+        npad = -(-n // tm) * tm
+        fm, const, wa, ab, s0, ws, hid, wmu, bmu, vec = prepare(problem, actions)
+        a_n = normalize_actions(fm, actions)
+        if const:
+            a_in = _pad(a_n[:, 0], (npad, ap))
+            a_spec = pl.BlockSpec((tm, ap), lambda m, i: (i, 0))
+        else:
+            tp = _pow2(t_len, 1)
+            a_in = _pad(jnp.swapaxes(a_n, 0, 1), (tp, npad, ap))
+            a_spec = pl.BlockSpec((tp, tm, ap), lambda m, i: (0, i, 0))
+        full = lambda x: pl.BlockSpec((None, *x.shape[1:]), lambda m, i: (m,) + (0,) * (x.ndim - 1))
+        shared = lambda x: pl.BlockSpec(x.shape, lambda m, i: (0,) * x.ndim)
+        operands = [a_in, wa, ab, s0, ws, *hid, wmu, bmu, vec]
+        in_specs = [a_spec, full(wa), full(ab), shared(s0), full(ws)]
+        in_specs += [full(x) for x in hid] + [full(wmu), full(bmu), shared(vec)]
+        out = pl.pallas_call(
+            functools.partial(kernel, const),
+            out_shape=jax.ShapeDtypeStruct((e, npad), jnp.float32),
+            grid=(e, npad // tm),
+            in_specs=in_specs,
+            out_specs=pl.BlockSpec((None, tm), lambda m, i: (m, i)),
+            compiler_params=None if interpret else _compiler_params(num_warps, num_stages),
+            interpret=interpret,
+            name="fused_rollout",
+        )(*operands)
+        costs = out[:, :n].mean(0)
+        if cost.action is not None:
+            costs = costs + cost.action(actions).sum(-1) * (t_len if const else 1)
+        return costs
+
+    return score

@@ -1,0 +1,63 @@
+"""The fused Pallas rollout (interpret mode on CPU) against the XLA scan rollout."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbrl_jax.planning.base import batch_planner
+from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
+from mbrl_jax.planning.costs import make_cost
+from mbrl_jax.planning.fused import make_fused_score, supports
+from mbrl_jax.planning.registry import make_model_planner
+from mbrl_jax.planning.rollout import ModelProblem, make_rollout
+
+from .conftest import build, history
+
+T = 3
+
+
+def test_fused_score_matches_scan():
+    model, params, norm = build(extra_channels=("vbat",))  # extra channel: carried constant
+    cost = make_cost(CostConfig(action_weight=0.1, terminal_weight=2.0))
+    ref = jax.jit(make_rollout(model, cost, T, backend="xla").score)
+    got = jax.jit(make_fused_score(model.spec, cost, T, "float32", block_rows=16, interpret=True))
+    problem = ModelProblem(params, norm, *history(model.spec))
+    for shape in [(24, 1, 4), (24, T, 4)]:  # constant and time-varying candidates
+        acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(1), shape)
+        want = ref(problem, acts, jax.random.key(0))
+        np.testing.assert_allclose(got(problem, acts, jax.random.key(0)), want, rtol=1e-5)
+
+
+def test_fused_planner_batched_and_bf16():
+    model, params, norm = build()
+    cfg = RandomShooterConfig(num_samples=32, horizon=T, backend="pallas")
+    planner, _ = make_model_planner(model, cfg)
+    ref_planner, ref_roll = make_model_planner(model, dataclasses.replace(cfg, backend="xla"))
+    hs = [history(model.spec, seed=s) for s in (3, 4)]
+    problem = ModelProblem(
+        params, norm, jnp.stack([h[0] for h in hs]), jnp.stack([h[1] for h in hs])
+    )
+    keys = jax.random.split(jax.random.key(0), 2)
+    bp, bref = batch_planner(planner), batch_planner(ref_planner)
+    _, res = jax.jit(bp.plan)(bp.init(2), problem, keys)
+    _, want = jax.jit(bref.plan)(bref.init(2), problem, keys)
+    np.testing.assert_array_equal(res.action, want.action)
+    # bf16 matmuls: the chosen candidate's fp32 cost is within 1e-3 of the fp32 optimum
+    bf = dataclasses.replace(cfg, precision="bfloat16")
+    planner_bf, _ = make_model_planner(model, bf)
+    one = ModelProblem(params, norm, *hs[0])
+    _, res_bf = jax.jit(planner_bf.plan)(planner_bf.init(), one, keys[0])
+    _, res_32 = jax.jit(ref_planner.plan)(ref_planner.init(), one, keys[0])
+    c_bf = ref_roll.score(one, res_bf.action[None, None], keys[0])[0]
+    assert abs(float(c_bf) - float(res_32.cost)) <= 1e-3 * abs(float(res_32.cost))
+
+
+def test_supports():
+    model, _, _ = build()
+    cost = make_cost(CostConfig())
+    assert supports(model.spec, cost, "mean") and not supports(model.spec, cost, "ts1")
+    with pytest.raises(ValueError, match="pallas"):
+        make_rollout(model, cost, T, propagation="ts1", backend="pallas")
