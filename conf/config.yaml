@@ -1,14 +1,15 @@
 # mbrl_jax: the root config. Schemas: mbrl_jax/config.py (typed; unknown keys fail).
-# Order matters: control/ sets planner.horizon, experiment/ may resize model and planner.
+# Order matters: control/ sets planner.horizon (and sim.physics_hz where needed) after planner/
+# and sim/; experiment/ comes last and may resize model, planner and sim.
 defaults:
   - base_config
   - _self_
   - model: pe
   - planner: random_shooter
   - cost: hover
-  - control: 50hz
   - sim: crazyflie
   - hardware: crazyflie
+  - control: 50hz
   - experiment: learn_hover
 
 seed: 0

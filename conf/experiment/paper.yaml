@@ -7,7 +7,8 @@ experiment:
   name: paper
   num_rollouts: 12
   flights_per_rollout: 10
-  max_flight_s: 10.0
   note: "paper size: E=5 x (250, 250), N=5000"
 planner:
   num_samples: 5000
+sim:
+  max_time_s: 10.0
