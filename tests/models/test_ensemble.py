@@ -40,13 +40,14 @@ def test_gaussian_nll_equals_closed_form():
 
 def test_ensemble_loss_equals_closed_form_with_weights():
     ens = make_ensemble(SPEC)
-    params = ens.init(jax.random.key(0))
+    params = jax.jit(ens.init)(jax.random.key(0))
     rng = np.random.default_rng(1)
     x = rng.normal(size=(3, 20, 7)).astype(np.float32)
     y = rng.normal(size=(3, 20, 3)).astype(np.float32)
     w = (rng.random((3, 20)) > 0.3).astype(np.float32)
-    loss, aux = jax.jit(lambda p, x, y, w: ensemble_loss(ens, p, x, y, w, 0.01))(params, x, y, w)
-    mean, logvar = ens.apply(params, x)
+    loss_fn = jax.jit(lambda p, x, y, w: ensemble_loss(ens, p, x, y, w, 0.01))
+    loss, aux = loss_fn(params, x, y, w)
+    mean, logvar = jax.jit(ens.apply)(params, x)
     per_row = _closed_form_nll(mean, np.exp(np.asarray(logvar, np.float64)), y).sum(-1)
     per_row -= 3 * 0.5 * math.log(2 * math.pi)
     nll = (per_row * w).sum() / w.sum()
@@ -57,7 +58,7 @@ def test_ensemble_loss_equals_closed_form_with_weights():
     np.testing.assert_allclose(float(aux["mse"]), (mse * w).sum() / w.sum(), rtol=1e-5)
     # zero-weight rows do not matter: the loss equals the loss on the rest with any values there
     y2 = np.where(w[..., None] > 0, y, 1e3).astype(np.float32)
-    loss2, _ = ensemble_loss(ens, params, x, y2, w, 0.01)
+    loss2, _ = loss_fn(params, x, y2, w)
     np.testing.assert_allclose(float(loss2), float(loss), rtol=1e-6)
 
 

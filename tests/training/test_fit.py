@@ -10,6 +10,10 @@ from mbrl_jax.training import TrainConfig, fit, fit_stacked, format_metrics, spl
 
 from .conftest import synthetic_flights
 
+# one model object and one lr for the 9-dim pipeline tests, so they share compiled epochs
+MODEL9 = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=2))
+LR9 = 2e-3
+
 PEND_SPEC = DynamicsSpec(
     num_members=3, hidden=(64, 64), history=1, state_dim=2, action_dim=1, delta_dims=(0,)
 )
@@ -71,8 +75,8 @@ def test_fit_pipeline_prunes_stacks_and_reports():
     a[10] = a[9]  # one dropped packet in flight 0
     a[100, 2] = 65535.0  # one PWM out of range in flight 1
     ds = ds._replace(actions=a)
-    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=4))
-    cfg = TrainConfig(epochs=3, progress=False, val_fraction=0.2)
+    model = MODEL9
+    cfg = TrainConfig(epochs=3, lr=LR9, progress=False, val_fraction=0.2)
     r = fit(model, ds, cfg, jax.random.key(0))
     assert r.prune_removed == {
         "dropped_packets": 1,
@@ -80,19 +84,20 @@ def test_fit_pipeline_prunes_stacks_and_reports():
         "accel_jumps": 0,
         "pwm_range": 1,
     }
-    # 6 flights x (60 - 3) inputs, minus the 4 inputs each pruned row removes (itself + 3 after)
-    assert r.num_train + r.num_val == 6 * 57 - 2 * 4
+    # 6 flights x (60 - 1) inputs, minus the 2 inputs each pruned row removes (itself, the next)
+    assert r.num_train + r.num_val == 6 * 59 - 2 * 2
     assert r.fingerprint == ds.fingerprint()
     assert r.normalizer.state_mean.shape == (9,) and r.val_metrics["rmse"].shape == (9,)
     assert r.val_metrics["rmse_member"].shape == (2, 9)
-    r_all = fit(model, ds, TrainConfig(epochs=1, progress=False, prune=[]), jax.random.key(0))
-    assert r_all.prune_removed == {} and r_all.num_train + r_all.num_val == 6 * 57
+    no_prune = TrainConfig(epochs=1, lr=LR9, progress=False, prune=[])
+    r_all = fit(model, ds, no_prune, jax.random.key(0))
+    assert r_all.prune_removed == {} and r_all.num_train + r_all.num_val == 6 * 59
 
 
 def test_normalizer_recompute_by_default_keep_on_request():
     ds = synthetic_flights(num_flights=4, steps=40, seed=1)
-    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=2))
-    cfg = TrainConfig(epochs=2, progress=False)
+    model = MODEL9
+    cfg = TrainConfig(epochs=2, lr=LR9, progress=False)
     first = fit(model, ds, cfg, jax.random.key(0))
     bigger = synthetic_flights(num_flights=8, steps=40, seed=2)
     warm = fit(
@@ -102,7 +107,7 @@ def test_normalizer_recompute_by_default_keep_on_request():
     kept = fit(
         model,
         bigger,
-        TrainConfig(epochs=2, progress=False, normalizer="keep"),
+        TrainConfig(epochs=2, lr=LR9, progress=False, normalizer="keep"),
         jax.random.key(1),
         first.params,
         init_normalizer=first.normalizer,
@@ -113,10 +118,10 @@ def test_normalizer_recompute_by_default_keep_on_request():
 
 def test_warm_start_starts_from_given_params():
     ds = synthetic_flights(num_flights=6, steps=50, seed=3)
-    model = make_dynamics(DynamicsSpec(num_members=2, hidden=(32,), history=2))
-    cfg = TrainConfig(epochs=15, lr=2e-3, progress=False, normalizer="keep")
+    model = MODEL9
+    cfg = TrainConfig(epochs=15, lr=LR9, progress=False, normalizer="keep")
     first = fit(model, ds, cfg, jax.random.key(0))
-    one = TrainConfig(epochs=1, lr=2e-3, progress=False, normalizer="keep")
+    one = TrainConfig(epochs=1, lr=LR9, progress=False, normalizer="keep")
     warm = fit(model, ds, one, jax.random.key(5), first.params, init_normalizer=first.normalizer)
     cold = fit(model, ds, one, jax.random.key(5))
     assert warm.history["val_nll"][0] < cold.history["val_nll"][0] - 1.0
@@ -126,5 +131,5 @@ def test_no_rows_left_is_a_clear_error():
     ds = synthetic_flights(num_flights=2, steps=3, seed=0)
     model = make_dynamics(DynamicsSpec(num_members=2, hidden=(8,), history=4))
     with pytest.raises(ValueError, match="full history of 4 steps"):
-        fit(model, ds, TrainConfig(epochs=1, progress=False), jax.random.key(0))
+        fit(model, ds, TrainConfig(epochs=1, progress=False), jax.random.key(0))  # before compiling
     assert len(stack_history(ds, 3).rows) == 2
