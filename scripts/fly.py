@@ -37,7 +37,7 @@ from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # n
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
 from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
 
-CONTROLLERS = ("mpc", "pd", "hover", "random")
+CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
 
 
 @dataclasses.dataclass
@@ -46,9 +46,9 @@ class FlyConfig:
 
     Attributes:
       flights: F, flights to fly (per rollout with ``learn``).
-      controller: ``mpc`` (needs ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant
-        equilibrium PWMs) or ``random`` (uniform PWMs in ``equilibrium +- sigma``, the paper's
-        initial data).
+      controller: ``auto`` (``mpc`` if a checkpoint is given, else ``pd``), ``mpc`` (needs
+        ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant equilibrium PWMs) or ``random``
+        (uniform PWMs in ``equilibrium +- sigma``, the paper's initial data).
       checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint``.
       learn: run the learning loop on the robot instead.
       rollouts: R, rollouts of the learning loop.
@@ -62,7 +62,7 @@ class FlyConfig:
     )
     hardware: HardwareConfig = MISSING
     flights: int = 10
-    controller: str = "mpc"
+    controller: str = "auto"
     checkpoint: str = ""
     learn: bool = False
     rollouts: int = 12
@@ -95,11 +95,15 @@ def mpc_from_checkpoint(cfg: FlyConfig):
 
 def make_controller(cfg: FlyConfig):
     hw = cfg.hardware
-    if cfg.controller == "pd":
+    kind = cfg.controller
+    if kind == "auto":
+        kind = "mpc" if cfg.checkpoint else "pd"
+        print(f"fly.py: controller={kind}" + ("" if cfg.checkpoint else " (no checkpoint given)"))
+    if kind == "pd":
         return AttitudePD(hw.equilibrium_pwm)
-    if cfg.controller == "hover":
+    if kind == "hover":
         return HoverController(hw.equilibrium_pwm)
-    if cfg.controller == "random":
+    if kind == "random":
         return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(cfg.seed))
     if not cfg.checkpoint:
         raise ValueError("controller=mpc needs checkpoint=<dir> (or controller=pd|hover|random)")
@@ -107,16 +111,20 @@ def make_controller(cfg: FlyConfig):
 
 
 def learn(cfg: FlyConfig) -> list:
-    """The paper's loop on the robot; prints the appendix table of :mod:`mbrl_jax.experiment`."""
+    """The paper's loop on the robot; prints the appendix table of :mod:`mbrl_jax.experiment`.
+
+    Each retrained model is checkpointed in ``<hardware.log_dir>/checkpoints/<rollout>``."""
     import jax
 
     from mbrl_jax.experiment import report
     from mbrl_jax.models.dynamics import make_dynamics
     from mbrl_jax.planning.controller import MPCController
+    from mbrl_jax.training.checkpoint import CheckpointManager
     from mbrl_jax.training.config import dynamics_spec
     from mbrl_jax.training.fit import fit
 
     hw = cfg.hardware
+    ckpt = CheckpointManager(os.path.join(hw.log_dir, "checkpoints"))
     link = session.open_link(hw)
     rows, results = [], []
     try:
@@ -134,6 +142,7 @@ def learn(cfg: FlyConfig) -> list:
             data = flightlog.load_flights(hw.log_dir)
             key, k = jax.random.split(key)
             fitted = fit(model, data, cfg.train, k)
+            ckpt.save_result(r, fitted, cfg.train, rollout=r)
             if ctrl is None:
                 ctrl = MPCController(
                     model, fitted.params, fitted.normalizer, planner_for(cfg), cfg.cost, cfg.seed
@@ -147,6 +156,8 @@ def learn(cfg: FlyConfig) -> list:
                 print(report.format_row(row), flush=True)
     finally:
         link.close()
+        ckpt.close()
+    print(f"fly.py: models in {ckpt.directory} (fly them with checkpoint=<that dir>)")
     return results
 
 

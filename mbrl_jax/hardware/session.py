@@ -45,16 +45,19 @@ def _reset_robot(link: CrazyflieLink, cfg: HardwareConfig) -> None:
         time.sleep(0.1)  # the write is applied in order; let fresh samples of the reset body in
 
 
-def warm_up(controller: Controller) -> None:
-    """Calls ``reset``/``record``/``act`` once on a level resting state, then ``reset``: jitted
-    controllers (the MPC) compile here, not inside the first flight's deadlines."""
+def warm_up(controller: Controller, rounds: int = 3) -> None:
+    """Runs ``reset`` + ``rounds`` x (``record``, ``act``) on a level resting state, then
+    ``reset``: jitted controllers compile here, not inside a flight's deadlines. Several rounds,
+    because a jitted call can compile again on its second call (arguments that were fresh
+    arrays the first time are jit outputs the second; seen with the MPC: ~3 s on this CPU)."""
     obs = np.zeros(9, np.float32)
     obs[8] = 9.81
     controller.reset()
     record = getattr(controller, "record", None)
-    if record is not None:
-        record(obs, np.full(4, 30000.0, np.float32))
-    controller.act(obs)
+    for _ in range(rounds):
+        if record is not None:
+            record(obs, np.full(4, 30000.0, np.float32))
+        controller.act(obs)
     controller.reset()
 
 
