@@ -146,3 +146,16 @@ def test_unknown_config_values_fail_early():
         make_trainer(MODEL, TrainConfig(bucket_rows=100, batch_size=32))
     with pytest.raises(ValueError, match="unknown rule 'nope'"):
         make_trainer(MODEL, TrainConfig(prune=["nope"]))
+
+
+def test_weight_decay_reaches_network_weights_only():
+    tx = make_trainer(MODEL, TrainConfig(weight_decay=0.1, lr=1e-2)).optimizer
+    params = MODEL.init(jax.random.key(0))
+    zeros = jax.tree.map(jnp.zeros_like, params)
+    updates, _ = tx.update(zeros, tx.init(params), params)
+    assert float(jnp.abs(updates["net"]["params"]["out"]["kernel"]).max()) > 0
+    assert float(jnp.abs(updates["max_logvar"]).max()) == 0.0
+    plain = make_trainer(MODEL, TrainConfig()).optimizer
+    u0, _ = plain.update(zeros, plain.init(params), params)
+    assert all(float(jnp.abs(u).max()) == 0.0 for u in jax.tree.leaves(u0))
+    assert jax.tree.structure(plain.init(params)) == jax.tree.structure(tx.init(params))
