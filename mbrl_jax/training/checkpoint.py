@@ -56,7 +56,8 @@ class Checkpoint(NamedTuple):
       opt_state: Adam's state, or ``None`` when it was not saved.
       spec: the model spec; :meth:`model` rebuilds the model.
       train_config: the :class:`TrainConfig` the optimiser state belongs to (or ``None``).
-      config_text: the resolved experiment config as saved (JSON), ``''`` if none.
+      config_text: the resolved experiment config as saved (JSON, or the caller's text, e.g.
+        YAML from :func:`mbrl_jax.config.to_yaml`), ``''`` if none.
       fingerprint: the training data's :meth:`TransitionDataset.fingerprint`.
       rollout: the rollout index it was saved after.
       metrics: scalar metrics saved with it.
@@ -78,8 +79,16 @@ class Checkpoint(NamedTuple):
 
     @property
     def config(self) -> Any:
-        """The saved experiment config parsed back from JSON (``None`` if none was saved)."""
-        return json.loads(self.config_text) if self.config_text else None
+        """The saved experiment config parsed back (JSON, or YAML text as saved by the caller);
+        ``None`` if none was saved."""
+        if not self.config_text:
+            return None
+        try:
+            return json.loads(self.config_text)
+        except json.JSONDecodeError:
+            import yaml  # PyYAML comes with omegaconf
+
+            return yaml.safe_load(self.config_text)
 
 
 def _jsonable(v: Any) -> Any:
@@ -95,7 +104,8 @@ def _jsonable(v: Any) -> Any:
 
 
 def config_to_text(config: Any) -> str:
-    """A resolved config (dataclass, frozen dataclass, ``DictConfig``, mapping or text) as JSON."""
+    """A resolved config as text: JSON for a dataclass, ``DictConfig`` or mapping; a string (e.g.
+    YAML from :func:`mbrl_jax.config.to_yaml`, which keeps dict fields of frozen configs) as is."""
     if config is None:
         return ""
     if isinstance(config, str):

@@ -96,6 +96,13 @@ def test_steps_latest_and_max_to_keep(tmp_path, trained):
             cm.restore(0)
 
 
+def test_config_saved_as_yaml_text_parses_back(tmp_path, trained):
+    _, _, r = trained
+    _save(tmp_path, r, config="train:\n  lr: 0.0005\nseed: 3\n")
+    ck = CheckpointManager(tmp_path).restore()
+    assert ck.config == {"train": {"lr": 0.0005}, "seed": 3}
+
+
 def test_save_without_optimizer_state(tmp_path, trained):
     _, _, r = trained
     with CheckpointManager(tmp_path) as cm:
