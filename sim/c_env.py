@@ -62,7 +62,6 @@ class CrazyflieC:
         self._delay = int(round(cfg.cmd_delay_s * cfg.physics_hz))
         self._key = jax.random.key(seed)
         self._process = jax.jit(self._process_chunk)
-        self._term = jax.jit(lambda pos, q, air, t: check_termination(pos, q, air, t, cfg))
         self._reset_fn = jax.jit(self._sample_reset)
         self.reset()
 
@@ -145,7 +144,7 @@ class CrazyflieC:
         if sensors:
             air, reason = self._term_out  # computed with the last chunk
         else:
-            air, reason = self._term(*self._pose(), self._airborne, self.time)
+            air, reason = self._terminate_np()
         self._airborne, self.reason = bool(air), int(reason)
         self.done = self.reason != constants.RUNNING
 
@@ -269,6 +268,32 @@ class CrazyflieC:
             "thrust": d.act.copy(),
             "v_oc": np.array(self._v_oc),
         }
+
+    def _terminate_np(self) -> tuple[bool, int]:
+        """numpy twin of :func:`sim.fast_env.check_termination` (no JAX dispatch per advance)."""
+        cfg = self.cfg
+        pos, q = self._pose()
+        w, x, y, z = q
+        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+        was = self._airborne
+        air = was or pos[2] > self._rest_z() + cfg.liftoff_height
+        rot_z = self.data.xmat[self.ids.body].reshape(3, 3)[2]
+        legs_z = pos[2] + self._p.leg_pos @ rot_z
+        half = np.asarray(cfg.room_size[:2]) / 2 - cfg.body_radius
+        if max(abs(roll), abs(pitch)) > np.radians(cfg.max_angle_deg):
+            return air, constants.ANGLE_LIMIT
+        if was and np.any(legs_z < cfg.leg_radius + 1e-3):
+            return air, constants.CRASH
+        if (
+            np.any(np.abs(pos[:2]) > half)
+            or pos[2] > cfg.room_size[2] - cfg.body_radius
+            or not np.all(np.isfinite(pos))
+        ):
+            return air, constants.LEFT_ROOM
+        if self.time >= cfg.max_time_s - 1e-4:
+            return air, constants.TIME_CAP
+        return air, constants.RUNNING
 
     def _rest_z(self) -> float:
         return self.cfg.leg_radius - self.cfg.leg_z

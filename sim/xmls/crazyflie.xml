@@ -53,7 +53,7 @@
     <geom name="wall_nx" class="visual" type="box" pos="-2 0 1.5" size="0.005 2 1.5" material="wall"/>
     <geom name="wall_py" class="visual" type="box" pos="0 2 1.5" size="2 0.005 1.5" material="wall"/>
     <geom name="wall_ny" class="visual" type="box" pos="0 -2 1.5" size="2 0.005 1.5" material="wall"/>
-    <camera name="chase" mode="trackcom" pos="-0.6 -0.6 0.5" xyaxes="1 -1 0 0.35 0.35 1"/>
+    <camera name="chase" mode="trackcom" pos="-0.3 -0.3 0.2" xyaxes="1 -1 0 0.3 0.3 1"/>
     <camera name="room" pos="0 -3.5 2.0" xyaxes="1 0 0 0 0.5 0.87"/>
 
     <body name="cf2" pos="0 0 0.018">

@@ -86,3 +86,28 @@ def test_c_backend_floor_kill_and_physics_only():
     assert cf.time == t  # frozen once done
     cf.reset()
     assert not cf.done and cf.time == 0.0
+
+
+def test_plot_and_render_a_flight(tmp_path):
+    from sim import render
+
+    n = 6
+    flight = {
+        "time": np.arange(n) / HZ,
+        "obs": np.zeros((n, 9)),
+        "actions": np.full((n, 4), 36000.0),
+        "applied_pwm": np.full((n, 4), 36000.0),
+        "pos": np.tile([0.0, 0.0, 0.5], (n, 1)),
+        "quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+        "vbat": np.full(n, 3.9),
+        "reason": constants.TIME_CAP,
+    }
+    png = render.plot_flight(flight, str(tmp_path / "f.png"))
+    assert (tmp_path / "f.png").stat().st_size > 1000 and png.endswith(".png")
+    try:
+        out = render.render_flight(
+            flight["pos"], flight["quat"], str(tmp_path / "f.gif"), size=(64, 48)
+        )
+    except render.RenderUnavailable as e:
+        pytest.skip(str(e))
+    assert (tmp_path / "f.gif").stat().st_size > 100 and out.endswith(".gif")
