@@ -142,7 +142,14 @@ def record(impl, case, precision, ms, flops, device, **extra):
         **extra,
     }
     print(json.dumps(line), flush=True)
+    if OUT_FILE[0]:
+        with open(OUT_FILE[0], "a") as f:
+            f.write(json.dumps(line) + "\n")
     return line
+
+
+OUT_FILE = [None]  # --out: JSON lines are appended as they are measured
+T_START = time.perf_counter()
 
 
 def planner_cfg(case: Case, precision: str, backend: str = "xla"):
@@ -259,12 +266,15 @@ def torch_planner(case, kind, device):
 def bench_torch(case, kind, reps, device, budget_s=1e9):
     import torch
 
+    tf32 = kind.endswith("_tf32")
+    kind = kind.removesuffix("_tf32")
     planner, states, past, dev, _ = torch_planner(case, kind, device)
     gen = torch.Generator(device=dev).manual_seed(0)
     sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
     precision = "float32"
     if dev == "cuda":
-        precision = "tf32" if torch.backends.cuda.matmul.allow_tf32 else "float32"
+        torch.backends.cuda.matmul.allow_tf32 = tf32
+        precision = "tf32" if tf32 else "float32"
 
     def call():
         a, _ = planner.plan(states, past, gen)
@@ -275,6 +285,7 @@ def bench_torch(case, kind, reps, device, budget_s=1e9):
     compile_s = time.perf_counter() - t0
     ms = timeit(call, reps, budget_s=budget_s)
     spec = DynamicsSpec(num_members=case.e)
+    torch.backends.cuda.matmul.allow_tf32 = False
     return record(
         kind, case, precision, ms, model_flops(case, spec), device, compile_s=round(compile_s, 2)
     )
@@ -286,7 +297,7 @@ def cross_check(case, kinds, device):
     model, params, norm, states, past = make_problem(spec)
     cfg = RandomShooterConfig(num_samples=min(case.n, 256), horizon=case.t)
     cand = sample_candidates(jax.random.key(7), cfg)
-    ro = make_rollout(model, make_cost(CostConfig()), case.t)
+    ro = make_rollout(model, make_cost(CostConfig()), case.t, backend="xla")
     problem = ModelProblem(params, norm, states, past)
     ref = np.asarray(jax.jit(ro.score)(problem, cand[:, None], jax.random.key(0)))
     out = {}
@@ -295,6 +306,77 @@ def cross_check(case, kinds, device):
         got = planner.score(np.asarray(cand), np.asarray(states), np.asarray(past))
         out[kind] = float(np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1e-6)))
     print(json.dumps({"cross_check_max_rel_diff": out, "device": device}), flush=True)
+
+
+def floors(device):
+    """The two floors of W on this device: matmul rate (one hidden layer's shape) and copy rate."""
+    rows, f = 25000, 256
+    out = {"device": device}
+    for name, dt, prec in (
+        ("fp32", jnp.float32, jax.lax.Precision.HIGHEST),
+        ("tf32", jnp.float32, jax.lax.Precision.DEFAULT),
+        ("bf16", jnp.bfloat16, jax.lax.Precision.DEFAULT),
+    ):
+        x = jax.random.normal(jax.random.key(0), (rows, f)).astype(dt)
+        w = jax.random.normal(jax.random.key(1), (f, f)).astype(dt)
+        mm = jax.jit(
+            lambda x, w, p=prec, dt=dt: jnp.dot(x, w, precision=p, preferred_element_type=dt)
+        )
+        ms = timeit(lambda mm=mm, x=x, w=w: jax.block_until_ready(mm(x, w)), 50, budget_s=5.0)
+        out[f"matmul_{name}_tflops"] = round(2 * rows * f * f / (np.median(ms) * 1e-3) / 1e12, 3)
+    x = jax.random.normal(jax.random.key(0), (64 * 1024 * 1024,))
+    cp = jax.jit(lambda x: x * 1.0001)
+    ms = timeit(lambda: jax.block_until_ready(cp(x)), 20, budget_s=5.0)
+    out["copy_gb_s"] = round(2 * x.size * 4 / (np.median(ms) * 1e-3) / 1e9, 1)
+    w_flops = model_flops(Case(), DynamicsSpec())
+    out["W_matmul_floor_ms"] = {
+        k[7:11]: round(w_flops / (v * 1e12) * 1e3, 4) for k, v in out.items() if "tflops" in k
+    }
+    print(json.dumps({"floors": out}), flush=True)
+    return out
+
+
+def tune(device, precisions):
+    """Fused-kernel launch shapes on W: error vs the fp32 XLA rollout, and p50 of the score."""
+    from mbrl_jax.planning import fused
+
+    case = Case()
+    spec = DynamicsSpec(num_members=case.e)
+    model, params, norm, states, past = make_problem(spec)
+    cost = make_cost(CostConfig())
+    cfg = RandomShooterConfig()
+    problem = ModelProblem(params, norm, states, past)
+    cand = sample_candidates(jax.random.key(3), cfg)[:, None]
+    ref_fn = jax.jit(make_rollout(model, cost, case.t, backend="xla").score)
+    ref = np.asarray(ref_fn(problem, cand, jax.random.key(0)))
+    ms = timeit(lambda: jax.block_until_ready(ref_fn(problem, cand, jax.random.key(0))), 30)
+    print(json.dumps({"tune": "xla_fp32_score", "p50_ms": round(float(np.median(ms)), 4)}))
+    best = {}
+    for prec in precisions:
+        if prec == "float32":
+            continue
+        shapes = itertools.product((32, 64, 128), (4, 8), (1,))
+        if prec != "bfloat16":
+            shapes = [(64, 4, 1)]
+        for rows, warps, stages in shapes:
+            try:
+                fn = jax.jit(fused.make_fused_score(spec, cost, case.t, prec, rows, warps, stages))
+                got = np.asarray(fn(problem, cand, jax.random.key(0)))
+                err = float(np.max(np.abs(got - ref) / np.abs(ref)))
+                call = lambda fn=fn: jax.block_until_ready(fn(problem, cand, jax.random.key(0)))
+                p50 = float(np.median(timeit(call, 50, budget_s=1.5)))
+            except Exception as ex:  # a launch shape Triton rejects
+                print(json.dumps({"tune": [rows, warps, stages], "error": repr(ex)[:300]}))
+                continue
+            line = {"tune": [rows, warps, stages], "precision": prec, "p50_ms": round(p50, 4)}
+            line["max_rel_cost_err"] = float(f"{err:.3g}")
+            print(json.dumps(line), flush=True)
+            if prec not in best or p50 < best[prec][0]:
+                best[prec] = (p50, rows, warps, stages)
+    if best:
+        p50, rows, warps, stages = min(best.values())
+        fused.TILE.update(block_rows=rows, num_warps=warps, num_stages=stages)
+        print(json.dumps({"tune_best": fused.TILE, "p50_ms": round(p50, 4)}), flush=True)
 
 
 def have(module: str) -> bool:
@@ -342,7 +424,7 @@ def print_table(lines):
     if not mine:
         return
     best = min(mine, key=lambda ln: ln["p50_ms"])
-    for other in ("torch_eager", "torch_compile", "mbrl_lib", "jax_naive"):
+    for other in ("torch_eager", "torch_eager_tf32", "torch_compile", "mbrl_lib", "jax_naive"):
         for ln in (x for x in w if x["impl"] == other):
             ratio = ln["p50_ms"] / best["p50_ms"]
             print(f"W: {best['impl']} ({best['precision']}) is {ratio:.2f}x {other} (p50)")
@@ -401,12 +483,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="W only, few reps, no torch.compile")
     ap.add_argument("--matrix", nargs="?", const="oaat", choices=["oaat", "full"], default=None)
-    all_impls = "jax,jax_pallas,jax_naive,torch_eager,torch_compile,mbrl_lib"
+    all_impls = "jax,jax_pallas,jax_naive,torch_eager,torch_eager_tf32,torch_compile,mbrl_lib"
     ap.add_argument("--impls", default=all_impls)
     ap.add_argument("--precisions", default=None, help="comma list; default by device")
     ap.add_argument("--reps", type=int, default=None)
     ap.add_argument("--budget-s", type=float, default=None, help="max timing seconds per case")
     ap.add_argument("--out", default=None, help="also append the JSON lines to this file")
+    ap.add_argument("--floors", action="store_true", help="measure matmul and copy rates first")
+    ap.add_argument("--tune", action="store_true", help="sweep the fused kernel's launch shape")
+    ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
     args = ap.parse_args(argv)
 
     device = device_name()
@@ -415,7 +500,7 @@ def main(argv=None):
     if args.quick:
         impls = [i for i in impls if i != "torch_compile"]
     if not gpu:
-        impls = [i for i in impls if i != "jax_pallas"]
+        impls = [i for i in impls if i != "jax_pallas" and not i.endswith("_tf32")]
     if not have("torch"):
         impls = [i for i in impls if not i.startswith("torch") and i != "mbrl_lib"]
     if not have("mbrl.models"):
@@ -426,9 +511,15 @@ def main(argv=None):
     budget = args.budget_s or (4.0 if args.quick else (20.0 if gpu else 60.0))
     print(json.dumps({"device": device, "jax": jax.__version__, "impls": impls}), flush=True)
 
+    OUT_FILE[0] = args.out
+    if args.floors:
+        guarded(floors, device)
+    if args.tune and gpu:
+        guarded(tune, device, precisions)
     lines = []
     w = Case()
-    ref_rollout = make_rollout(DynamicsSpec(num_members=w.e), make_cost(CostConfig()), w.t)
+    spec_w = DynamicsSpec(num_members=w.e)
+    ref_rollout = make_rollout(spec_w, make_cost(CostConfig()), w.t, backend="xla")
     torch_reps = reps if gpu else max(3, reps // 4)
     for impl in impls:
         if impl in ("jax", "jax_pallas"):
@@ -437,30 +528,46 @@ def main(argv=None):
                 if backend == "pallas" and prec == "float32":
                     continue  # the kernel runs tf32 or bf16 matmuls
                 check = None if prec == "float32" else ref_rollout
-                lines.append(bench_jax(w, prec, reps, device, backend, budget, check))
-                lines[-1]["is_w"] = True
+                add(lines, bench_jax, w, prec, reps, device, backend, budget, check, is_w=True)
         elif impl == "jax_naive":
-            lines.append(bench_jax_naive(w, reps, device, budget))
+            add(lines, bench_jax_naive, w, reps, device, budget, is_w=True)
         else:
-            lines.append(bench_torch(w, impl, torch_reps, device, budget))
-        lines[-1]["is_w"] = True
+            add(lines, bench_torch, w, impl, torch_reps, device, budget, is_w=True)
     torch_kinds = [i for i in impls if i in ("torch_eager", "mbrl_lib")]
     if torch_kinds:
-        cross_check(w, torch_kinds, device)
+        guarded(cross_check, w, torch_kinds, device)
 
     if args.matrix:
         prec = "bfloat16" if "bfloat16" in precisions else precisions[0]
         for case in matrix_cases(args.matrix):
+            if time.perf_counter() - T_START > args.deadline_s:
+                print(json.dumps({"skipped": dataclasses.asdict(case), "why": "deadline"}))
+                continue
             backend = "auto" if gpu else "xla"
-            lines.append(bench_jax(case, prec, reps, device, backend, budget))
+            add(lines, bench_jax, case, prec, reps, device, backend, budget)
             simple = case.planner == "random_shooter" and case.propagation == "mean" and case.b == 1
             if simple and "torch_eager" in impls:
-                lines.append(bench_torch(case, "torch_eager", max(3, reps // 4), device, budget))
+                add(lines, bench_torch, case, "torch_eager", torch_reps, device, budget)
     print_table(lines)
-    if args.out:
-        with open(args.out, "a") as f:
-            for ln in lines:
-                f.write(json.dumps(ln) + "\n")
+
+
+def guarded(fn, *args):
+    """Runs one benchmark step; a failure is printed and the run goes on."""
+    try:
+        return fn(*args)
+    except Exception as ex:  # noqa: BLE001 - report and continue with the other impls
+        import traceback
+
+        traceback.print_exc()
+        print(json.dumps({"failed": fn.__name__, "error": repr(ex)[:500]}), flush=True)
+        return None
+
+
+def add(lines, fn, *args, is_w=False):
+    line = guarded(fn, *args)
+    if line is not None:
+        line["is_w"] = is_w
+        lines.append(line)
 
 
 if __name__ == "__main__":

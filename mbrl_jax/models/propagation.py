@@ -159,15 +159,18 @@ class Propagator(NamedTuple):
       particles: ``P`` rows per candidate (``E`` for ``mean``).
       action_block: ``(fm, a_hist [N, H·A]) -> [E, N, F]``, the first layer's action part per
         candidate (hoist it out of the loop when the action history does not change).
-      step: ``(fm, s_hist [P, N, H·S'], a_hist [N, H·A], act_pre [E, N, F], key) -> [P, N, S']``
+      randomness: ``(keys [T], num_candidates) -> xs``, everything random the T steps need,
+        drawn at once (``ts1``: all T permutations in one batched sort); leaves lead with T.
+      step: ``(fm, s_hist [P, N, H·S'], a_hist [N, H·A], act_pre [E, N, F], xs_t) -> [P, N, S']``
         normalised next states (extra channels copied from ``s_hist``); ``act_pre`` must equal
-        ``action_block(fm, a_hist)``.
+        ``action_block(fm, a_hist)``; ``xs_t`` is step t's slice of ``randomness``.
     """
 
     mode: str
     particles: int
     action_block: Callable
     step: Callable
+    randomness: Callable
 
 
 def make_propagator(
@@ -221,20 +224,26 @@ def make_propagator(
         out = next_state(fm, h, x.reshape(e, g * n, hs)[..., :sx], key)
         return out.reshape(p, n, sx)
 
-    def step_ts1(fm, s_hist, a_hist, act_pre, key):
-        del act_pre
-        _, n, hs = s_hist.shape
+    def randomness_ts1(keys, n):
         rows = p * n
         if rows % e:
             raise ValueError(f"ts1 needs P*N ({p}*{n}) to be a multiple of E ({e})")
-        k_perm, k_noise = jax.random.split(key)
-        perm = jax.random.permutation(k_perm, rows)
+        k = jax.vmap(jax.random.split)(keys)
+        perm = jax.vmap(lambda kk: jax.random.permutation(kk, rows))(k[:, 0])  # [T, rows]
+        inv = jax.vmap(lambda q: jnp.zeros_like(q).at[q].set(jnp.arange(rows)))(perm)
+        return perm, inv, k[:, 1]
+
+    def step_ts1(fm, s_hist, a_hist, act_pre, xs_t):
+        del act_pre
+        perm, inv, k_noise = xs_t
+        _, n, hs = s_hist.shape
+        rows = p * n
         xs = s_hist.reshape(rows, hs)[perm].reshape(e, rows // e, hs)
         xa = a_hist[perm % n].reshape(e, rows // e, -1)
         pre = dot("erk,ekf->erf", xs, fm.w_s) + dot("erk,ekf->erf", xa, fm.w_a)
         h = trunk(fm, pre + fm.b_in[:, None])
         out = next_state(fm, h, xs[..., :sx], k_noise).reshape(rows, sx)
-        return out[jnp.argsort(perm)].reshape(p, n, sx)
+        return out[inv].reshape(p, n, sx)
 
     def step_expectation(fm, s_hist, a_hist, act_pre, key):
         del a_hist
@@ -251,4 +260,7 @@ def make_propagator(
         return out.reshape(p, n, sx)
 
     step = {"mean": step_fixed, "tsinf": step_fixed, "ts1": step_ts1}.get(mode, step_expectation)
-    return Propagator(mode=mode, particles=p, action_block=action_block, step=step)
+    randomness = randomness_ts1 if mode == "ts1" else (lambda keys, n: keys)
+    return Propagator(
+        mode=mode, particles=p, action_block=action_block, step=step, randomness=randomness
+    )

@@ -37,6 +37,9 @@ from mbrl_jax.models.propagation import fuse, normalize_actions, normalize_state
 from mbrl_jax.planning.costs import Cost
 
 KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
+# launch shape: rows per program, Triton warps and pipeline stages (tuned on one H100; see
+# ``benchmarks/mpc_throughput.py --tune``). A dict so a benchmark can retune it for a run.
+TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1}
 
 
 def _pow2(n: int, lo: int = 16) -> int:
@@ -66,16 +69,20 @@ def make_fused_score(
     cost: Cost,
     horizon: int,
     precision: str = "bfloat16",
-    block_rows: int = 64,
-    num_warps: int = 4,
-    num_stages: int = 1,
+    block_rows: int | None = None,
+    num_warps: int | None = None,
+    num_stages: int | None = None,
     interpret: bool = False,
 ):
     """``score(problem, actions [N, T|1, A], key) -> [N]`` through the fused kernel.
 
     Same contract as :attr:`mbrl_jax.planning.rollout.Rollout.score` with propagation ``mean``.
-    ``precision``: matmul operands in bf16 (fp32 accumulation), tf32, or fp32.
+    ``precision``: matmul operands in bf16 (fp32 accumulation), tf32, or fp32. Launch shape
+    arguments left ``None`` come from :data:`TILE`.
     """
+    block_rows = TILE["block_rows"] if block_rows is None else block_rows
+    num_warps = TILE["num_warps"] if num_warps is None else num_warps
+    num_stages = TILE["num_stages"] if num_stages is None else num_stages
     if cost.state_weights is None:
         raise ValueError("the fused kernel needs a cost with quadratic state_weights")
     if precision not in KERNEL_PRECISIONS:
@@ -93,6 +100,8 @@ def make_fused_score(
     cd = jnp.bfloat16 if precision == "bfloat16" else jnp.float32
     prec = jax.lax.Precision.HIGHEST if precision == "float32" else jax.lax.Precision.DEFAULT
     act = ACTIVATIONS[spec.activation]
+    if spec.activation == "swish":  # x σ(x) written out: Triton lowers exp and division
+        act = lambda x: x / (1.0 + jnp.exp(-x))
     n_hidden = len(widths)
     step_w = [1.0] * (t_len - 1) + [1.0 + cost.terminal_weight]
 

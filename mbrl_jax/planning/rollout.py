@@ -114,7 +114,7 @@ def make_rollout(
         past = normalize_actions(fm, problem.past_actions).reshape(-1)
         a_prev = jnp.broadcast_to(past, (n, (h - 1) * a_dim))
         a_norm = normalize_actions(fm, actions)
-        keys = jax.random.split(key, t_len)
+        keys = prop.randomness(jax.random.split(key, t_len), n)
 
         def body(carry, xs, act_pre=None):
             s_hist, a_prev, acc = carry
@@ -137,14 +137,14 @@ def make_rollout(
             warm = min(h - 1, t_len)
             ys = []
             if warm:
-                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k)), carry, keys[:warm])
+                ks = jax.tree.map(lambda x: x[:warm], keys)
+                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k)), carry, ks)
                 ys.append(y)
             if t_len > warm:
                 a_full = jnp.tile(a_n, (1, h))
                 pre = None if prop.mode == "ts1" else prop.action_block(fm, a_full)
-                carry, y = jax.lax.scan(
-                    lambda c, k: body(c, (a_n, a_raw, k), pre), carry, keys[warm:]
-                )
+                ks = jax.tree.map(lambda x: x[warm:], keys)
+                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k), pre), carry, ks)
                 ys.append(y)
             ys = jnp.concatenate(ys, axis=0) if collect else None
         s_hist, _, acc = carry

@@ -61,3 +61,19 @@ def test_supports():
     assert supports(model.spec, cost, "mean") and not supports(model.spec, cost, "ts1")
     with pytest.raises(ValueError, match="pallas"):
         make_rollout(model, cost, T, propagation="ts1", backend="pallas")
+
+
+def test_kernel_lowers_to_triton():
+    """Cross-lowering for CUDA on the CPU runs Pallas' Triton lowering: catches unsupported ops."""
+    model, params, norm = build()
+    cost = make_cost(CostConfig())
+    problem = ModelProblem(params, norm, *history(model.spec))
+    for prec in ("bfloat16", "tf32"):
+        score = make_fused_score(model.spec, cost, T, prec)
+        for shape in [(100, 1, 4), (100, T, 4)]:
+            traced = jax.jit(score).trace(problem, jnp.full(shape, 36000.0), jax.random.key(0))
+            try:
+                lowered = traced.lower(lowering_platforms=("cuda",))
+            except RuntimeError as err:  # a jaxlib without CUDA lowering support
+                pytest.skip(f"no CUDA cross-lowering here: {err}")
+            assert "fused_rollout" in lowered.as_text()
