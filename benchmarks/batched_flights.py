@@ -1,0 +1,94 @@
+"""Throughput of simulated flights flown by the batched MPC: the work of one rollout.
+
+    python benchmarks/batched_flights.py --quick
+    python benchmarks/batched_flights.py --flights 10 --samples 5000 --members 5 --hidden 250
+
+Flies B flights at once (batched sim + batched planner, :func:`mbrl_jax.experiment.flights.fly`)
+with an untrained ensemble and the takeoff ramp disabled (every step plans), and reports control
+steps per second of the whole batch and plans per second. Prints JSON lines and a closing table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import numpy as np
+
+from mbrl_jax.experiment.flights import fly, mpc_flight_policy
+from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics
+from mbrl_jax.planning.config import RandomShooterConfig
+from mbrl_jax.planning.controller import make_policy
+from sim.config import SimConfig
+from sim.fast_env import make_env
+
+
+def run(flights, samples, members, hidden, horizon, steps, chunk, hz=50.0, repeats=3):
+    cfg = SimConfig(max_time_s=1e6, max_angle_deg=1e6)  # never terminate: time the full length
+    env = make_env(cfg, hz)
+    spec = DynamicsSpec(num_members=members, hidden=(hidden, hidden))
+    model = make_dynamics(spec)
+    params = model.init(jax.random.key(0))
+    one = np.ones
+    norm = Normalizer(one(9) * 0, one(9) * 10, one(4) * 30000, one(4) * 42000, one(9) * 0, one(9))
+    pcfg = RandomShooterConfig(num_samples=samples, horizon=horizon)
+    policy = make_policy(model, params, norm, pcfg)
+    fp = mpc_flight_policy(policy)
+    no_ramp = np.zeros((0, 4), np.float32)
+    ps = policy.init(flights, params, norm)
+    t0 = time.perf_counter()
+    fly(env, fp, ps, jax.random.key(1), flights, chunk, no_ramp, chunk=chunk)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for r in range(repeats):
+        ps = policy.init(flights, params, norm)
+        t0 = time.perf_counter()
+        traj = fly(env, fp, ps, jax.random.key(2 + r), flights, steps, no_ramp, chunk=chunk)
+        times.append(time.perf_counter() - t0)
+    n = int(np.asarray(traj.valid).sum())
+    best = min(times)
+    return {
+        "impl": "mbrl_jax.fly",
+        "device": jax.devices()[0].device_kind,
+        "B": flights,
+        "N": samples,
+        "E": members,
+        "hidden": hidden,
+        "T": horizon,
+        "steps": steps,
+        "control_steps_per_s": steps / best,
+        "flight_steps_per_s": n / best,
+        "plans_per_s": n / best,
+        "ms_per_step": 1000 * best / steps,
+        "compile_s": compile_s,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small sizes, under a minute on a CPU")
+    ap.add_argument("--flights", type=int, nargs="+", default=[10])
+    ap.add_argument("--samples", type=int, default=5000)
+    ap.add_argument("--members", type=int, default=5)
+    ap.add_argument("--hidden", type=int, default=250)
+    ap.add_argument("--horizon", type=int, default=12)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--chunk", type=int, default=25)
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.flights, a.samples, a.members, a.hidden, a.steps = [2, 4], 200, 2, 64, 50
+    rows = []
+    for b in a.flights:
+        r = run(b, a.samples, a.members, a.hidden, a.horizon, a.steps, a.chunk)
+        print(json.dumps(r), flush=True)
+        rows.append(r)
+    print(f"\n{'device':>12} {'B':>5} {'N':>6} {'E':>2} {'T':>3} {'ms/step':>8} {'flight steps/s':>15}")
+    for r in rows:
+        print(f"{r['device']:>12} {r['B']:>5} {r['N']:>6} {r['E']:>2} {r['T']:>3} "
+              f"{r['ms_per_step']:>8.2f} {r['flight_steps_per_s']:>15.0f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
