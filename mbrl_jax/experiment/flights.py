@@ -116,6 +116,7 @@ def fly(
     chunk: int = 25,
     with_vbat: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    devices: list | None = None,
 ) -> Trajectory:
     """Flies ``num_flights`` flights from the ground at once, until all are done.
 
@@ -129,6 +130,8 @@ def fly(
       chunk: control steps per compiled call (the granularity of early exit).
       with_vbat: append the logged battery voltage to the policy's observation (extra channel).
       progress: called with (flights done, steps flown) after each chunk.
+      devices: devices to spread the flights over (default: all; the most that divide
+        ``num_flights`` are used, see :mod:`mbrl_jax.experiment.sharding`).
 
     Returns:
       a :class:`sim.collect.Trajectory` with ``T`` = the steps flown (a multiple of ``chunk``).

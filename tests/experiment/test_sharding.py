@@ -1,0 +1,68 @@
+"""Batched flights spread over several devices give the same flights as on one device.
+
+Runs in a subprocess with 4 virtual CPU devices (``--xla_force_host_platform_device_count``), the
+same mechanism a multi-GPU host uses with real devices.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from mbrl_jax.experiment.sharding import batch_mesh, usable_devices
+
+SCRIPT = r"""
+import jax, numpy as np
+from mbrl_jax.experiment.flights import fly, mpc_flight_policy
+from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics
+from mbrl_jax.planning.config import RandomShooterConfig
+from mbrl_jax.planning.controller import make_policy
+from sim.config import SimConfig
+from sim.fast_env import make_env, takeoff_pwm
+
+assert len(jax.devices()) == 4, jax.devices()
+cfg = SimConfig(max_time_s=0.6)
+env = make_env(cfg, 50.0)
+model = make_dynamics(DynamicsSpec(num_members=2, hidden=(16, 16)))
+params = model.init(jax.random.key(0))
+o = np.ones
+norm = Normalizer(o(9) * 0, o(9) * 10, o(4) * 30000, o(4) * 42000, o(9) * 0, o(9))
+policy = make_policy(model, params, norm, RandomShooterConfig(num_samples=32, horizon=4))
+fp = mpc_flight_policy(policy)
+ramp = np.asarray(takeoff_pwm(cfg, 50.0))
+runs = {}
+for name, devs in (("one", jax.devices()[:1]), ("four", None)):
+    traj = fly(env, fp, policy.init(8, params, norm), jax.random.key(3), 8, 30, ramp, chunk=10,
+               devices=devs)
+    runs[name] = traj
+a, b = runs["one"], runs["four"]
+np.testing.assert_allclose(np.asarray(a.obs), np.asarray(b.obs), rtol=1e-5, atol=1e-4)
+np.testing.assert_array_equal(np.asarray(a.actions), np.asarray(b.actions))
+np.testing.assert_array_equal(np.asarray(a.reason), np.asarray(b.reason))
+print("SHARDED_OK", np.asarray(a.num_steps).tolist())
+"""
+
+
+def test_usable_devices_divide_the_batch():
+    import jax
+
+    devs = jax.devices()
+    assert len(usable_devices(6, devs * 4)) in (1, 2, 3, 6)
+    assert len(usable_devices(7, devs * 4)) == 1
+    assert batch_mesh(5, devs[:1]) is None
+
+
+def test_flights_sharded_over_four_devices_match_one_device():
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+    }
+    p = subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300
+    )
+    if "SHARDED_OK" not in p.stdout:
+        pytest.fail(p.stdout[-2000:] + p.stderr[-4000:])
