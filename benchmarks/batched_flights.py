@@ -84,7 +84,9 @@ def main(argv=None):
         r = run(b, a.samples, a.members, a.hidden, a.horizon, a.steps, a.chunk)
         print(json.dumps(r), flush=True)
         rows.append(r)
-    print(f"\n{'device':>12} {'B':>5} {'N':>6} {'E':>2} {'T':>3} {'ms/step':>8} {'flight steps/s':>15}")
+    print(
+        f"\n{'device':>12} {'B':>5} {'N':>6} {'E':>2} {'T':>3} {'ms/step':>8} {'steps/s':>9}"
+    )
     for r in rows:
         print(f"{r['device']:>12} {r['B']:>5} {r['N']:>6} {r['E']:>2} {r['T']:>3} "
               f"{r['ms_per_step']:>8.2f} {r['flight_steps_per_s']:>15.0f}")  # fmt: skip

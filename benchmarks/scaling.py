@@ -1,6 +1,6 @@
 """Scaling of batched simulated flights with MPC over the GPUs of one host (issue 7).
 
-    python benchmarks/scaling.py                  # B=1024 flights, N=1000, E=5, on 1, 2, 4, 8 devices
+    python benchmarks/scaling.py          # B=1024 flights, N=1000, E=5 on 1, 2, 4, 8 devices
     python benchmarks/scaling.py --quick          # small, for a CPU
     XLA_FLAGS=--xla_force_host_platform_device_count=4 python benchmarks/scaling.py --quick
 
