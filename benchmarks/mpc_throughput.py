@@ -283,7 +283,7 @@ def bench_torch(case, kind, reps, device, budget_s=1e9):
     t0 = time.perf_counter()
     call()
     compile_s = time.perf_counter() - t0
-    ms = timeit(call, reps, budget_s=budget_s)
+    ms = timeit(call, reps, warmup=1, budget_s=budget_s)
     spec = DynamicsSpec(num_members=case.e)
     torch.backends.cuda.matmul.allow_tf32 = False
     return record(
@@ -419,7 +419,7 @@ def print_table(lines):
     print("-+-".join("-" * w for w in widths))
     for r in rows:
         print(fmt.format(*r))
-    w = [ln for ln in lines if ln.get("is_w")]
+    w = [ln for ln in lines if ln.get("is_w")]  # the main workload's lines
     mine = [ln for ln in w if ln["impl"] in ("jax", "jax_pallas")]
     if not mine:
         return
@@ -492,6 +492,7 @@ def main(argv=None):
     ap.add_argument("--floors", action="store_true", help="measure matmul and copy rates first")
     ap.add_argument("--tune", action="store_true", help="sweep the fused kernel's launch shape")
     ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
+    ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
     args = ap.parse_args(argv)
 
     device = device_name()
@@ -507,9 +508,11 @@ def main(argv=None):
         impls = [i for i in impls if i != "mbrl_lib"]
     default_prec = "float32,tf32,bfloat16" if gpu else "float32,bfloat16"
     precisions = (args.precisions or default_prec).split(",")
-    reps = args.reps or (5 if args.quick else (200 if gpu else 15))
+    reps = args.reps or (4 if args.quick else (200 if gpu else 15))
     budget = args.budget_s or (4.0 if args.quick else (20.0 if gpu else 60.0))
-    print(json.dumps({"device": device, "jax": jax.__version__, "impls": impls}), flush=True)
+    head = {"device": device, "jax": jax.__version__, "impls": impls}
+    head["loadavg_1m"] = round(os.getloadavg()[0], 2)  # other work on the machine skews timings
+    print(json.dumps(head), flush=True)
 
     OUT_FILE[0] = args.out
     if args.floors:
@@ -517,10 +520,11 @@ def main(argv=None):
     if args.tune and gpu:
         guarded(tune, device, precisions)
     lines = []
-    w = Case()
+    n_w, t_w, e_w = (int(v) for v in args.workload.split(","))
+    w = Case(n=n_w, t=t_w, e=e_w)
     spec_w = DynamicsSpec(num_members=w.e)
     ref_rollout = make_rollout(spec_w, make_cost(CostConfig()), w.t, backend="xla")
-    torch_reps = reps if gpu else max(3, reps // 4)
+    torch_reps = reps if gpu else max(2 if args.quick else 3, reps // 4)
     for impl in impls:
         if impl in ("jax", "jax_pallas"):
             backend = "pallas" if impl == "jax_pallas" else "xla"

@@ -193,6 +193,8 @@ def make_propagator(
         raise ValueError(f"tsinf needs num_particles ({p}) to be a multiple of E ({e})")
     sample = mode != "mean" and not deterministic
     act = ACTIVATIONS[spec.activation]
+    if spec.activation == "swish":  # x σ(x) = x (1 + tanh(x/2)) / 2: XLA's tanh is cheaper
+        act = lambda x: x * (0.5 + 0.5 * jnp.tanh(0.5 * x))
     dot = make_dot(precision)
 
     def trunk(fm, pre):
@@ -219,7 +221,10 @@ def make_propagator(
         _, n, hs = s_hist.shape
         g = p // e
         x = s_hist.reshape(e, g, n, hs)
-        pre = dot("egnk,ekf->egnf", x, fm.w_s) + act_pre[:, None] + fm.b_in[:, None, None]
+        if g == 1:  # plain batched matmul over members (the common case, and workload W)
+            pre = dot("enk,ekf->enf", s_hist, fm.w_s) + act_pre + fm.b_in[:, None]
+        else:
+            pre = dot("egnk,ekf->egnf", x, fm.w_s) + act_pre[:, None] + fm.b_in[:, None, None]
         h = trunk(fm, pre.reshape(e, g * n, -1))
         out = next_state(fm, h, x.reshape(e, g * n, hs)[..., :sx], key)
         return out.reshape(p, n, sx)

@@ -61,6 +61,8 @@ class RandomShooterConfig:
       backend: rollout implementation: ``xla``, ``pallas`` (the fused GPU kernel of
         :mod:`mbrl_jax.planning.fused`; propagation ``mean`` and quadratic costs only) or ``auto``
         (``pallas`` where it applies on a GPU, else ``xla``).
+      chunk: candidates per sequential chunk of the XLA rollout (cache blocking); ``0``: none;
+        ``-1``: ``100·E`` on a CPU, none on a GPU.
     """
 
     name: str = "random_shooter"
@@ -76,6 +78,7 @@ class RandomShooterConfig:
     quantize: bool = True
     precision: str = "float32"
     backend: str = "auto"
+    chunk: int = -1
 
 
 @dataclasses.dataclass
@@ -110,6 +113,7 @@ class CEMConfig:
     return_mean_elites: bool = False
     precision: str = "float32"
     backend: str = "auto"
+    chunk: int = -1
 
 
 @dataclasses.dataclass
@@ -141,6 +145,7 @@ class MPPIConfig:
     quantize: bool = True
     precision: str = "float32"
     backend: str = "auto"
+    chunk: int = -1
 
 
 @dataclasses.dataclass

@@ -48,5 +48,6 @@ def make_model_planner(
         deterministic=planner_cfg.deterministic,
         precision=planner_cfg.precision,
         backend=getattr(planner_cfg, "backend", "auto"),
+        chunk=getattr(planner_cfg, "chunk", -1),
     )
     return make_planner(planner_cfg, rollout.score, spec.action_dim), rollout

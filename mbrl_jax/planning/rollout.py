@@ -81,6 +81,7 @@ def make_rollout(
     deterministic: bool = False,
     precision: str = "float32",
     backend: str = "auto",
+    chunk: int = -1,
 ) -> Rollout:
     """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
 
@@ -93,6 +94,9 @@ def make_rollout(
       backend: ``xla`` (this module's scan), ``pallas`` (the fused kernel of
         :mod:`mbrl_jax.planning.fused`, propagation ``mean`` with a quadratic state cost), or
         ``auto`` (``pallas`` where it applies and the default device is a GPU).
+      chunk: candidates per chunk of the XLA rollout (``lax.map`` over chunks, so a chunk's
+        activations stay in cache; ~20% faster on a 2-core CPU); ``0``: all at once; ``-1``:
+        ``100·E`` on a CPU, all at once elsewhere.
     """
     if backend not in ("auto", "xla", "pallas"):
         raise ValueError(f"unknown backend '{backend}'; known: ['auto', 'pallas', 'xla']")
@@ -151,8 +155,21 @@ def make_rollout(
         last = denormalize_states(fm, s_hist[..., :s])
         return (acc + cost.terminal(last)).mean(0), ys
 
-    def score(problem: ModelProblem, actions, key):
+    def score_all(problem: ModelProblem, actions, key):
         return run(problem, actions, key, collect=False)[0]
+
+    c = (100 * spec.num_members if jax.default_backend() == "cpu" else 0) if chunk < 0 else chunk
+
+    def score(problem: ModelProblem, actions, key):
+        n = actions.shape[0]
+        if not c or n <= c:
+            return score_all(problem, actions, key)
+        m = -(-n // c)
+        pad = jnp.broadcast_to(actions[-1:], (m * c - n, *actions.shape[1:]))
+        parts = jnp.concatenate([actions, pad]).reshape(m, c, *actions.shape[1:])
+        keys = jax.random.split(key, m)
+        out = jax.lax.map(lambda xs: score_all(problem, *xs), (parts, keys))
+        return out.reshape(-1)[:n]
 
     def trajectories(problem: ModelProblem, actions, key):
         ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]

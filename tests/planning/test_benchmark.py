@@ -1,0 +1,28 @@
+"""The throughput benchmark runs and prints well-formed JSON lines (tiny workload; no timing)."""
+
+import json
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_benchmark_emits_json_lines(capsys):
+    sys.path.insert(0, ROOT)
+    try:
+        from benchmarks import mpc_throughput
+    except ImportError as err:  # pragma: no cover
+        pytest.skip(f"benchmark not importable: {err}")
+    args = ["--quick", "--workload", "40,3,2", "--impls", "jax,jax_naive", "--reps", "2"]
+    mpc_throughput.main(args)
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
+    rows = [ln for ln in lines if "impl" in ln]
+    assert {r["impl"] for r in rows} == {"jax", "jax_naive"}
+    keys = {"impl", "device", "N", "T", "E", "plans_per_s", "p50_ms", "p99_ms", "flops", "tflops"}
+    for r in rows:
+        assert keys <= set(r) and (r["N"], r["T"], r["E"]) == (40, 3, 2)
+        assert r["plans_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0
+    bf16 = [r for r in rows if r["precision"] == "bfloat16"]
+    assert bf16 and "rel_cost_err" in bf16[0]
