@@ -355,7 +355,7 @@ def tune(device, precisions):
     for prec in precisions:
         if prec == "float32":
             continue
-        shapes = itertools.product((32, 64, 128), (4, 8), (1,))
+        shapes = [(32, 4, 1), (64, 4, 1), (64, 8, 1), (128, 8, 1)]
         if prec != "bfloat16":
             shapes = [(64, 4, 1)]
         for rows, warps, stages in shapes:
