@@ -336,7 +336,7 @@ def floors(device):
     return out
 
 
-def tune(device, precisions):
+def tune(device, precisions, shapes_arg=None):
     """Fused-kernel launch shapes on W: error vs the fp32 XLA rollout, and p50 of the score."""
     from mbrl_jax.planning import fused
 
@@ -358,6 +358,8 @@ def tune(device, precisions):
         shapes = [(32, 4, 1), (64, 4, 1), (64, 8, 1), (128, 8, 1)]
         if prec != "bfloat16":
             shapes = [(64, 4, 1)]
+        if shapes_arg:  # "64x4,128x8": rows x warps (1 stage)
+            shapes = [(*map(int, sh.split("x")), 1) for sh in shapes_arg.split(",")]
         for rows, warps, stages in shapes:
             try:
                 fn = jax.jit(fused.make_fused_score(spec, cost, case.t, prec, rows, warps, stages))
@@ -491,6 +493,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="also append the JSON lines to this file")
     ap.add_argument("--floors", action="store_true", help="measure matmul and copy rates first")
     ap.add_argument("--tune", action="store_true", help="sweep the fused kernel's launch shape")
+    ap.add_argument("--tune-shapes", default=None, help="e.g. 64x4,128x8 (rows x warps)")
     ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
     ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
     args = ap.parse_args(argv)
@@ -518,7 +521,7 @@ def main(argv=None):
     if args.floors:
         guarded(floors, device)
     if args.tune and gpu:
-        guarded(tune, device, precisions)
+        guarded(tune, device, precisions, args.tune_shapes)
     lines = []
     n_w, t_w, e_w = (int(v) for v in args.workload.split(","))
     w = Case(n=n_w, t=t_w, e=e_w)
