@@ -25,30 +25,42 @@ from sim.config import SimConfig
 from sim.fast_env import make_env
 
 
-def run(flights, samples, members, hidden, horizon, steps, chunk, hz=50.0, repeats=3):
-    cfg = SimConfig(max_time_s=1e6, max_angle_deg=1e6)  # never terminate: time the full length
+def build(samples, members, hidden, horizon, hz=50.0):
+    """An endless flight (no termination), an untrained ensemble and its batched MPC policy."""
+    cfg = SimConfig(max_time_s=1e6, max_angle_deg=1e6, room_size=[1e6, 1e6, 1e6])
     env = make_env(cfg, hz)
-    spec = DynamicsSpec(num_members=members, hidden=(hidden, hidden))
-    model = make_dynamics(spec)
+    model = make_dynamics(DynamicsSpec(num_members=members, hidden=(hidden, hidden)))
     params = model.init(jax.random.key(0))
     one = np.ones
     norm = Normalizer(one(9) * 0, one(9) * 10, one(4) * 30000, one(4) * 42000, one(9) * 0, one(9))
-    pcfg = RandomShooterConfig(num_samples=samples, horizon=horizon)
-    policy = make_policy(model, params, norm, pcfg)
+    policy = make_policy(
+        model, params, norm, RandomShooterConfig(num_samples=samples, horizon=horizon)
+    )
+    return env, policy, params, norm
+
+
+def measure(env, policy, params, norm, flights, steps, chunk, repeats=3, devices=None):
+    """``(best seconds, compile seconds, last trajectory)`` of flying ``steps`` planned steps."""
     fp = mpc_flight_policy(policy)
     no_ramp = np.zeros((0, 4), np.float32)
-    ps = policy.init(flights, params, norm)
     t0 = time.perf_counter()
-    fly(env, fp, ps, jax.random.key(1), flights, chunk, no_ramp, chunk=chunk)
+    ps = policy.init(flights, params, norm)
+    fly(env, fp, ps, jax.random.key(1), flights, chunk, no_ramp, chunk=chunk, devices=devices)
     compile_s = time.perf_counter() - t0
     times = []
     for r in range(repeats):
         ps = policy.init(flights, params, norm)
         t0 = time.perf_counter()
-        traj = fly(env, fp, ps, jax.random.key(2 + r), flights, steps, no_ramp, chunk=chunk)
+        traj = fly(env, fp, ps, jax.random.key(2 + r), flights, steps, no_ramp, chunk=chunk,
+                   devices=devices)  # fmt: skip
         times.append(time.perf_counter() - t0)
+    return min(times), compile_s, traj
+
+
+def run(flights, samples, members, hidden, horizon, steps, chunk, repeats=3):
+    env, policy, params, norm = build(samples, members, hidden, horizon)
+    best, compile_s, traj = measure(env, policy, params, norm, flights, steps, chunk, repeats)
     n = int(np.asarray(traj.valid).sum())
-    best = min(times)
     return {
         "impl": "mbrl_jax.fly",
         "device": jax.devices()[0].device_kind,
@@ -84,9 +96,7 @@ def main(argv=None):
         r = run(b, a.samples, a.members, a.hidden, a.horizon, a.steps, a.chunk)
         print(json.dumps(r), flush=True)
         rows.append(r)
-    print(
-        f"\n{'device':>12} {'B':>5} {'N':>6} {'E':>2} {'T':>3} {'ms/step':>8} {'steps/s':>9}"
-    )
+    print(f"\n{'device':>12} {'B':>5} {'N':>6} {'E':>2} {'T':>3} {'ms/step':>8} {'steps/s':>9}")
     for r in rows:
         print(f"{r['device']:>12} {r['B']:>5} {r['N']:>6} {r['E']:>2} {r['T']:>3} "
               f"{r['ms_per_step']:>8.2f} {r['flight_steps_per_s']:>15.0f}")  # fmt: skip

@@ -15,44 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import os
+import sys
 
 import jax
-import numpy as np
 
-from mbrl_jax.experiment.flights import fly, mpc_flight_policy
-from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics
-from mbrl_jax.planning.config import RandomShooterConfig
-from mbrl_jax.planning.controller import make_policy
-from sim.config import SimConfig
-from sim.fast_env import make_env
-
-
-def build(samples, members, hidden, horizon, hz=50.0):
-    cfg = SimConfig(max_time_s=1e6, max_angle_deg=1e6, room_size=[1e6, 1e6, 1e6])
-    env = make_env(cfg, hz)
-    model = make_dynamics(DynamicsSpec(num_members=members, hidden=(hidden, hidden)))
-    params = model.init(jax.random.key(0))
-    o = np.ones
-    norm = Normalizer(o(9) * 0, o(9) * 10, o(4) * 30000, o(4) * 42000, o(9) * 0, o(9))
-    policy = make_policy(
-        model, params, norm, RandomShooterConfig(num_samples=samples, horizon=horizon)
-    )
-    return env, policy, params, norm
-
-
-def measure(env, policy, params, norm, flights, devices, steps, chunk, repeats=2):
-    fp = mpc_flight_policy(policy)
-    ramp = np.zeros((0, 4), np.float32)
-    fly(env, fp, policy.init(flights, params, norm), jax.random.key(1), flights, chunk, ramp,
-        chunk=chunk, devices=devices)  # fmt: skip
-    best = float("inf")
-    for r in range(repeats):
-        ps = policy.init(flights, params, norm)
-        t0 = time.perf_counter()
-        fly(env, fp, ps, jax.random.key(2 + r), flights, steps, ramp, chunk=chunk, devices=devices)
-        best = min(best, time.perf_counter() - t0)
-    return flights * steps / best
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from batched_flights import build, measure  # noqa: E402
 
 
 def main(argv=None):
@@ -79,9 +48,16 @@ def main(argv=None):
     devices = jax.devices()
     counts = [k for k in (1, 2, 4, 8) if k <= len(devices) and a.flights % k == 0]
     env, policy, params, norm = build(a.samples, a.members, a.hidden, a.horizon)
+    measure_rate = lambda devs: (
+        a.flights
+        * a.steps
+        / measure(env, policy, params, norm, a.flights, a.steps, a.chunk, repeats=2, devices=devs)[
+            0
+        ]
+    )
     rows, base = [], None
     for k in counts:
-        rate = measure(env, policy, params, norm, a.flights, devices[:k], a.steps, a.chunk)
+        rate = measure_rate(devices[:k])
         base = rate if base is None else base
         row = {
             "bench": "scaling", "device": devices[0].device_kind, "num_devices": k,
