@@ -20,3 +20,5 @@ deterministic: false
 quantize: true
 return_mean_elites: false
 precision: float32
+backend: xla
+chunk: -1

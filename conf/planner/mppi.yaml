@@ -18,3 +18,5 @@ num_particles: 5
 deterministic: false
 quantize: true
 precision: float32
+backend: xla
+chunk: -1

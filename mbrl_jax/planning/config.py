@@ -60,7 +60,8 @@ class RandomShooterConfig:
       precision: ``float32``, ``tf32`` (GPU TensorCore fp32 inputs) or ``bfloat16`` matmuls.
       backend: rollout implementation: ``xla``, ``pallas`` (the fused GPU kernel of
         :mod:`mbrl_jax.planning.fused`; propagation ``mean`` and quadratic costs only) or ``auto``
-        (``pallas`` where it applies on a GPU, else ``xla``).
+        (``pallas`` where it applies on a GPU, else ``xla``). Default ``xla`` until the kernel
+        has been timed and checked on a GPU (it is verified in interpret mode and lowers to Triton).
       chunk: candidates per sequential chunk of the XLA rollout (cache blocking); ``0``: none;
         ``-1``: ``100·E`` on a CPU, none on a GPU.
     """
@@ -77,7 +78,7 @@ class RandomShooterConfig:
     deterministic: bool = False
     quantize: bool = True
     precision: str = "float32"
-    backend: str = "auto"
+    backend: str = "xla"
     chunk: int = -1
 
 
@@ -112,7 +113,7 @@ class CEMConfig:
     quantize: bool = True
     return_mean_elites: bool = False
     precision: str = "float32"
-    backend: str = "auto"
+    backend: str = "xla"
     chunk: int = -1
 
 
@@ -144,7 +145,7 @@ class MPPIConfig:
     deterministic: bool = False
     quantize: bool = True
     precision: str = "float32"
-    backend: str = "auto"
+    backend: str = "xla"
     chunk: int = -1
 
 

@@ -47,7 +47,7 @@ def make_model_planner(
         num_particles=planner_cfg.num_particles,
         deterministic=planner_cfg.deterministic,
         precision=planner_cfg.precision,
-        backend=getattr(planner_cfg, "backend", "auto"),
+        backend=getattr(planner_cfg, "backend", "xla"),
         chunk=getattr(planner_cfg, "chunk", -1),
     )
     return make_planner(planner_cfg, rollout.score, spec.action_dim), rollout

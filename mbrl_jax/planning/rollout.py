@@ -80,7 +80,7 @@ def make_rollout(
     num_particles: int | None = None,
     deterministic: bool = False,
     precision: str = "float32",
-    backend: str = "auto",
+    backend: str = "xla",
     chunk: int = -1,
 ) -> Rollout:
     """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
