@@ -14,12 +14,15 @@ initial weights; neither validates (the evaluation is a small fraction of an epo
   (the step wrapped in ``torch.compile``).
 
 Prints one JSON line per implementation (``impl, device, E, rows, epochs, batch, seconds,
-epochs_per_s, steps_per_s, ms_per_step, compile_s, final_loss, loadavg_1m``) and a table.
-``seconds`` is the wall time of all epochs after the first (compile) epoch, scaled to
-``epochs``; ``final_loss`` (training loss of the last epoch) checks that both did the same
-training. ``loadavg_1m`` is the host's load when the line was written: PyTorch's OpenMP threads
-slow down by an order of magnitude when other processes share the cores, so compare only lines
-taken on a quiet machine.
+epochs_per_s, steps_per_s, ms_per_step, warmup_s, wall_s, epoch_s_min_max, final_loss,
+loadavg_1m``) and a table.
+``seconds`` is the median epoch after the first one, times ``epochs``, so a burst of
+load from other processes does not decide it; ``wall_s`` is the real total including the first
+epoch, ``epoch_s_min_max`` the spread, ``warmup_s`` what the first epoch took beyond the median
+(compilation for JAX and ``torch.compile``). ``final_loss`` (training loss of the last epoch) checks
+that both did the same training. ``loadavg_1m`` is the host's load when the line was written:
+PyTorch's OpenMP threads slow down by an order of magnitude while other processes share the
+cores (``--torch-threads 1`` avoids that), so compare lines taken on a quiet machine.
 
 Usage::
 
@@ -88,16 +91,12 @@ def bench_jax(spec, data, cfg, epochs, key):
     tdata = trainer.make_train_data(x, y, jnp.asarray(n, jnp.int32), jax.random.key(1))
     params = model.init(key)
     state = trainer.init(params)
-    t0 = time.perf_counter()
-    state, m = trainer.epoch(state, tdata, jax.random.key(2))
-    jax.block_until_ready(m)
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(epochs - 1):
+    times = []
+    for _ in range(epochs):
+        t0 = time.perf_counter()
         state, m = trainer.epoch(state, tdata, jax.random.key(2))
-    jax.block_until_ready(m)
-    per_epoch = (time.perf_counter() - t0) / max(epochs - 1, 1)
-    compile_s = max(first - per_epoch, 0.0)
+        jax.block_until_ready(m)
+        times.append(time.perf_counter() - t0)
     shared = {
         "x": np.asarray(x)[:n],
         "y": np.asarray(y)[:n],
@@ -106,7 +105,7 @@ def bench_jax(spec, data, cfg, epochs, key):
         "max_logvar": np.asarray(params["max_logvar"]),
         "min_logvar": np.asarray(params["min_logvar"]),
     }
-    return per_epoch, compile_s, float(m["loss"]), shared
+    return times, float(m["loss"]), shared
 
 
 def bench_torch(shared, cfg, epochs, device, compile_step=False):
@@ -160,19 +159,20 @@ def bench_torch(shared, cfg, epochs, device, compile_step=False):
         return total / count
 
     sync = (lambda: torch.cuda.synchronize()) if dev.type == "cuda" else (lambda: None)
-    t0 = time.perf_counter()
-    loss = epoch()
-    sync()
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(epochs - 1):
+    times = []
+    for _ in range(epochs):
+        t0 = time.perf_counter()
         loss = epoch()
-    sync()
-    per_epoch = (time.perf_counter() - t0) / max(epochs - 1, 1)
-    return per_epoch, max(first - per_epoch, 0.0), float(loss)
+        sync()
+        times.append(time.perf_counter() - t0)
+    return times, float(loss)
 
 
-def record(impl, device, args, per_epoch, compile_s, loss, steps_per_epoch):
+def record(impl, device, args, times, loss, steps_per_epoch):
+    """One JSON line; ``times`` are the wall seconds of each epoch, the first one compiling."""
+    times = np.asarray(times)
+    rest = times[1:] if times.size > 1 else times
+    per_epoch = float(np.median(rest))
     line = {
         "impl": impl,
         "device": device,
@@ -184,7 +184,9 @@ def record(impl, device, args, per_epoch, compile_s, loss, steps_per_epoch):
         "epochs_per_s": round(1.0 / per_epoch, 3),
         "steps_per_s": round(steps_per_epoch / per_epoch, 1),
         "ms_per_step": round(1e3 * per_epoch / steps_per_epoch, 4),
-        "compile_s": round(compile_s, 2),
+        "warmup_s": round(max(float(times[0]) - per_epoch, 0.0), 2),
+        "wall_s": round(float(times.sum()), 2),
+        "epoch_s_min_max": [round(float(rest.min()), 3), round(float(rest.max()), 3)],
         "final_loss": round(loss, 4),
         "loadavg_1m": round(os.getloadavg()[0], 2),
     }
@@ -197,7 +199,7 @@ def print_table(lines):
         f"\n{lines[0]['device']}: E={lines[0]['E']}, {lines[0]['rows']} rows, batch "
         f"{lines[0]['batch']}, {lines[0]['epochs']} epochs"
     )
-    head = f"{'impl':<14}{'seconds':>10}{'epochs/s':>10}{'ms/step':>10}{'compile s':>11}{'loss':>9}"
+    head = f"{'impl':<14}{'seconds':>10}{'epochs/s':>10}{'ms/step':>10}{'warmup s':>11}{'loss':>9}"
     print(head)
     print("-" * len(head))
     base = next((ln for ln in lines if ln["impl"] == "torch"), None)
@@ -205,7 +207,7 @@ def print_table(lines):
         speed = f"  x{base['seconds'] / ln['seconds']:.2f} vs torch" if base else ""
         print(
             f"{ln['impl']:<14}{ln['seconds']:>10.2f}{ln['epochs_per_s']:>10.2f}"
-            f"{ln['ms_per_step']:>10.3f}{ln['compile_s']:>11.2f}{ln['final_loss']:>9.3f}{speed}"
+            f"{ln['ms_per_step']:>10.3f}{ln['warmup_s']:>11.2f}{ln['final_loss']:>9.3f}{speed}"
         )
 
 
@@ -234,8 +236,8 @@ def main(argv=None):
     steps = -(-args.rows // args.batch)
     device = device_name()
     lines = []
-    per_epoch, compile_s, loss, shared = bench_jax(spec, data, cfg, args.epochs, jax.random.key(0))
-    lines.append(record("jax", device, args, per_epoch, compile_s, loss, steps))
+    times, loss, shared = bench_jax(spec, data, cfg, args.epochs, jax.random.key(0))
+    lines.append(record("jax", device, args, times, loss, steps))
     if not args.no_torch:
         try:
             import torch
