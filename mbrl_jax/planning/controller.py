@@ -116,12 +116,15 @@ def make_policy(
     p_eq = p_eq_array(planner_cfg, spec.action_dim)
     h, t_len, a_dim = spec.history, planner_cfg.horizon, spec.action_dim
 
-    def init(batch_size: int, params_=None, norm_=None) -> PolicyState:
+    default_params, default_norm = params, norm
+    del params, norm  # ``step`` must not close over them (retraining would not show)
+
+    def init(batch_size: int, params=None, norm=None) -> PolicyState:
         b = int(batch_size)
         zeros = jnp.zeros((b, t_len, a_dim), jnp.float32)
         return PolicyState(
-            params=params if params_ is None else params_,
-            norm=norm if norm_ is None else norm_,
+            params=default_params if params is None else params,
+            norm=default_norm if norm is None else norm,
             states=jnp.zeros((b, h, spec.in_state_dim), jnp.float32),
             past_actions=jnp.broadcast_to(p_eq, (b, h - 1, a_dim)).astype(jnp.float32),
             planner=bplanner.init(b),
