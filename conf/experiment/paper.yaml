@@ -10,8 +10,8 @@ experiment:
   note: "paper size: E=5 x (250, 250), N=5000"
 sim:
   max_time_s: 10.0
-# The fused Pallas rollout (planner.backend=auto on a GPU) failed inside the batched flight scan on
-# an H100 (shared-memory limit, see benchmarks/RESULTS.md); the XLA rollout flies the experiment.
+# The fused Pallas rollout (planner.backend=pallas/auto) failed inside the batched flight scan on an
+# H100 (shared-memory limit, see benchmarks/RESULTS.md): the experiment flies the XLA rollout.
 planner:
   num_samples: 5000
   backend: xla
