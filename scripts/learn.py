@@ -40,7 +40,8 @@ def latest_run(experiment_name: str, exclude: str) -> str:
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base=None)
 def main(dcfg: DictConfig) -> None:
-    logging.getLogger("absl").setLevel(logging.WARNING)  # orbax logs every file at INFO
+    for noisy in ("absl", "jax"):  # orbax logs every file at INFO, jax its backend probing
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     cfg = freeze(dcfg)
     from mbrl_jax.experiment.learn_hover import Experiment
 
