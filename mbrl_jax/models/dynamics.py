@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.data.dataset import EULER, STATE_DIM
+from mbrl_jax.data.dataset import EULER, STATE_DIM, YAW
 from mbrl_jax.data.history import Stacked
 from mbrl_jax.models.ensemble import Ensemble, EnsembleSpec, Params, make_ensemble
 
@@ -33,6 +33,8 @@ class DynamicsSpec:
       extra_channels: names of extra per-step input channels (``('vbat',)``), input only.
       delta_dims: state dims predicted as a change ``s_{t+1} - s_t``; the rest are absolute.
       num_members, hidden, activation, init_max_logvar, init_min_logvar: the ensemble's.
+      wrap_dims: delta dims that are angles in degrees (yaw), wrapped at ±180; indices at or
+        past ``state_dim`` are ignored (toy systems).
     """
 
     history: int = 4
@@ -45,6 +47,7 @@ class DynamicsSpec:
     init_min_logvar: float = -10.0
     state_dim: int = STATE_DIM
     action_dim: int = 4
+    wrap_dims: tuple[int, ...] = (YAW,)
 
     def __post_init__(self):
         bad = [d for d in self.delta_dims if not 0 <= d < self.state_dim]
@@ -60,6 +63,13 @@ class DynamicsSpec:
     @property
     def in_dim(self) -> int:
         return self.history * (self.in_state_dim + self.action_dim)
+
+    @property
+    def wrap_mask(self) -> np.ndarray:
+        """Delta dims that are angles in degrees wrapping at ±180 (of ``wrap_dims``)."""
+        m = np.zeros(self.state_dim, bool)
+        m[[d for d in self.wrap_dims if d < self.state_dim]] = True
+        return m & self.delta_mask
 
     @property
     def delta_mask(self) -> np.ndarray:
@@ -94,16 +104,33 @@ class Normalizer(NamedTuple):
     target_std: jax.Array
 
 
+def wrap_degrees(x):
+    """Angles in degrees to ``[-180, 180)``."""
+    return x - 360.0 * jnp.floor((x + 180.0) / 360.0)  # exact for angles already in range
+
+
 def raw_targets(spec: DynamicsSpec, state, next_state):
-    """``[..., S]`` training target in raw units: delta on ``delta_dims``, absolute elsewhere."""
+    """``[..., S]`` training target in raw units: delta on ``delta_dims``, absolute elsewhere.
+
+    Deltas of ``wrap_dims`` (yaw) are wrapped to [-180, 180): a step from 179° to -179° is +2°,
+    not a -358° outlier.
+    """
     mask = jnp.asarray(spec.delta_mask)
-    return jnp.where(mask, next_state - state[..., : spec.state_dim], next_state)
+    delta = next_state - state[..., : spec.state_dim]
+    delta = jnp.where(jnp.asarray(spec.wrap_mask), wrap_degrees(delta), delta)
+    return jnp.where(mask, delta, next_state)
 
 
 def next_from_target(spec: DynamicsSpec, state, target):
-    """Inverse of :func:`raw_targets`: ``[..., S]`` next state from the current one and a target."""
+    """Inverse of :func:`raw_targets`: ``[..., S]`` next state from the current one and a target.
+
+    ``wrap_dims`` come back in [-180, 180), as the Crazyflie logs them. (The planners' fused
+    rollout works in normalised units and does not wrap: yaw costs near ±180° would need it.)
+    """
     mask = jnp.asarray(spec.delta_mask)
-    return jnp.where(mask, state[..., : spec.state_dim] + target, target)
+    nxt = state[..., : spec.state_dim] + target
+    nxt = jnp.where(jnp.asarray(spec.wrap_mask), wrap_degrees(nxt), nxt)
+    return jnp.where(mask, nxt, target)
 
 
 def fit_normalizer(spec: DynamicsSpec, data: Stacked, min_std: float = 1e-3) -> Normalizer:

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mbrl_jax.data.history import Stacked
 from mbrl_jax.models.dynamics import (
@@ -108,3 +109,19 @@ def test_predict_in_raw_units_matches_manual_pipeline():
     np.testing.assert_allclose(mp[0], mean[0, :4], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(mp[1], mean[1, 4:], rtol=1e-5, atol=1e-5)
     assert jnp.all(var > 0)
+
+
+def test_yaw_delta_wraps_at_180_degrees():
+    import jax.numpy as jnp
+
+    from mbrl_jax.models.dynamics import DynamicsSpec, next_from_target, raw_targets
+
+    spec = DynamicsSpec()
+    s = jnp.zeros(9).at[5].set(179.0).at[4].set(10.0)
+    nxt = jnp.zeros(9).at[5].set(-179.0).at[4].set(12.0)
+    t = raw_targets(spec, s, nxt)
+    assert float(t[5]) == pytest.approx(2.0) and float(t[4]) == pytest.approx(2.0)
+    back = next_from_target(spec, s, t)
+    assert float(back[5]) == pytest.approx(-179.0) and float(back[4]) == pytest.approx(12.0)
+    toy = DynamicsSpec(state_dim=2, action_dim=1, delta_dims=(0,))
+    assert not toy.wrap_mask.any()
