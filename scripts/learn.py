@@ -15,6 +15,7 @@ from __future__ import annotations
 import glob
 import logging
 import os
+import signal
 import sys
 
 import hydra
@@ -38,6 +39,10 @@ def latest_run(experiment_name: str, exclude: str) -> str:
     return max(runs, key=os.path.getmtime)
 
 
+def _terminate_as_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base=None)
 def main(dcfg: DictConfig) -> None:
     for noisy in ("absl", "jax"):  # orbax logs every file at INFO, jax its backend probing
@@ -45,6 +50,7 @@ def main(dcfg: DictConfig) -> None:
     cfg = freeze(dcfg)
     from mbrl_jax.experiment.learn_hover import Experiment
 
+    signal.signal(signal.SIGTERM, _terminate_as_interrupt)  # Slurm preemption: save, then exit
     out = HydraConfig.get().runtime.output_dir
     resume = bool(cfg.resume or cfg.resume_dir)
     run_dir = cfg.resume_dir or (latest_run(cfg.experiment.name, out) if cfg.resume else out)
