@@ -39,8 +39,8 @@ def _eq() -> tuple[float, ...]:
 
 
 @dataclasses.dataclass
-class RandomShooterConfig:
-    """The paper's random shooter (Lambert et al. 2019 sec. V).
+class PlannerConfig:
+    """Fields every sampling planner has (the random shooter uses exactly these).
 
     Attributes:
       name: registry name (``random_shooter``).
@@ -83,10 +83,15 @@ class RandomShooterConfig:
 
 
 @dataclasses.dataclass
-class CEMConfig:
+class RandomShooterConfig(PlannerConfig):
+    """The paper's random shooter (Lambert et al. 2019 sec. V); fields of :class:`PlannerConfig`."""
+
+
+@dataclasses.dataclass
+class CEMConfig(PlannerConfig):
     """Cross-entropy method over time-varying sequences ``[T, 4]`` (PETS, Chua et al. 2018).
 
-    Attributes (besides those of :class:`RandomShooterConfig`):
+    Attributes (besides those of :class:`PlannerConfig`):
       num_samples: candidates per iteration (total model rollouts = ``num_samples * iterations``).
       iterations: CEM refits per plan (inside the jit, ``lax.scan``).
       num_elites: best candidates the Gaussian is refit to.
@@ -98,31 +103,19 @@ class CEMConfig:
 
     name: str = "cem"
     num_samples: int = 1000
-    horizon: int = 12
     iterations: int = 5
     num_elites: int = 100
     alpha: float = 0.1
-    sigma: float = 5000.0
     min_sigma: float = 64.0
-    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
-    pwm_min: float = 20000.0
-    pwm_max: float = PWM_MAX
-    propagation: str = "mean"
-    num_particles: int = 5
-    deterministic: bool = False
-    quantize: bool = True
     return_mean_elites: bool = False
-    precision: str = "float32"
-    backend: str = "xla"
-    chunk: int = -1
 
 
 @dataclasses.dataclass
-class MPPIConfig:
+class MPPIConfig(PlannerConfig):
     """Model-predictive path integral control (Williams et al. 2017; the filtered form of
     Nagabandi et al. 2019, PDDM) over time-varying sequences ``[T, 4]``.
 
-    Attributes (besides those of :class:`RandomShooterConfig`):
+    Attributes (besides those of :class:`PlannerConfig`):
       num_samples: candidates per iteration.
       iterations: refits per plan (inside the jit).
       temperature: λ of the exponential weights ``exp(-(c - min c) / λ)``, in cost units.
@@ -132,21 +125,10 @@ class MPPIConfig:
 
     name: str = "mppi"
     num_samples: int = 1000
-    horizon: int = 12
     iterations: int = 3
     temperature: float = 10.0
     sigma: float = 3000.0
     beta: float = 0.7
-    p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
-    pwm_min: float = 20000.0
-    pwm_max: float = PWM_MAX
-    propagation: str = "mean"
-    num_particles: int = 5
-    deterministic: bool = False
-    quantize: bool = True
-    precision: str = "float32"
-    backend: str = "xla"
-    chunk: int = -1
 
 
 @dataclasses.dataclass
