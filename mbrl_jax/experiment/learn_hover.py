@@ -48,7 +48,7 @@ from mbrl_jax.experiment.report import (
     summarize_flights,
     write_csv,
 )
-from mbrl_jax.models.dynamics import make_dynamics
+from mbrl_jax.models.dynamics import Normalizer, make_dynamics
 from mbrl_jax.planning.base import p_eq_array
 from mbrl_jax.planning.controller import make_policy
 from mbrl_jax.training import dynamics_spec, fit
@@ -153,6 +153,14 @@ def _flight_records(traj, rollout: int, offset: int) -> list[dict]:
     ]
 
 
+def identity_normalizer(spec) -> Normalizer:
+    """Unit statistics: a placeholder for building the policy before any model is trained."""
+    s_in, a, s = spec.in_state_dim, spec.action_dim, spec.state_dim
+    z, o = np.zeros, np.ones
+    return Normalizer(z(s_in, np.float32), o(s_in, np.float32), z(a, np.float32),
+                      o(a, np.float32), z(s, np.float32), o(s, np.float32))  # fmt: skip
+
+
 class Experiment:
     """Builds the simulator, model, policy and trainer of a config once; runs rollouts."""
 
@@ -180,13 +188,10 @@ class Experiment:
         self.with_vbat = "vbat" in tuple(cfg.model.extra_channels)
         self.p_eq = np.asarray(p_eq_array(cfg.planner))
         self.random_policy = random_flight_policy(self.p_eq, float(cfg.planner.sigma))
+        # the policy is built once; each rollout passes its trained params and normaliser in
         params0 = self.model.init(jax.random.key(0))
-        from mbrl_jax.models.dynamics import Normalizer
-
-        s_in, a = self.model.spec.in_state_dim, self.model.spec.action_dim
-        ones = lambda n: np.ones(n, np.float32)
-        norm0 = Normalizer(ones(s_in) * 0, ones(s_in), ones(a) * 0, ones(a), ones(9) * 0, ones(9))
-        self.mpc = make_policy(self.model, params0, norm0, cfg.planner, cfg.cost)
+        self.mpc = make_policy(self.model, params0, identity_normalizer(self.model.spec),
+                               cfg.planner, cfg.cost)  # fmt: skip
         self.mpc_policy = mpc_flight_policy(self.mpc)
         self.ckpt = CheckpointManager(
             self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
@@ -291,7 +296,7 @@ class Experiment:
                 )  # fmt: skip
                 state = RunState(r, dataset, state.flights + flights, state.rows + [row])
                 _commit(self.run_dir, state)
-                tqdm.write(format_row(row)) if progress else print(format_row(row))
+                (tqdm.write if progress else print)(format_row(row))
                 if exp.plots:
                     self.plot(state, params, norm)
                 bar.update(1)
