@@ -39,7 +39,7 @@ from mbrl_jax.planning.costs import Cost
 KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
 # launch shape: rows per program, Triton warps and pipeline stages (tuned on one H100; see
 # ``benchmarks/mpc_throughput.py --tune``). A dict so a benchmark can retune it for a run.
-LOOPS = ("fori", "stream", "unroll")
+LOOPS = ("fori", "stream", "unroll", "nloop")
 TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 1, "loop": "fori"}
 
 
@@ -91,6 +91,10 @@ def make_fused_score(
       (small code); in both, Triton hoists the weight loads and keeps all weights resident in
       shared memory (~176 KB in bf16 for 2x256). ``stream`` keeps the loads inside the loop
       (weights re-read from L2 every step), so shared memory holds only the blocks in use.
+      ``nloop`` runs T as ``fori`` and, inside each step, the last hidden layer and the output
+      head as a loop over ``split`` column blocks of that layer (``y += act(x W[:, q]) Wmu[q]``):
+      its weight (the largest, 128 KB in bf16) is never resident, only one ``[F, F/split]``
+      block is on chip at a time; the other layers are not blocked.
     """
     block_rows = TILE["block_rows"] if block_rows is None else block_rows
     num_warps = TILE["num_warps"] if num_warps is None else num_warps
@@ -113,6 +117,12 @@ def make_fused_score(
     t_len, tm = int(horizon), int(block_rows)
     sp, ap, hp = _pow2(sx), _pow2(a), _pow2(h, 1)
     widths = [_pow2(w) for w in spec.hidden]
+    nloop = loop == "nloop" and len(widths) >= 2  # with one hidden layer: same as ``fori``
+    nb = split if nloop else 1  # column blocks of the last hidden layer, looped in the kernel
+    if nloop:
+        if split < 1 or widths[-1] % split or widths[-1] // split < 16:
+            raise ValueError(f"split={split} must divide {widths[-1]} into blocks of ≥ 16")
+        split = 1
     if split < 1 or any(w % split or w // split < 16 for w in widths):
         raise ValueError(f"split={split} must divide every padded width {widths} into ≥ 16")
     chunks = [w // split for w in widths]
@@ -124,6 +134,7 @@ def make_fused_score(
     n_hidden = len(widths)
     tw = 1.0 + cost.terminal_weight
     blocks = range(split)
+    cb = widths[-1] // nb
 
     def dot(x, w):
         return jnp.dot(x.astype(cd), w, preferred_element_type=jnp.float32, precision=prec)
@@ -151,12 +162,23 @@ def make_fused_score(
             for k in range(h):
                 pre = [pre[q] + dot(s_lags[k], ws_ref[k + z, q]) for q in blocks]
             x = [act(v) for v in pre]
-            for i in range(n_hidden - 1):
+            for i in range(n_hidden - 1 - nloop):
                 w, b = hid[2 * i], hid[2 * i + 1]
                 x = [
                     act(sum(dot(x[p], w[p + z, q]) for p in blocks) + b[q][None, :]) for q in blocks
                 ]
-            y = sum(dot(x[p], wmu_ref[p + z]) for p in blocks)
+            if nloop:  # last hidden layer and head, one column block of it at a time
+                w, b, (xin,) = hid[-2], hid[-1], x
+                xin = xin.astype(cd)
+
+                def head(q, y):
+                    cols = pl.ds(pl.multiple_of(q * cb, cb), cb)
+                    hq = act(dot(xin, w[0, 0, :, cols]) + b[0, cols][None, :])
+                    return y + dot(hq, wmu_ref[0, cols, :])
+
+                y = jax.lax.fori_loop(0, nb, head, jnp.zeros((tm, sp), jnp.float32))
+            else:
+                y = sum(dot(x[p], wmu_ref[p + z]) for p in blocks)
             new = delta[None, :] * s_lags[0] + y + bmu_ref[...][None, :]
             raw = new * std[None, :] + mean[None, :]
             total = total + step_w * jnp.sum(raw * raw * cw[None, :], axis=1)
