@@ -28,14 +28,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 SMOKE = os.environ.get("FUSED_TUNE_SMOKE") == "1"
 GRID = [  # offline shared-memory sizes (fused_inspect.py) of some of these: RESULTS.md
+    "64x4x1x4xnloop",
+    "128x8x2x4xnloop",
+    "64x4x2x4xnloop",
+    "128x4x2x2xnloop",
     "64x4x1x1xfori",
-    "64x4x1x2xstream",
-    "128x8x1x1xfori",
-    "64x4x1x2xfori",
-    "64x8x1x2xfori",
-    "64x4x1x4xstream",
-    "128x8x1x2xstream",
     "32x4x1x1xfori",
+    "64x4x1x2xstream",
+    "128x8x1x2xfori",
 ]
 
 
