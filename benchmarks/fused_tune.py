@@ -31,7 +31,7 @@ GRID = [  # offline shared-memory sizes (fused_inspect.py) of some of these: RES
     "64x4x1x4xnloop",
     "128x8x2x4xnloop",
     "64x4x2x4xnloop",
-    "128x4x2x2xnloop",
+    "32x4x1x4xnloop",
     "64x4x1x1xfori",
     "32x4x1x1xfori",
     "64x4x1x2xstream",
