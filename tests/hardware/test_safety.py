@@ -67,8 +67,14 @@ def test_guardian_stops_on_sigterm_while_main_thread_is_busy():
             os.kill(os.getpid(), signal.SIGTERM)
 
         threading.Thread(target=send).start()
-        # a long C call in the main thread: Python handlers cannot run, the wakeup fd does
-        np.linalg.svd(np.random.default_rng(0).standard_normal((900, 900)))
+        # a long C call in the main thread (~0.3-0.7 s here): Python handlers cannot run until
+        # it returns, the guardian's wakeup-fd thread does
+        np.linalg.svd(np.random.default_rng(0).standard_normal((1200, 1200)))
+        t_busy_end = time.monotonic()
         time.sleep(0.05)
     assert g.signal_received == signal.SIGTERM
-    assert fired and fired[0] - t_sig[0] < 0.02
+    assert fired, "the guardian never stopped the motors"
+    # stopped while the main thread was still busy, not when its handler could finally run; the
+    # latency bound is loose for a loaded 2-core CI box (typically 1-5 ms, 38 ms seen under load)
+    assert fired[0] < t_busy_end, "motors stopped only after the main thread's C call returned"
+    assert fired[0] - t_sig[0] < 0.15
