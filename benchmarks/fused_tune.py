@@ -128,6 +128,57 @@ def one(shape: str, precision: str, ref_path: str) -> dict:
     return line
 
 
+def device_ms(fn, args, reps=20):
+    """Device time of one ``fn(*args)`` call: ``reps`` chained calls inside one jit, so host
+    dispatch and argument handling (paid once) drop out. Each call adds ``0 * previous`` to
+    every float input, which XLA cannot fold away (NaN semantics), so nothing is hoisted out of
+    the loop; those adds are small fused XLA ops, so this is a slight overestimate."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    def chained(args):
+        def body(_, acc):
+            bump = lambda x: (
+                x + (0.0 * acc).astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+            )
+            out = fn(*jax.tree_util.tree_map(bump, args))
+            return sum(jnp.sum(o).astype(jnp.float32) for o in jax.tree_util.tree_leaves(out))
+
+        return jax.lax.fori_loop(0, reps, body, jnp.float32(0))
+
+    run = jax.jit(chained)
+    ms = times_ms(lambda: jax.block_until_ready(run(args)), 30)
+    return float(np.median(ms)) / reps
+
+
+def breakdown(shape: str, precision: str) -> None:
+    """Where the time of one W score goes (device times, host overhead excluded): the whole
+    score, its XLA part (:func:`fused.make_fused_score`'s ``prepare``), and the score at T=1, so
+    ``(T12 - T1) / 11`` is one in-kernel model step for all rows. Prints one JSON line."""
+    import jax
+    import numpy as np
+
+    from mbrl_jax.planning import fused
+
+    spec, cost, problem, cand, t = workload()
+    kw = parse_shape(shape)
+    key = jax.random.key(0)
+    line = {"shape": shape, "precision": precision, "breakdown": True}
+    score = fused.make_fused_score(spec, cost, t, precision, interpret=SMOKE, **kw)
+    fn = jax.jit(score)
+    jax.block_until_ready(fn(problem, cand, key))
+    host = times_ms(lambda: jax.block_until_ready(fn(problem, cand, key)))
+    line["score_host_ms"] = round(float(np.median(host)), 4)
+    line["score_dev_ms"] = round(device_ms(lambda p, c: score(p, c, key), (problem, cand)), 4)
+    line["prepare_dev_ms"] = round(device_ms(score.prepare, (problem, cand)), 4)
+    one = fused.make_fused_score(spec, cost, 1, precision, interpret=SMOKE, **kw)
+    line["score_t1_dev_ms"] = round(device_ms(lambda p, c: one(p, c, key), (problem, cand)), 4)
+    line["step_dev_ms"] = round((line["score_dev_ms"] - line["score_t1_dev_ms"]) / (t - 1), 4)
+    line["device"] = jax.devices()[0].device_kind
+    print(json.dumps(line), flush=True)
+
+
 def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None) -> list[dict]:
     """Runs every shape in a child process; returns the lines (errors included)."""
     own = ref_path is None
@@ -176,7 +227,12 @@ def main(argv=None):
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--ref", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--reference", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--breakdown", action="store_true", help="device-time split of each shape")
     a = ap.parse_args(argv)
+    if a.breakdown:
+        for sh in a.shapes.split(","):
+            breakdown(sh, a.precision)
+        return None
     if a.reference:
         return reference(a.reference)
     if a.one:

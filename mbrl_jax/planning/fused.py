@@ -285,4 +285,5 @@ def make_fused_score(
             costs = costs + cost.action(actions).sum(-1) * (t_len if const else 1)
         return costs
 
+    score.prepare = prepare  # the XLA part alone, for benchmarks/fused_tune.py --breakdown
     return score
