@@ -210,8 +210,8 @@ def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min
         return
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
     if out.returncode:
-        print(f"# crazyflow failed (rc {out.returncode}): {out.stderr.strip().splitlines()[-1:]}",
-              flush=True)  # fmt: skip
+        tail = "\n".join(out.stderr.strip().splitlines()[-25:])
+        print(f"# crazyflow failed (rc {out.returncode}):\n{tail}", flush=True)
     for ln in lines:
         row = json.loads(ln)
         row.update(physics_hz=500, control_hz=500, control_steps_per_s=row["physics_steps_per_s"])

@@ -37,10 +37,11 @@ from mbrl_jax.models.propagation import fuse, normalize_actions, normalize_state
 from mbrl_jax.planning.costs import Cost
 
 KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
-# launch shape: rows per program, Triton warps and pipeline stages (tuned on one H100; see
-# ``benchmarks/mpc_throughput.py --tune``). A dict so a benchmark can retune it for a run.
+# launch shape: rows per program, Triton warps and pipeline stages, blocks and loop (the best of
+# ``benchmarks/fused_tune.py`` on one H100, bf16, session 3: 64x4x1x4xnloop; the resident-weight
+# ``fori`` shape did not compile within 45 s there). A dict so a benchmark can retune it.
 LOOPS = ("fori", "stream", "unroll", "nloop")
-TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 1, "loop": "fori"}
+TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 4, "loop": "nloop"}
 
 
 def _pow2(n: int, lo: int = 16) -> int:
@@ -99,7 +100,8 @@ def make_fused_score(
     block_rows = TILE["block_rows"] if block_rows is None else block_rows
     num_warps = TILE["num_warps"] if num_warps is None else num_warps
     num_stages = TILE["num_stages"] if num_stages is None else num_stages
-    split = TILE["split"] if split is None else int(split)
+    split_given = split is not None
+    split = int(split) if split_given else TILE["split"]
     loop = TILE["loop"] if loop is None else loop
     if cost.state_weights is None:
         raise ValueError("the fused kernel needs a cost with quadratic state_weights")
@@ -117,6 +119,9 @@ def make_fused_score(
     t_len, tm = int(horizon), int(block_rows)
     sp, ap, hp = _pow2(sx), _pow2(a), _pow2(h, 1)
     widths = [_pow2(w) for w in spec.hidden]
+    if not split_given:  # the tuned default, halved until it fits a small model's widths
+        while split > 1 and any(w % split or w // split < 16 for w in widths):
+            split //= 2
     nloop = loop == "nloop" and len(widths) >= 2  # with one hidden layer: same as ``fori``
     nb = split if nloop else 1  # column blocks of the last hidden layer, looped in the kernel
     if nloop:
