@@ -8,10 +8,12 @@ fused rollout for CUDA on the CPU (Pallas' Triton lowering runs in Python), writ
 to ``--out-dir``, and compiles it for sm_90 with a pip ``triton`` (in ``--triton-python``, its own
 interpreter, since it needs no jax). Each line: ``shared`` bytes per program (the H100 allows
 232,448), the number of ``wgmma`` instructions in the PTX (0 means the matmuls missed Hopper's
-tensor-core path) and ``ld.local`` (register spills). Use it to reject launch shapes before
-spending device time; jaxlib's bundled Triton is another version and has asked for more shared
-memory than this one reports (365,568 vs 180,224 bytes for ``64x4x1x1xunroll``), so treat the
-numbers as lower bounds. Compiling one shape takes 1-4 minutes on a 2-core CPU.
+tensor-core path), and ``registers`` / ``spill_store_bytes`` per thread from the ptxas that pip
+Triton ships (``ld.local`` in the PTX does not show spills: ptxas allocates the registers).
+Use it to reject launch shapes before spending device time; jaxlib's bundled Triton is another
+version and has asked for more shared memory than this one reports (365,568 vs 180,224 bytes
+for ``64x4x1x1xunroll``), so treat the numbers as lower bounds. Compiling one shape takes 1-4
+minutes on a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -31,8 +33,27 @@ path, warps, stages = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 k = triton.compile(path, target=GPUTarget("cuda", 90, 32),
                    options=dict(num_warps=warps, num_stages=stages))
 ptx = k.asm.get("ptx", "")
-print(json.dumps({"shared": k.metadata.shared, "wgmma": ptx.count("wgmma.mma_async"),
-                  "ld_local": ptx.count("ld.local"), "triton": triton.__version__}))
+line = {"shared": k.metadata.shared, "wgmma": ptx.count("wgmma.mma_async"),
+        "ld_local": ptx.count("ld.local"), "triton": triton.__version__}
+# registers and spills are decided by ptxas (PTX has virtual registers): the newest ptxas that
+# pip Triton ships reads its PTX version
+import os, re, subprocess, tempfile
+bindir = os.path.join(os.path.dirname(triton.__file__), "backends", "nvidia", "bin")
+for name in ("ptxas-blackwell", "ptxas"):
+    exe = os.path.join(bindir, name)
+    if not os.path.exists(exe):
+        continue
+    with tempfile.NamedTemporaryFile("w", suffix=".ptx", delete=False) as f:
+        f.write(ptx)
+    out = subprocess.run([exe, "-arch=sm_90a", "-v", f.name, "-o", os.devnull],
+                         capture_output=True, text=True).stderr
+    regs = re.findall(r"Used (\d+) registers", out)
+    if regs:
+        line["registers"] = int(regs[-1])
+        sp = re.findall(r"(\d+) bytes spill stores", out)
+        line["spill_store_bytes"] = int(sp[-1]) if sp else 0
+        break
+print(json.dumps(line))
 """
 
 

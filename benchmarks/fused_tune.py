@@ -7,7 +7,8 @@ A shape is ``rows x warps x stages x split x loop`` (see
 :func:`mbrl_jax.planning.fused.make_fused_score`). Triton may reject a shape (shared memory) or
 take minutes to compile an unrolled one, so every shape runs in a child process with a timeout;
 one failure costs only its own line. Each line: the shape, ``p50_ms``/``p99_ms`` of one W score
-(5000 candidates x 5 members x 12 steps), ``max_rel_err`` of the costs against the fp32 XLA
+(5000 candidates x 5 members x 12 steps) as the host sees it, ``dev_ms`` its device time (see
+:func:`device_ms`; shapes are ranked by it), ``max_rel_err`` of the costs against the fp32 XLA
 rollout, ``choice_rel_err`` (the fp32 cost of the kernel's argmin relative to the fp32 optimum:
 the issue's 1e-3 precision check), and ``b10_p50_ms``: the same score ``vmap``-ed over 10 states,
 as the batched flights call it. Numbers are printed, never asserted.
@@ -110,6 +111,8 @@ def one(shape: str, precision: str, ref_path: str) -> dict:
     line.update(
         p50_ms=round(float(np.median(ms)), 4), p99_ms=round(float(np.quantile(ms, 0.99)), 4)
     )
+    key = jax.random.key(0)
+    line["dev_ms"] = round(device_ms(lambda p, c: score(p, c, key), (problem, cand)), 4)
     line["max_rel_err"] = float(f"{np.max(np.abs(got - ref) / np.abs(ref)):.3g}")
     line["choice_rel_err"] = float(f"{abs(ref[np.argmin(got)] - ref.min()) / abs(ref.min()):.3g}")
     # as the batched flights call it: vmap over 10 states (Pallas adds a grid axis)
@@ -179,6 +182,12 @@ def breakdown(shape: str, precision: str) -> None:
     print(json.dumps(line), flush=True)
 
 
+def rank(line: dict) -> float:
+    """Device time where measured: host-timed p50 of the same shape varied 0.74-1.28 ms between
+    runs on one H100 (dispatch and argument handling), the device time does not."""
+    return line.get("dev_ms", line["p50_ms"])
+
+
 def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None) -> list[dict]:
     """Runs every shape in a child process; returns the lines (errors included)."""
     own = ref_path is None
@@ -205,16 +214,18 @@ def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None)
         print(json.dumps(line), flush=True)
         lines.append(line)
     ok = [ln for ln in lines if "p50_ms" in ln and ln["choice_rel_err"] <= 1e-3]
-    print(f"\n{'shape':<18}{'p50 ms':>9}{'p99 ms':>9}{'B=10 ms':>9}{'max err':>10}{'choice':>9}")
+    print(f"\n{'shape':<18}{'dev ms':>9}{'p50 ms':>9}{'p99 ms':>9}{'B=10 ms':>9}{'max err':>10}"
+          f"{'choice':>9}")  # fmt: skip
     for ln in lines:
         if "p50_ms" not in ln:
             print(f"{ln['shape']:<18}  {ln['error'][:70]}")
             continue
         b10 = ln.get("b10_p50_ms", float("nan"))
-        print(f"{ln['shape']:<18}{ln['p50_ms']:>9.3f}{ln['p99_ms']:>9.3f}{b10:>9.3f}"
+        dev = ln.get("dev_ms", float("nan"))
+        print(f"{ln['shape']:<18}{dev:>9.3f}{ln['p50_ms']:>9.3f}{ln['p99_ms']:>9.3f}{b10:>9.3f}"
               f"{ln['max_rel_err']:>10.2g}{ln['choice_rel_err']:>9.2g}")  # fmt: skip
     if ok:
-        best = min(ok, key=lambda ln: ln["p50_ms"])
+        best = min(ok, key=rank)
         print(json.dumps({"best": best["shape"], "p50_ms": best["p50_ms"], "xla_p50_ms": xla}))
     return lines
 

@@ -353,7 +353,7 @@ def tune(device, precisions, shapes_arg=None):
         shapes = shapes_arg.split(",") if shapes_arg else fused_tune.GRID
         for ln in fused_tune.sweep(shapes, prec, timeout_s=TUNE_TIMEOUT_S):
             if "p50_ms" in ln and ln["choice_rel_err"] <= 1e-3:
-                if best is None or ln["p50_ms"] < best["p50_ms"]:
+                if best is None or fused_tune.rank(ln) < fused_tune.rank(best):
                     best = ln
     if best:
         fused.TILE.update(fused_tune.parse_shape(best["shape"]))

@@ -40,7 +40,7 @@ KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
 # launch shape: rows per program, Triton warps and pipeline stages, blocks and loop (the best of
 # ``benchmarks/fused_tune.py`` on one H100, bf16, session 3: 64x4x1x4xnloop; the resident-weight
 # ``fori`` shape did not compile within 45 s there). A dict so a benchmark can retune it.
-LOOPS = ("fori", "stream", "unroll", "nloop")
+LOOPS = ("fori", "stream", "unroll", "nloop", "bloop")
 TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 4, "loop": "nloop"}
 
 
@@ -96,6 +96,9 @@ def make_fused_score(
       head as a loop over ``split`` column blocks of that layer (``y += act(x W[:, q]) Wmu[q]``):
       its weight (the largest, 128 KB in bf16) is never resident, only one ``[F, F/split]``
       block is on chip at a time; the other layers are not blocked.
+      ``bloop`` is ``nloop`` with every layer in ``split`` blocks (activations kept as bf16
+      blocks), so no ``[rows, F]`` f32 tile is live at once: ``nloop`` needs 255 registers and
+      spills at 64x4 (ptxas, sm_90a).
     """
     block_rows = TILE["block_rows"] if block_rows is None else block_rows
     num_warps = TILE["num_warps"] if num_warps is None else num_warps
@@ -123,6 +126,7 @@ def make_fused_score(
         while split > 1 and any(w % split or w // split < 16 for w in widths):
             split //= 2
     nloop = loop == "nloop" and len(widths) >= 2  # with one hidden layer: same as ``fori``
+    bloop = loop == "bloop" and len(widths) >= 2
     nb = split if nloop else 1  # column blocks of the last hidden layer, looped in the kernel
     if nloop:
         if split < 1 or widths[-1] % split or widths[-1] // split < 16:
@@ -167,7 +171,9 @@ def make_fused_score(
             for k in range(h):
                 pre = [pre[q] + dot(s_lags[k], ws_ref[k + z, q]) for q in blocks]
             x = [act(v) for v in pre]
-            for i in range(n_hidden - 1 - nloop):
+            if bloop:  # bf16 blocks now: the f32 [rows, F] activations never all live at once
+                x = [v.astype(cd) for v in x]
+            for i in range(n_hidden - 1 - nloop - bloop):
                 w, b = hid[2 * i], hid[2 * i + 1]
                 x = [
                     act(sum(dot(x[p], w[p + z, q]) for p in blocks) + b[q][None, :]) for q in blocks
@@ -182,6 +188,14 @@ def make_fused_score(
                     return y + dot(hq, wmu_ref[0, cols, :])
 
                 y = jax.lax.fori_loop(0, nb, head, jnp.zeros((tm, sp), jnp.float32))
+            elif bloop:  # last hidden layer and head looped over its output blocks q
+                w, b = hid[-2], hid[-1]
+
+                def head(q, y):
+                    hq = act(sum(dot(x[p], w[p, q]) for p in blocks) + b[q][None, :])
+                    return y + dot(hq, wmu_ref[q])
+
+                y = jax.lax.fori_loop(0, split, head, jnp.zeros((tm, sp), jnp.float32))
             else:
                 y = sum(dot(x[p], wmu_ref[p + z]) for p in blocks)
             new = delta[None, :] * s_lags[0] + y + bmu_ref[...][None, :]
