@@ -153,21 +153,23 @@ def make_fused_score(
         wmu_ref, bmu_ref, vec_ref, zero_ref, o_ref = refs[2 * (n_hidden - 1) :]
         delta, mean, std, cw = (vec_ref[i] for i in range(4))
 
-        def step(t, j, carry, step_w, z=0):
+        def step(t, j, carry, step_w, z=0, za=0):
             """One model step for the tile; ``j = min(t, H-1)`` picks the warm-up weights.
 
             ``z``: an index offset that is 0 at run time but opaque to the compiler (``stream``),
             so the weight loads stay inside the loop instead of being hoisted into shared memory.
+            ``za`` (``bloop``): the same for the first layer's action weights and bias only, so
+            their loop-invariant products (``[rows, F]`` f32) are not hoisted into registers.
             """
             s_lags, a_lags, total = carry
             if const:
                 c = a_ref[...]
-                pre = [dot(c, wa_ref[j + z, q]) + ab_ref[j, q][None, :] for q in blocks]
+                pre = [dot(c, wa_ref[j + z + za, q]) + ab_ref[j + za, q][None, :] for q in blocks]
             else:
                 a_lags = (a_ref[t], *a_lags[:-1])
-                pre = [ab_ref[j, q][None, :] for q in blocks]
+                pre = [ab_ref[j + za, q][None, :] for q in blocks]
                 for k in range(h):
-                    pre = [pre[q] + dot(a_lags[k], wa_ref[k + z, q]) for q in blocks]
+                    pre = [pre[q] + dot(a_lags[k], wa_ref[k + z + za, q]) for q in blocks]
             for k in range(h):
                 pre = [pre[q] + dot(s_lags[k], ws_ref[k + z, q]) for q in blocks]
             x = [act(v) for v in pre]
@@ -215,8 +217,10 @@ def make_fused_score(
             for t in range(warm):
                 carry = step(t, t, carry, tw if t == t_len - 1 else 1.0)
             if t_len > warm:
-                stream = loop == "stream"
-                body = lambda t, carry: step(t, h - 1, carry, 1.0, zero_ref[0] * t if stream else 0)
+                opaque = lambda t, on: zero_ref[0] * t if on else 0
+                body = lambda t, carry: step(
+                    t, h - 1, carry, 1.0, opaque(t, loop == "stream"), opaque(t, bloop)
+                )
                 carry = jax.lax.fori_loop(warm, t_len - 1, body, carry)
                 carry = step(t_len - 1, h - 1, carry, tw)
         o_ref[...] = carry[2]
