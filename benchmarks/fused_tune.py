@@ -28,16 +28,15 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 SMOKE = os.environ.get("FUSED_TUNE_SMOKE") == "1"
-GRID = [  # offline shared-memory sizes (fused_inspect.py) of some of these: RESULTS.md
+GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESULTS.md notes v5-v10
+    "64x4x1x2xbloop",
+    "64x4x1x4xbloop",
+    "128x8x1x2xbloop",
     "64x4x1x4xnloop",
     "128x8x2x4xnloop",
-    "64x4x2x4xnloop",
     "32x4x1x4xnloop",
-    "64x4x1x1xfori",
-    "32x4x1x1xfori",
     "64x4x1x2xstream",
-    "128x8x1x2xfori",
-]
+]  # the resident-weight ``fori``/``unroll`` shapes did not compile within 45 s on an H100
 
 
 def parse_shape(text: str) -> dict:

@@ -37,11 +37,12 @@ from mbrl_jax.models.propagation import fuse, normalize_actions, normalize_state
 from mbrl_jax.planning.costs import Cost
 
 KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
-# launch shape: rows per program, Triton warps and pipeline stages, blocks and loop (the best of
-# ``benchmarks/fused_tune.py`` on one H100, bf16, session 3: 64x4x1x4xnloop; the resident-weight
-# ``fori`` shape did not compile within 45 s there). A dict so a benchmark can retune it.
+# launch shape: rows per program, Triton warps and pipeline stages, blocks and loop: the lowest
+# device time of ``benchmarks/fused_tune.py --breakdown`` on one H100 in bf16 (session 3:
+# 64x4x1x2xbloop 0.442 ms, 64x4x1x4xnloop 0.488 ms; the resident-weight ``fori`` shape did not
+# compile within 45 s). A dict so a benchmark can retune it for a run.
 LOOPS = ("fori", "stream", "unroll", "nloop", "bloop")
-TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 4, "loop": "nloop"}
+TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 2, "loop": "bloop"}
 
 
 def _pow2(n: int, lo: int = 16) -> int:
