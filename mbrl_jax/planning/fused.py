@@ -41,7 +41,7 @@ KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
 # device time of ``benchmarks/fused_tune.py --breakdown`` on one H100 in bf16 (session 3:
 # 64x4x1x2xbloop 0.442 ms, 64x4x1x4xnloop 0.488 ms; the resident-weight ``fori`` shape did not
 # compile within 45 s). A dict so a benchmark can retune it for a run.
-LOOPS = ("fori", "stream", "unroll", "nloop", "bloop")
+LOOPS = ("fori", "stream", "unroll", "nloop", "bloop", "cat")
 TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 2, "loop": "bloop"}
 
 
@@ -51,6 +51,24 @@ def _pow2(n: int, lo: int = 16) -> int:
 
 def _pad(x, shape):
     return jnp.pad(x, [(0, s - d) for d, s in zip(x.shape, shape, strict=True)])
+
+
+def _join(tiles, stack=jnp.stack):
+    """``[R, C]`` tiles (a power of two of them) -> one ``[R, n·C]`` by pairwise stacking along a
+    new last axis, the one concatenation Triton has (``tt.join``); columns come out interleaved.
+    ``stack=np.stack`` on index tiles gives that column order (see :func:`_join_perm`)."""
+    while len(tiles) > 1:
+        tiles = [stack([tiles[i], tiles[i + 1]], axis=-1) for i in range(0, len(tiles), 2)]
+    x = tiles[0]
+    return x.reshape(x.shape[0], -1)
+
+
+def _join_perm(n: int, width: int):
+    """Column ``j`` of ``_join`` of ``n`` tiles of ``width`` holds column ``perm[j]`` of their
+    plain concatenation (``[int]``, length ``n·width``)."""
+    import numpy as np
+
+    return _join([np.arange(width)[None, :] + k * width for k in range(n)], np.stack)[0]
 
 
 def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:
@@ -100,6 +118,11 @@ def make_fused_score(
       ``bloop`` is ``nloop`` with every layer in ``split`` blocks (activations kept as bf16
       blocks), so no ``[rows, F]`` f32 tile is live at once: ``nloop`` needs 255 registers and
       spills at 64x4 (ptxas, sm_90a).
+      ``cat`` is ``bloop`` with whole operands: the state lags are joined into one
+      ``[rows, H·16]`` tile (one K=64 dot instead of H dots of K=16) and each layer's bf16 blocks
+      into one ``[rows, F]`` tile (one K=F dot per output block instead of ``split`` dots), so
+      far fewer serialised ``wgmma`` + wait pairs per step; the join interleaves columns, which
+      the weights' rows are permuted for in ``prepare``.
     """
     block_rows = TILE["block_rows"] if block_rows is None else block_rows
     num_warps = TILE["num_warps"] if num_warps is None else num_warps
@@ -127,7 +150,8 @@ def make_fused_score(
         while split > 1 and any(w % split or w // split < 16 for w in widths):
             split //= 2
     nloop = loop == "nloop" and len(widths) >= 2  # with one hidden layer: same as ``fori``
-    bloop = loop == "bloop" and len(widths) >= 2
+    cat = loop == "cat"
+    bloop = (loop == "bloop" or cat) and len(widths) >= 2
     nb = split if nloop else 1  # column blocks of the last hidden layer, looped in the kernel
     if nloop:
         if split < 1 or widths[-1] % split or widths[-1] // split < 16:
@@ -163,19 +187,25 @@ def make_fused_score(
             their loop-invariant products (``[rows, F]`` f32) are not hoisted into registers.
             """
             s_lags, a_lags, total = carry
-            if const:
-                c = a_ref[...]
-                pre = [dot(c, wa_ref[j + z + za, q]) + ab_ref[j + za, q][None, :] for q in blocks]
-            else:
+            if not const:
                 a_lags = (a_ref[t], *a_lags[:-1])
-                pre = [ab_ref[j + za, q][None, :] for q in blocks]
+            if cat:
+                return step_cat(j, s_lags, a_lags, total, step_w, z, za)
+
+            def first(q):
+                """Block ``q`` of the first layer's activations, written out block by block."""
+                if const:
+                    v = dot(a_ref[...], wa_ref[j + z + za, q]) + ab_ref[j + za, q][None, :]
+                else:
+                    v = ab_ref[j + za, q][None, :]
+                    for k in range(h):
+                        v = v + dot(a_lags[k], wa_ref[k + z + za, q])
                 for k in range(h):
-                    pre = [pre[q] + dot(a_lags[k], wa_ref[k + z + za, q]) for q in blocks]
-            for k in range(h):
-                pre = [pre[q] + dot(s_lags[k], ws_ref[k + z, q]) for q in blocks]
-            x = [act(v) for v in pre]
-            if bloop:  # bf16 blocks now: the f32 [rows, F] activations never all live at once
-                x = [v.astype(cd) for v in x]
+                    v = v + dot(s_lags[k], ws_ref[k + z, q])
+                # bloop: a bf16 block at once, so one f32 [rows, F/split] tile is live at a time
+                return act(v).astype(cd) if bloop else act(v)
+
+            x = [first(q) for q in blocks]
             for i in range(n_hidden - 1 - nloop - bloop):
                 w, b = hid[2 * i], hid[2 * i + 1]
                 x = [
@@ -206,8 +236,38 @@ def make_fused_score(
             total = total + step_w * jnp.sum(raw * raw * cw[None, :], axis=1)
             return (new, *s_lags[:-1]), a_lags, total
 
-        s_lags = tuple(jnp.broadcast_to(s0_ref[k][None, :], (tm, sp)) for k in range(h))
-        a_lags = () if const else tuple(jnp.zeros((tm, ap), jnp.float32) for _ in range(h))
+        def step_cat(j, s_lags, a_lags, total, step_w, z, za):
+            """``step`` of ``cat``: joined lags, joined activation blocks, looped head."""
+            xs = _join(list(s_lags))  # [rows, HP·SP]
+            xa = a_ref[...] if const else _join(list(a_lags))
+
+            def first(q):
+                v = dot(xs, ws_ref[q + z]) + ab_ref[j + za, q][None, :]
+                v = v + dot(xa, wa_ref[j + za, q] if const else wa_ref[q + za])
+                return act(v).astype(cd)
+
+            xb = [first(q) for q in blocks]
+            if n_hidden == 1:
+                y = sum(dot(xb[q], wmu_ref[q]) for q in blocks)
+            else:
+                x = _join(xb)
+                for i in range(n_hidden - 2):
+                    w, b = hid[2 * i], hid[2 * i + 1]
+                    x = _join([act(dot(x, w[q]) + b[q][None, :]).astype(cd) for q in blocks])
+                w, b = hid[-2], hid[-1]
+
+                def head(q, y):
+                    return y + dot(act(dot(x, w[q]) + b[q][None, :]), wmu_ref[q])
+
+                y = jax.lax.fori_loop(0, split, head, jnp.zeros((tm, sp), jnp.float32))
+            new = delta[None, :] * s_lags[0] + y + bmu_ref[...][None, :]
+            raw = new * std[None, :] + mean[None, :]
+            total = total + step_w * jnp.sum(raw * raw * cw[None, :], axis=1)
+            return (new, *s_lags[:-1]), a_lags, total
+
+        n_lags = hp if cat else h  # cat joins a power of two of lag tiles (extra ones: weight 0)
+        s_lags = tuple(jnp.broadcast_to(s0_ref[k][None, :], (tm, sp)) for k in range(n_lags))
+        a_lags = () if const else tuple(jnp.zeros((tm, ap), jnp.float32) for _ in range(n_lags))
         carry = (s_lags, a_lags, jnp.zeros((tm,), jnp.float32))
         if loop == "unroll":
             for t in range(t_len):
@@ -241,7 +301,11 @@ def make_fused_score(
         fm = fuse(spec, problem.params, problem.norm)
         c1 = chunks[0]
         ws = fm.w_s.reshape(e, h, sx, -1)
-        ws = blocked(_pad(ws, (e, hp, sx, ws.shape[-1])), sp, c1, False).astype(cd)
+        if cat:  # rows in the joined lags' column order: [E, split, HP·SP, F/split]
+            ws = _pad(ws, (e, hp, sp, ws.shape[-1])).reshape(e, hp * sp, -1)
+            ws = blocked(ws[:, _join_perm(hp, sp)], hp * sp, c1, False).astype(cd)
+        else:
+            ws = blocked(_pad(ws, (e, hp, sx, ws.shape[-1])), sp, c1, False).astype(cd)
         wa = fm.w_a.reshape(e, h, a, -1)
         past = normalize_actions(fm, problem.past_actions)  # [H-1, A]
         # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]
@@ -253,12 +317,18 @@ def make_fused_score(
         const = actions.shape[1] == 1
         if const:
             wa = jnp.cumsum(wa, axis=1)
-        wa = blocked(_pad(wa, (e, hp, a, wa.shape[-1])), ap, c1, False).astype(cd)
+        if cat and not const:  # joined action lags: [E, split, HP·AP, F/split]
+            wa = _pad(wa, (e, hp, ap, wa.shape[-1])).reshape(e, hp * ap, -1)
+            wa = blocked(wa[:, _join_perm(hp, ap)], hp * ap, c1, False).astype(cd)
+        else:
+            wa = blocked(_pad(wa, (e, hp, a, wa.shape[-1])), ap, c1, False).astype(cd)
         hid = []
         for i in range(1, n_hidden):
             w, b = fm.hidden[i - 1]
+            if cat:  # rows in the joined blocks' order: [E, split, F_in, F_out/split]
+                w = _pad(w, (e, widths[i - 1], w.shape[-1]))[:, _join_perm(split, chunks[i - 1])]
             hid += [
-                blocked(w, widths[i - 1], chunks[i], True).astype(cd),
+                blocked(w, widths[i - 1], chunks[i], not cat).astype(cd),
                 _pad(b, (e, widths[i])).reshape(e, split, chunks[i]).astype(jnp.float32),
             ]
         wmu = _pad(fm.w_mu, (e, widths[-1], sp)).reshape(e, split, chunks[-1], sp).astype(cd)
