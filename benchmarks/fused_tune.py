@@ -36,6 +36,8 @@ GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESU
     "128x8x2x4xnloop",
     "32x4x1x4xnloop",
     "64x4x1x2xstream",
+    "64x4x1x4xcat",  # never timed on a GPU yet (ptxas: 768 B spills, 131,072 B shared)
+    "64x4x1x2xcat",
 ]  # the resident-weight ``fori``/``unroll`` shapes did not compile within 45 s on an H100
 
 
