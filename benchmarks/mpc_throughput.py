@@ -11,6 +11,9 @@ p50), and a closing table. Baselines run in the same process on the same device:
 * ``jax``: the project's planner (:mod:`mbrl_jax.planning`), per precision (``--precisions``);
   lower precisions also report ``rel_cost_err``, the fp32 cost of the action they chose relative
   to the fp32 plan's cost on the same candidates (must be ≤ 1e-3: ``precision_ok``);
+* ``jax_1dev``: the same planner on one device (``jax`` splits each plan's candidates over all
+  local devices, ``PlannerConfig.devices=0``; on a CPU ``--cpu-devices`` virtual ones, one per
+  core by default; on one GPU the two are the same, so it runs on CPUs only);
 * ``jax_pallas``: the project's planner with the fused Pallas rollout (GPU only);
 * ``jax_naive``: a straightforward JAX version (einsum per layer, ``lax.scan``, concatenated
   history), the reference point the project must beat;
@@ -45,6 +48,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mbrl_jax.experiment.sharding import use_cpu_devices  # noqa: E402
 from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics  # noqa: E402
 from mbrl_jax.models.ensemble import member_weights  # noqa: E402
 from mbrl_jax.planning.base import batch_planner, grid_bounds  # noqa: E402
@@ -155,10 +159,10 @@ OUT_FILE = [None]  # --out: JSON lines are appended as they are measured
 T_START = time.perf_counter()
 
 
-def planner_cfg(case: Case, precision: str, backend: str = "xla"):
+def planner_cfg(case: Case, precision: str, backend: str = "xla", devices: int = 1):
     cls = PLANNER_CONFIGS[case.planner]
     cfg = cls(num_samples=case.n, horizon=case.t, propagation=case.propagation)
-    cfg = dataclasses.replace(cfg, precision=precision, backend=backend)
+    cfg = dataclasses.replace(cfg, precision=precision, backend=backend, devices=devices)
     if case.propagation == "ts1":
         cfg = dataclasses.replace(cfg, num_particles=1)
     if case.planner == "cem":
@@ -166,11 +170,12 @@ def planner_cfg(case: Case, precision: str, backend: str = "xla"):
     return cfg
 
 
-def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=None):
-    """The project's planner; ``check``: (fp32 rollout, fp32 plan cost) for the precision check."""
+def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=None, devices=0):
+    """The project's planner; ``check``: (fp32 rollout, fp32 plan cost) for the precision check;
+    ``devices``: :attr:`PlannerConfig.devices` (0: each plan split over all local devices)."""
     spec = DynamicsSpec(num_members=case.e)
     model, params, norm, states, past = make_problem(spec)
-    cfg = planner_cfg(case, precision, backend)
+    cfg = planner_cfg(case, precision, backend, devices)
     planner, rollout = make_model_planner(model, cfg, CostConfig())
     problem = ModelProblem(params, norm, states, past)
     if case.b > 1:
@@ -196,10 +201,11 @@ def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=
     compile_s = time.perf_counter() - t0
     ms = timeit(call, reps, warmup=1, budget_s=budget_s)
     iters = getattr(cfg, "iterations", 1)
-    extra = {"compile_s": round(compile_s, 2), "backend": backend}
+    n_dev = devices or jax.local_device_count()
+    extra = {"compile_s": round(compile_s, 2), "backend": backend, "devices": n_dev}
     if check is not None and case.b == 1 and case.planner == "random_shooter":
         extra.update(precision_check(cfg, planner, problem, check))
-    impl = "jax_pallas" if backend == "pallas" else "jax"
+    impl = "jax_pallas" if backend == "pallas" else ("jax_1dev" if devices == 1 else "jax")
     return record(impl, case, precision, ms, model_flops(case, spec, iters), device, **extra)
 
 
@@ -391,7 +397,8 @@ def matrix_cases(mode: str) -> list[Case]:
 
 
 def print_table(lines):
-    cols = ["impl", "precision", "N", "T", "E", "B", "planner", "propagation", "plans_per_s"]
+    cols = ["impl", "precision", "devices", "N", "T", "E", "B", "planner", "propagation"]
+    cols += ["plans_per_s"]
     cols += ["p50_ms", "p99_ms", "tflops"]
     rows = [[str(ln.get(c, "")) for c in cols] for ln in lines]
     widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
@@ -465,7 +472,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="W only, few reps, no torch.compile")
     ap.add_argument("--matrix", nargs="?", const="oaat", choices=["oaat", "full"], default=None)
-    all_impls = "jax,jax_pallas,jax_naive,torch_eager,torch_eager_tf32,torch_compile,mbrl_lib"
+    all_impls = (
+        "jax,jax_1dev,jax_pallas,jax_naive,torch_eager,torch_eager_tf32,torch_compile,mbrl_lib"
+    )
     ap.add_argument("--impls", default=all_impls)
     ap.add_argument("--precisions", default=None, help="comma list; default by device")
     ap.add_argument("--reps", type=int, default=None)
@@ -476,7 +485,14 @@ def main(argv=None):
     ap.add_argument("--tune-shapes", default=None, help="e.g. 64x4x1x2xfori (see fused_tune)")
     ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
     ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="virtual CPU devices (one per core; the planner splits a plan over them)",
+    )
     args = ap.parse_args(argv)
+    use_cpu_devices(args.cpu_devices)  # before any JAX work; no effect on a GPU's devices
 
     device = device_name()
     gpu = not device.startswith("cpu")
@@ -485,6 +501,8 @@ def main(argv=None):
         impls = [i for i in impls if i != "torch_compile"]
     if not gpu:
         impls = [i for i in impls if i != "jax_pallas" and not i.endswith("_tf32")]
+    if gpu or jax.local_device_count() == 1:
+        impls = [i for i in impls if i != "jax_1dev"]  # the same as ``jax`` there
     if not have("torch"):
         impls = [i for i in impls if not i.startswith("torch") and i != "mbrl_lib"]
     if not have("mbrl.models"):
@@ -509,13 +527,15 @@ def main(argv=None):
     ref_rollout = make_rollout(spec_w, make_cost(CostConfig()), w.t, backend="xla")
     torch_reps = reps if gpu else max(2 if args.quick else 3, reps // 4)
     for impl in impls:
-        if impl in ("jax", "jax_pallas"):
+        if impl in ("jax", "jax_1dev", "jax_pallas"):
             backend = "pallas" if impl == "jax_pallas" else "xla"
+            n_dev = 1 if impl == "jax_1dev" else 0
             for prec in precisions:
                 if backend == "pallas" and prec == "float32":
                     continue  # the kernel runs tf32 or bf16 matmuls
                 check = None if prec == "float32" else ref_rollout
-                add(lines, bench_jax, w, prec, reps, device, backend, budget, check, is_w=True)
+                args_ = (w, prec, reps, device, backend, budget, check, n_dev)
+                add(lines, bench_jax, *args_, is_w=True)
         elif impl == "jax_naive":
             add(lines, bench_jax_naive, w, reps, device, budget, is_w=True)
         else:

@@ -22,3 +22,4 @@ return_mean_elites: false
 precision: float32
 backend: xla
 chunk: -1
+devices: 1  # split each plan over this many devices (0: all; see use_cpu_devices)

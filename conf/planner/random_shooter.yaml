@@ -17,3 +17,4 @@ quantize: true
 precision: float32
 backend: xla
 chunk: -1
+devices: 1  # split each plan over this many devices (0: all; see use_cpu_devices)

@@ -18,6 +18,28 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "batch"
 
 
+def use_cpu_devices(n: int) -> None:
+    """Makes the CPU backend ``n`` virtual devices; call before any JAX work in the process.
+
+    Each virtual device runs its programs on its own thread, so ``n`` = the number of cores lets
+    a ``shard_map`` (a plan's candidates, ``PlannerConfig.devices``) or a batch mesh keep every
+    core busy: XLA:CPU runs each elementwise fusion on a single thread. The GPU backend, where
+    there is one, is not affected. Raises ``RuntimeError`` once the CPU backend has started with
+    another count (a no-op when it already has ``n``).
+    """
+    if n < 1:
+        raise ValueError(f"use_cpu_devices needs n >= 1, got {n}")
+    try:
+        jax.config.update("jax_num_cpu_devices", int(n))
+    except RuntimeError as e:
+        if len(jax.devices("cpu")) == n:
+            return
+        raise RuntimeError(
+            f"use_cpu_devices({n}) must run before JAX starts its CPU backend (first array or"
+            f" jit call); it has {len(jax.devices('cpu'))} CPU device(s) now: {e}"
+        ) from e
+
+
 def usable_devices(batch: int, devices: list | None = None) -> list:
     """The most devices (a prefix of ``devices``) whose count divides ``batch``."""
     devices = list(jax.devices() if devices is None else devices)

@@ -63,7 +63,12 @@ class PlannerConfig:
         (``pallas`` where it applies on a GPU, else ``xla``). Default ``xla`` until the kernel
         has been timed and checked on a GPU (it is verified in interpret mode and lowers to Triton).
       chunk: candidates per sequential chunk of the XLA rollout (cache blocking); ``0``: none;
-        ``-1``: ``100·E`` on a CPU, none on a GPU.
+        ``-1``: ``1000·E / (P·devices)`` rows per chunk on a CPU, none on a GPU.
+      devices: split each plan's candidates over this many local devices of the default backend
+        (``shard_map``; ``0``: all of them; ``1``: no split). On a CPU with virtual devices
+        (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`) this puts every core to work on
+        its share (XLA:CPU runs the activations on one thread); for batches of states, shard the
+        batch instead (:mod:`mbrl_jax.experiment.sharding`).
     """
 
     name: str = "random_shooter"
@@ -80,6 +85,7 @@ class PlannerConfig:
     precision: str = "float32"
     backend: str = "xla"
     chunk: int = -1
+    devices: int = 1
 
 
 @dataclasses.dataclass

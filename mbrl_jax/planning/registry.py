@@ -49,5 +49,6 @@ def make_model_planner(
         precision=planner_cfg.precision,
         backend=getattr(planner_cfg, "backend", "xla"),
         chunk=getattr(planner_cfg, "chunk", -1),
+        devices=getattr(planner_cfg, "devices", 1),
     )
     return make_planner(planner_cfg, rollout.score, spec.action_dim), rollout

@@ -25,6 +25,8 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer
 from mbrl_jax.models.propagation import (
@@ -90,6 +92,7 @@ def make_rollout(
     precision: str = "float32",
     backend: str = "xla",
     chunk: int = -1,
+    devices: int = 1,
 ) -> Rollout:
     """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
 
@@ -106,6 +109,12 @@ def make_rollout(
         activations stay in cache; 10-20% faster on a 2-core CPU); ``0``: all at once; ``-1``:
         ``5000 / P`` on a CPU (1000 candidates of W: 14% faster than 500 in bf16), all at once
         elsewhere.
+      devices: split the candidates of each ``score`` call over this many local devices of the
+        default backend with ``shard_map`` (``0``: all; ``1``: no split); the model and history
+        are replicated, each device scores ``ceil(N / devices)`` candidates (the last one padded)
+        with its own fold of the key. On a 2-core CPU with two virtual devices
+        (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`), W in bf16 went 159 -> 110-120 ms:
+        XLA:CPU runs each elementwise fusion on one thread, one device per core runs two.
     """
     if backend not in ("auto", "xla", "pallas"):
         raise ValueError(f"unknown backend '{backend}'; known: ['auto', 'pallas', 'xla']")
@@ -168,24 +177,24 @@ def make_rollout(
     def score_all(problem: ModelProblem, actions, key):
         return run(problem, actions, key, collect=False)[0]
 
+    n_dev = _num_devices(devices)
     cpu_rows = 5000  # rows (candidates x particles) per chunk on a CPU; measured best on W
-    c = (max(1, cpu_rows // p) if jax.default_backend() == "cpu" else 0) if chunk < 0 else chunk
+    cpu = jax.default_backend() == "cpu"
+    c = (max(1, cpu_rows // (p * n_dev)) if cpu else 0) if chunk < 0 else chunk
 
-    def score(problem: ModelProblem, actions, key):
+    def score_local(problem: ModelProblem, actions, key):
         n = actions.shape[0]
         if not c or n <= c:
             return score_all(problem, actions, key)
         m = -(-n // c)
-        pad = jnp.broadcast_to(actions[-1:], (m * c - n, *actions.shape[1:]))
-        parts = jnp.concatenate([actions, pad]).reshape(m, c, *actions.shape[1:])
+        cc = -(-n // m)  # equal chunks: 2500 candidates in 3 x 834, not 3 x 1000 (pad 500)
+        pad = jnp.broadcast_to(actions[-1:], (m * cc - n, *actions.shape[1:]))
+        parts = jnp.concatenate([actions, pad]).reshape(m, cc, *actions.shape[1:])
         keys = jax.random.split(key, m)
         out = jax.lax.map(lambda xs: score_all(problem, *xs), (parts, keys))
         return out.reshape(-1)[:n]
 
-    def trajectories(problem: ModelProblem, actions, key):
-        ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
-        return jnp.transpose(ys, (1, 2, 0, 3))
-
+    score = score_local
     use_kernel = backend == "pallas" or (backend == "auto" and jax.default_backend() == "gpu")
     if use_kernel and fused.supports(spec, cost, prop.mode):
         score = fused.make_fused_score(
@@ -193,4 +202,52 @@ def make_rollout(
         )
     elif backend == "pallas":
         raise ValueError("backend 'pallas' needs propagation 'mean' and a quadratic state cost")
+    if n_dev > 1:
+        score = _split_candidates(score, n_dev)
+
+    def trajectories(problem: ModelProblem, actions, key):
+        ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
+        return jnp.transpose(ys, (1, 2, 0, 3))
+
     return Rollout(score=score, trajectories=trajectories, propagator=prop, horizon=t_len)
+
+
+AXIS = "candidates"
+
+
+def _num_devices(devices: int) -> int:
+    have = jax.local_device_count()
+    if devices < 0 or devices > have:
+        raise ValueError(
+            f"devices={devices}: this process has {have} local {jax.default_backend()} device(s)"
+            " (0 = all; on a CPU, mbrl_jax.experiment.sharding.use_cpu_devices(n) before any"
+            " JAX work makes n virtual ones)"
+        )
+    return devices or have
+
+
+def _split_candidates(score: Callable, n_dev: int) -> Callable:
+    """``score`` with its ``[N, ...]`` candidates split over ``n_dev`` devices (``shard_map``)."""
+    mesh = Mesh(np.array(jax.local_devices()[:n_dev]), (AXIS,))
+
+    def local(problem, actions, key):
+        return score(problem, actions, jax.random.fold_in(key, jax.lax.axis_index(AXIS)))
+
+    split = jax.shard_map(
+        local,
+        mesh=mesh,
+        in_specs=(PartitionSpec(), PartitionSpec(AXIS), PartitionSpec()),
+        out_specs=PartitionSpec(AXIS),
+        check_vma=False,
+    )
+
+    def sharded(problem: ModelProblem, actions, key):
+        n = actions.shape[0]
+        m = -(-n // n_dev) * n_dev
+        if m > n:
+            actions = jnp.concatenate(
+                [actions, jnp.broadcast_to(actions[-1:], (m - n, *actions.shape[1:]))]
+            )
+        return split(problem, actions, key)[:n]
+
+    return sharded
