@@ -492,7 +492,10 @@ def main(argv=None):
         help="virtual CPU devices (one per core; the planner splits a plan over them)",
     )
     args = ap.parse_args(argv)
-    use_cpu_devices(args.cpu_devices)  # before any JAX work; no effect on a GPU's devices
+    try:
+        use_cpu_devices(args.cpu_devices)  # before any JAX work; no effect on a GPU's devices
+    except RuntimeError as e:  # JAX already started (called in-process): every line says devices
+        print(json.dumps({"cpu_devices": len(jax.devices("cpu")), "why": str(e)[:200]}))
 
     device = device_name()
     gpu = not device.startswith("cpu")

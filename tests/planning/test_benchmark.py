@@ -2,6 +2,7 @@
 
 import json
 import os
+import subprocess
 import sys
 
 import pytest
@@ -26,3 +27,17 @@ def test_benchmark_emits_json_lines(capsys):
         assert r["plans_per_s"] > 0 and r["p99_ms"] >= r["p50_ms"] > 0
     bf16 = [r for r in rows if r["precision"] == "bfloat16"]
     assert bf16 and "rel_cost_err" in bf16[0]
+
+
+def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
+    """The CLI (fresh process) makes 2 CPU devices: ``jax`` splits each plan, ``jax_1dev`` not."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("XLA_FLAGS", None)
+    cmd = [sys.executable, os.path.join(ROOT, "benchmarks", "mpc_throughput.py"), "--quick"]
+    cmd += ["--workload", "41,3,2", "--impls", "jax,jax_1dev", "--reps", "2"]
+    cmd += ["--precisions", "float32", "--cpu-devices", "2"]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    rows = [json.loads(ln) for ln in p.stdout.splitlines() if ln.startswith('{"impl"')]
+    assert {r["impl"]: r["devices"] for r in rows} == {"jax": 2, "jax_1dev": 1}
+    assert "jax_1dev" in p.stdout.split("\n\n")[-1]  # the closing table lists both

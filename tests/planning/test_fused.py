@@ -21,7 +21,15 @@ T = 3
 
 @pytest.mark.parametrize(
     "split,loop,t",
-    [(1, "unroll", T), (1, "fori", 6), (2, "stream", 6), (2, "nloop", 6), (2, "bloop", 6), (2, "cat", 6), (1, "cat", 3)],
+    [
+        (1, "unroll", T),
+        (1, "fori", 6),
+        (2, "stream", 6),
+        (2, "nloop", 6),
+        (2, "bloop", 6),
+        (2, "cat", 6),
+        (1, "cat", 3),
+    ],
 )
 def test_fused_score_matches_scan(split, loop, t):
     """Feature blocks and the in-kernel loop (past the H-1 warm-up steps) change nothing."""
