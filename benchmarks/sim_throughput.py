@@ -118,8 +118,11 @@ def _time_calls(fn, arg, reps: int, min_s: float) -> tuple[float, float]:
     return min(ts), float(np.median(ts))
 
 
-def bench_jax_env(backend: str, batches, control_hz: int, steps: int, reps: int, min_s, rows):
-    """``steps`` control steps of ``B`` hovering worlds in one jitted scan, per batch size."""
+def bench_jax_env(
+    backend: str, batches, control_hz: int, steps: int, reps: int, min_s, rows, unroll=1
+):
+    """``steps`` control steps of ``B`` hovering worlds in one jitted scan, per batch size;
+    ``unroll``: the fast env's substep-loop unroll (``True`` = all), row ``fast_unroll<u>``."""
     import jax
     import jax.numpy as jnp
 
@@ -128,7 +131,9 @@ def bench_jax_env(backend: str, batches, control_hz: int, steps: int, reps: int,
 
     cfg = SimConfig(max_time_s=1e6, cmd_drop_prob=0.02, gyro_noise_growth=0.01)
     if backend == "fast":
-        env = make_env(cfg, control_hz)
+        env = make_env(cfg, control_hz, unroll=unroll)
+        if unroll is True or unroll > 1:
+            backend = f"fast_unroll{'all' if unroll is True else unroll}"
     else:
         from sim.mjx_env import make_mjx_env
 
@@ -232,6 +237,11 @@ def main(argv=None):
     )
     ap.add_argument("--crazyflow-python", default="/tmp/cfvenv/bin/python")
     ap.add_argument("--out", default=None, help="also write the JSON lines here")
+    ap.add_argument(
+        "--unroll",
+        default="1",
+        help="comma list of the fast env's substep-loop unrolls to time (1, 5, all)",
+    )
     a = ap.parse_args(argv)
     batches = [int(b) for b in a.batches.split(",")]
     mjx_batches = [int(b) for b in a.mjx_batches.split(",")]
@@ -242,7 +252,9 @@ def main(argv=None):
     backends = a.backends.split(",")
     t_start = time.time()
     if "fast" in backends:
-        bench_jax_env("fast", batches, a.control_hz, steps, reps, min_s, rows)
+        for u in a.unroll.split(","):
+            u = True if u == "all" else int(u)
+            bench_jax_env("fast", batches, a.control_hz, steps, reps, min_s, rows, unroll=u)
     if "crazyflow" in backends:  # right after fast: the closest in time, same load
         cf_steps = steps * 500 // a.control_hz
         calls = 100 if a.quick else 500

@@ -229,11 +229,18 @@ def make_integrator(cfg: SimConfig, lazy_contact: bool | None = None) -> Integra
     return integrate
 
 
-def make_env(cfg: SimConfig, control_hz: float, integrator: Integrator | None = None) -> Env:
+def make_env(
+    cfg: SimConfig,
+    control_hz: float,
+    integrator: Integrator | None = None,
+    unroll: int | bool = 1,
+) -> Env:
     """Builds the env for one world at ``control_hz`` (must divide ``cfg.physics_hz``).
 
     ``integrator`` replaces the physics substep (see :func:`make_integrator`); the MJX backend
     passes one built on ``mjx.step``, keeping actuation, sensors and episode logic identical.
+    ``unroll``: ``lax.scan`` unroll of the substep loop (``True``: straight-line code for all
+    substeps of a control step, so XLA can fuse across substeps; same results, longer compile).
     """
     validate(cfg)
     integrate = make_integrator(cfg) if integrator is None else integrator
@@ -345,7 +352,7 @@ def make_env(cfg: SimConfig, control_hz: float, integrator: Integrator | None = 
         c = dict(noise=noise, pos=s.pos, quat=s.quat, vel=s.vel, omega=s.omega, thrust=s.thrust,
                  v_oc=s.v_oc, vbat=s.v_oc, sens=s.sensor, snap=read_fields(s.sensor), queue=queue,
                  scale=s.thrust_scale, key=s.key, step=s.step_count, t0=s.time)  # fmt: skip
-        c, _ = jax.lax.scan(period, c, jnp.arange(n_sub // per_iter))
+        c, _ = jax.lax.scan(period, c, jnp.arange(n_sub // per_iter), unroll=unroll)
         pos, quat, vel, omega, thrust = c["pos"], c["quat"], c["vel"], c["omega"], c["thrust"]
         sens, snap, v_oc, vbat, scale = c["sens"], c["snap"], c["v_oc"], c["vbat"], c["scale"]
         t = (s.step_count + 1).astype(jnp.float32) * (n_sub * h)  # no float drift over a flight

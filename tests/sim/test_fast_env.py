@@ -192,6 +192,24 @@ def test_step_does_not_retrace():
     assert len(traces) == 1
 
 
+@pytest.mark.parametrize("unroll", [5, True])
+def test_unrolled_substep_loop_flies_the_same(unroll):
+    """``make_env(unroll=...)`` (a GPU fusion knob) changes the loop shape, not the physics."""
+    cfg = SimConfig(cmd_drop_prob=0.02, obs_drop_prob=0.02)  # every sensor and radio term on
+    pwm = jnp.asarray(hover_pwm(cfg)) + jnp.array([300.0, -300.0, 300.0, -300.0])
+    seq = jnp.broadcast_to(pwm, (25, 4))
+    runs = []
+    for u in (1, unroll):
+        env = make_env(cfg, HZ, unroll=u)
+        s0 = in_air(env.reset(jax.random.key(5)), thrust=cfg.mass * cfg.gravity / 4)
+        runs.append(jax.jit(lambda s, q, env=env: rollout(env, s, q))(s0, seq))
+    a, b = runs
+    assert float(jnp.abs(a.obs[-1, 3:6]).max()) > 1.0  # it turned: the comparison is not trivial
+    np.testing.assert_allclose(np.asarray(b.pos), np.asarray(a.pos), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs), rtol=1e-3, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(b.reason), np.asarray(a.reason))
+
+
 def test_helpers_takeoff_and_random_action():
     cfg = SimConfig()
     ramp = np.asarray(takeoff_pwm(cfg, 50))
