@@ -201,26 +201,40 @@ def bench_c(control_hz: int, seconds: float, rows):
 
 
 def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min_s, rows):
-    """The peer in its own interpreter, all batch sizes in one subprocess (one import)."""
-    cmd = [python, "-c", CRAZYFLOW_SNIPPET, ",".join(map(str, batches)), str(steps), str(reps),
-           str(calls), str(min_s)]  # fmt: skip
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    except FileNotFoundError:
-        print(f"# crazyflow skipped: {python} not found (python -m venv /tmp/cfvenv && "
-              "/tmp/cfvenv/bin/pip install crazyflow)", flush=True)  # fmt: skip
-        return
-    except subprocess.TimeoutExpired:
-        print("# crazyflow: timed out", flush=True)
-        return
-    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
-    if out.returncode:
+    """The peer in its own interpreter, all batch sizes in one subprocess (one import).
+
+    A failed subprocess is retried once for the batch sizes it did not report (on the H100 it
+    once failed building its MuJoCo spec and ran cleanly minutes later; the issue wants both
+    simulators from the same run).
+    """
+    todo = list(batches)
+    for attempt in (1, 2):
+        cmd = [python, "-c", CRAZYFLOW_SNIPPET, ",".join(map(str, todo)), str(steps), str(reps),
+               str(calls), str(min_s)]  # fmt: skip
+        try:
+            out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+        except FileNotFoundError:
+            print(f"# crazyflow skipped: {python} not found (python -m venv /tmp/cfvenv && "
+                  "/tmp/cfvenv/bin/pip install crazyflow)", flush=True)  # fmt: skip
+            return
+        except subprocess.TimeoutExpired:
+            print("# crazyflow: timed out", flush=True)
+            return
+        for ln in (ln for ln in out.stdout.splitlines() if ln.startswith("{")):
+            row = json.loads(ln)
+            row.update(
+                physics_hz=500, control_hz=500, control_steps_per_s=row["physics_steps_per_s"]
+            )
+            row["attempt"] = attempt
+            _emit(rows, row)
+            if row["backend"] == "crazyflow" and row["B"] in todo:
+                todo.remove(row["B"])
+        if not out.returncode:
+            return
         tail = "\n".join(out.stderr.strip().splitlines()[-25:])
-        print(f"# crazyflow failed (rc {out.returncode}):\n{tail}", flush=True)
-    for ln in lines:
-        row = json.loads(ln)
-        row.update(physics_hz=500, control_hz=500, control_steps_per_s=row["physics_steps_per_s"])
-        _emit(rows, row)
+        print(f"# crazyflow failed (rc {out.returncode}, attempt {attempt}):\n{tail}", flush=True)
+        if not todo:
+            return
 
 
 def main(argv=None):
