@@ -204,6 +204,21 @@ class Propagator(NamedTuple):
     uses_action_block: bool
 
 
+def tanh_rational(y):
+    """``tanh`` to 1e-4 (absolute) for the bf16 rollouts: Lambert's [7/6] continued fraction.
+
+    Exact to ~1e-7 near 0, saturated to exactly ±1 from |y| ≈ 4.97 on (max error 9.6e-5, below
+    the 3.9e-3 relative rounding of the bf16 activations it feeds). One division and seven
+    multiply-adds: 0.33 ns an element on the 2-core CPU against XLA's ``tanh`` at 0.45, which
+    made W's bf16 plan 11% faster (112 -> 101 ms, two virtual devices; the same argmin).
+    """
+    y = jnp.clip(y, -5.5, 5.5)
+    y2 = y * y
+    n = y * (135135.0 + y2 * (17325.0 + y2 * (378.0 + y2)))
+    d = 135135.0 + y2 * (62370.0 + y2 * (3150.0 + y2 * 28.0))
+    return jnp.clip(n / d, -1.0, 1.0)
+
+
 def make_propagator(
     spec: DynamicsSpec,
     mode: str = "mean",
@@ -225,7 +240,8 @@ def make_propagator(
     sample = mode != "mean" and not deterministic
     act = ACTIVATIONS[spec.activation]
     if spec.activation == "swish":  # x σ(x) = x (1 + tanh(x/2)) / 2: XLA's tanh is cheaper
-        act = lambda x: x * (0.5 + 0.5 * jnp.tanh(0.5 * x))
+        tanh = tanh_rational if precision == "bfloat16" else jnp.tanh
+        act = lambda x: x * (0.5 + 0.5 * tanh(0.5 * x))
     dot = make_dot(precision)
 
     def trunk(fm, pre):

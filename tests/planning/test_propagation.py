@@ -169,3 +169,35 @@ def test_pad_hidden_is_exact():
     want = prop.step(fm, s_hist, a_hist, prop.action_block(fm, a_hist), None)
     got = prop.step(padded, s_hist, a_hist, prop.action_block(padded, a_hist), None)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_tanh_rational_is_tanh_to_1e4_and_saturates():
+    """The bf16 rollouts' tanh: odd, within 1e-4 of ``tanh``, exactly ±1 far out."""
+    from mbrl_jax.models.propagation import tanh_rational
+
+    y = jnp.linspace(-30.0, 30.0, 120001)
+    got, want = np.asarray(tanh_rational(y)), np.tanh(np.asarray(y, np.float64))
+    assert np.abs(got - want).max() < 1e-4
+    assert np.abs(got[np.abs(np.asarray(y)) < 1.0] - want[np.abs(np.asarray(y)) < 1.0]).max() < 1e-6
+    np.testing.assert_array_equal(np.asarray(tanh_rational(-y)), -got)
+    assert (
+        got.max() == 1.0 and got.min() == -1.0 and np.all(np.diff(got) >= -2e-7)
+    )  # monotone up to rounding
+
+
+def test_bf16_step_with_rational_tanh_stays_close_to_fp32():
+    model, params, norm = build(hidden=(64, 64))
+    from mbrl_jax.models.propagation import fuse
+
+    fm = fuse(model.spec, params, norm)
+    spec, n = model.spec, 16
+    states, _ = history(spec)
+    s_n = ((states - norm.state_mean) / norm.state_std).reshape(-1)
+    s_hist = jnp.broadcast_to(s_n, (spec.num_members, n, spec.history * spec.in_state_dim))
+    a_hist = jax.random.uniform(jax.random.key(2), (n, spec.history * spec.action_dim), minval=-1.0)
+    out = {}
+    for prec in ("float32", "bfloat16"):
+        prop = make_propagator(spec, "mean", precision=prec)
+        out[prec] = np.asarray(prop.step(fm, s_hist, a_hist, None, None))
+    err = np.abs(out["bfloat16"] - out["float32"]).max() / np.abs(out["float32"]).max()
+    assert 0 < err < 2e-2, err
