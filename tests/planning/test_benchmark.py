@@ -41,3 +41,26 @@ def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
     rows = [json.loads(ln) for ln in p.stdout.splitlines() if ln.startswith('{"impl"')]
     assert {r["impl"]: r["devices"] for r in rows} == {"jax": 2, "jax_1dev": 1}
     assert "jax_1dev" in p.stdout.split("\n\n")[-1]  # the closing table lists both
+
+
+def test_plan_profile_summarises_a_trace(capsys):
+    """``plan_profile.py --quick``: a real profiler trace of 3 plans, per-op rows, a summary."""
+    sys.path.insert(0, ROOT)
+    from benchmarks import plan_profile
+
+    out = plan_profile.main(["--quick", "--devices", "1"])
+    sm = out["summary"]
+    assert sm["wall_ms_per_plan"] > 0 and sm["wall_ms_min"] <= sm["wall_ms_per_plan"]
+    assert sm["device_busy_ms_per_plan"] is None  # a CPU has no device track
+    assert out["rows"] and all(r["per_plan"] > 0 for r in out["rows"])
+    assert any("fusion" in r["op"] for r in out["rows"])  # XLA thunks, not Python frames
+    printed = capsys.readouterr().out
+    assert json.loads(printed.splitlines()[0])["summary"] == sm
+
+
+def test_union_of_intervals():
+    sys.path.insert(0, ROOT)
+    from benchmarks.plan_profile import union_us
+
+    assert union_us([(0, 10), (5, 15), (20, 30), (21, 22)]) == 25
+    assert union_us([]) == 0
