@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Downloads crazyflow 0.4.0 (the sim benchmark's peer), mbrl-lib 0.2.0 (an MPC benchmark baseline,
-# pure Python, used --no-deps) and the packages they need that the GPU machine lacks, as
-# Python 3.12 x86-64 wheels, into ./.whl_cf of the current repo (git-ignored). The GPU machine has jax 0.11.2 + CUDA, flax, optax, chex (absl-py), numpy, scipy, torch, matplotlib
-# (pillow), PyYAML and no network; mujoco, mujoco-mjx, trimesh, glfw and pyopengl come from .whl
+# Downloads crazyflow 0.4.0 (the sim benchmark's peer), mbrl-lib 0.2.0 (an MPC benchmark
+# baseline, pure Python, used --no-deps) and the packages they need that the GPU machine lacks,
+# as Python 3.12 x86-64 wheels, into ./.whl_cf of the current repo (git-ignored). The GPU machine
+# has jax 0.11.2 + CUDA, flax, optax, chex (absl-py), numpy, scipy, torch, matplotlib (pillow),
+# PyYAML and no network; mujoco, mujoco-mjx, trimesh, glfw and pyopengl come from .whl
 # (../shared/gpu/fetch_wheels.sh). crazyflow pins jax!=0.10.2,>=0.7.0, so 0.11.2 is allowed.
 #
 # casadi (93 MB wheel, over the 64 MiB carry limit with .whl) is repacked to its core: crazyflow
