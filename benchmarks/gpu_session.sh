@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# One device call with the GPU measurements issues 3 and 6 still need, most important first.
+#
+# Each step has its own time cap (the whole script stays under ~9 minutes, inside one device
+# command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
+# Needs the carried wheel folders (both git-ignored):
+#   ../shared/gpu/fetch_wheels.sh              -> .whl     (mujoco, mjx, hydra, orbax, ...)
+#   benchmarks/fetch_crazyflow_wheels.sh       -> .whl_cf  (crazyflow, mbrl-lib, ...)
+# Device command (run tool, carry [".whl", ".whl_cf"]):
+#   bash benchmarks/gpu_session.sh
+# Steps can be picked: bash benchmarks/gpu_session.sh profile mpc
+set -uo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-/tmp/gpu_session}
+mkdir -p "$OUT"
+if ls .whl/*.whl >/dev/null 2>&1; then
+  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
+    $(ls .whl_cf/*.whl 2>/dev/null) >"$OUT/pip.log" 2>&1 || tail -5 "$OUT/pip.log"
+fi
+export PYTHONPATH=/tmp/site:$PWD MUJOCO_GL=disable PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/dev/null
+
+step() {  # name, cap in seconds, command...
+  local name=$1 cap=$2
+  shift 2
+  echo "== $name (cap ${cap}s): $*"
+  local t0=$SECONDS
+  timeout "$cap" "$@" >"$OUT/$name.log" 2>&1
+  echo "-- rc $? after $((SECONDS - t0)) s"
+  grep -v '^{"op"' "$OUT/$name.log" | tail -n 30
+}
+
+STEPS="$*"
+want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
+SHAPES=64x4x1x2xbloop,64x4x1x4xcat,64x4x1x2xcat
+CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
+
+if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
+  step profile 100 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16
+fi
+if want breakdown; then  # cat has never run on a GPU
+  step breakdown 150 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+fi
+if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
+  step mpc 100 python3 benchmarks/mpc_throughput.py --impls jax_pallas,jax,torch_eager,mbrl_lib \
+    --precisions bfloat16 --reps 300 --budget-s 5
+  step mpc_cmdbuf 60 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py \
+    --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
+fi
+if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
+  step sim 150 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
+    --batches 1024,131072 --unroll 1,5 --crazyflow-python python3
+fi
+echo "logs in $OUT"
