@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call with the GPU measurements issues 3 and 6 still need, most important first.
 #
-# Each step has its own time cap (the whole script stays under ~9 minutes, inside one device
+# Each step has its own time cap (the caps add up to 8.5 minutes, inside one device
 # command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
 # Needs the carried wheel folders (both git-ignored):
 #   ../shared/gpu/fetch_wheels.sh              -> .whl     (mujoco, mjx, hydra, orbax, ...)
@@ -39,7 +39,7 @@ if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
   step profile 100 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16
 fi
 if want breakdown; then  # cat has never run on a GPU
-  step breakdown 150 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+  step breakdown 120 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
 fi
 if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
   step mpc 100 python3 benchmarks/mpc_throughput.py --impls jax_pallas,jax,torch_eager,mbrl_lib \
@@ -48,7 +48,7 @@ if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torc
     --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
 fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
-  step sim 150 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
+  step sim 130 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
     --batches 1024,131072 --unroll 1,5 --crazyflow-python python3
 fi
 echo "logs in $OUT"
