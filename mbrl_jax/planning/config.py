@@ -63,7 +63,7 @@ class PlannerConfig:
         (``pallas`` where it applies on a GPU, else ``xla``). Default ``xla`` until the kernel
         has been timed and checked on a GPU (it is verified in interpret mode and lowers to Triton).
       chunk: candidates per sequential chunk of the XLA rollout (cache blocking); ``0``: none;
-        ``-1``: ``1000·E / (P·devices)`` rows per chunk on a CPU, none on a GPU.
+        ``-1``: ``5000 / (P·devices)`` candidates per chunk on a CPU, none on a GPU.
       devices: split each plan's candidates over this many local devices of the default backend
         (``shard_map``; ``0``: all of them; ``1``: no split). On a CPU with virtual devices
         (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`) this puts every core to work on

@@ -107,8 +107,9 @@ def make_rollout(
         ``auto`` (``pallas`` where it applies and the default device is a GPU).
       chunk: candidates per chunk of the XLA rollout (``lax.map`` over chunks, so a chunk's
         activations stay in cache; 10-20% faster on a 2-core CPU); ``0``: all at once; ``-1``:
-        ``5000 / P`` on a CPU (1000 candidates of W: 14% faster than 500 in bf16), all at once
-        elsewhere.
+        ``5000 / (P·devices)`` on a CPU (W on one device: 1000 candidates, 14% faster than 500 in
+        bf16; on two: 500 each, 250-1250 within noise), all at once elsewhere. Chunks are made
+        equal (the count rounded up, the size spread evenly).
       devices: split the candidates of each ``score`` call over this many local devices of the
         default backend with ``shard_map`` (``0``: all; ``1``: no split); the model and history
         are replicated, each device scores ``ceil(N / devices)`` candidates (the last one padded)
