@@ -308,15 +308,24 @@ def make_fused_score(
             ws = blocked(_pad(ws, (e, hp, sx, ws.shape[-1])), sp, c1, False).astype(cd)
         wa = fm.w_a.reshape(e, h, a, -1)
         past = normalize_actions(fm, problem.past_actions)  # [H-1, A]
-        # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]
-        past_term = lambda j, k: jnp.einsum("a,eaf->ef", past[k - j - 1], wa[:, k])
-        bias = jnp.stack(
-            [fm.b_in + sum((past_term(j, k) for k in range(j + 1, h)), 0.0) for j in range(h)], 1
-        )  # [E, H, F]
+        # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]; one
+        # matmul over a static [H, H, A] selection (one kernel, not one per (j, k) pair)
+        bias = jnp.broadcast_to(fm.b_in[:, None], (e, h, fm.b_in.shape[-1]))
+        if h > 1:
+            sel = jnp.stack(
+                [
+                    jnp.stack([past[k - j - 1] if k > j else jnp.zeros(a) for k in range(h)])
+                    for j in range(h)
+                ]
+            )
+            bias = bias + jnp.einsum("jka,ekaf->ejf", sel, wa)  # [E, H, F]
         ab = _pad(bias, (e, hp, widths[0])).reshape(e, hp, split, c1).astype(jnp.float32)
         const = actions.shape[1] == 1
-        if const:
-            wa = jnp.cumsum(wa, axis=1)
+        if const:  # running sum over lags, elementwise (one fusion; ``cumsum`` is a scan)
+            run = [wa[:, 0]]
+            for k in range(1, h):
+                run.append(run[-1] + wa[:, k])
+            wa = jnp.stack(run, 1)
         if cat and not const:  # joined action lags: [E, split, HP·AP, F/split]
             wa = _pad(wa, (e, hp, ap, wa.shape[-1])).reshape(e, hp * ap, -1)
             wa = blocked(wa[:, _join_perm(hp, ap)], hp * ap, c1, False).astype(cd)
