@@ -189,8 +189,7 @@ def make_rollout(
             return score_all(problem, actions, key)
         m = -(-n // c)
         cc = -(-n // m)  # equal chunks: 2500 candidates in 3 x 834, not 3 x 1000 (pad 500)
-        pad = jnp.broadcast_to(actions[-1:], (m * cc - n, *actions.shape[1:]))
-        parts = jnp.concatenate([actions, pad]).reshape(m, cc, *actions.shape[1:])
+        parts = _pad_rows(actions, m * cc).reshape(m, cc, *actions.shape[1:])
         keys = jax.random.split(key, m)
         out = jax.lax.map(lambda xs: score_all(problem, *xs), (parts, keys))
         return out.reshape(-1)[:n]
@@ -214,6 +213,14 @@ def make_rollout(
 
 
 AXIS = "candidates"
+
+
+def _pad_rows(actions, rows: int):
+    """``actions`` padded to ``rows`` along axis 0 by repeating its last candidate."""
+    extra = rows - actions.shape[0]
+    if extra <= 0:
+        return actions
+    return jnp.concatenate([actions, jnp.broadcast_to(actions[-1:], (extra, *actions.shape[1:]))])
 
 
 def _num_devices(devices: int) -> int:
@@ -244,11 +251,6 @@ def _split_candidates(score: Callable, n_dev: int) -> Callable:
 
     def sharded(problem: ModelProblem, actions, key):
         n = actions.shape[0]
-        m = -(-n // n_dev) * n_dev
-        if m > n:
-            actions = jnp.concatenate(
-                [actions, jnp.broadcast_to(actions[-1:], (m - n, *actions.shape[1:]))]
-            )
-        return split(problem, actions, key)[:n]
+        return split(problem, _pad_rows(actions, -(-n // n_dev) * n_dev), key)[:n]
 
     return sharded
