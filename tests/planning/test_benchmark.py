@@ -17,6 +17,7 @@ def test_benchmark_emits_json_lines(capsys):
     except ImportError as err:  # pragma: no cover
         pytest.skip(f"benchmark not importable: {err}")
     args = ["--quick", "--workload", "40,3,2", "--impls", "jax,jax_naive", "--reps", "2"]
+    args += ["--cpu-devices", "1"]  # in-process: must not give the test process 2 CPU devices
     mpc_throughput.main(args)
     lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
     rows = [ln for ln in lines if "impl" in ln]
@@ -48,7 +49,7 @@ def test_plan_profile_summarises_a_trace(capsys):
     sys.path.insert(0, ROOT)
     from benchmarks import plan_profile
 
-    out = plan_profile.main(["--quick", "--devices", "1"])
+    out = plan_profile.main(["--quick", "--devices", "1", "--cpu-devices", "1"])
     sm = out["summary"]
     assert sm["wall_ms_per_plan"] > 0 and sm["wall_ms_min"] <= sm["wall_ms_per_plan"]
     assert sm["device_busy_ms_per_plan"] is None  # a CPU has no device track
