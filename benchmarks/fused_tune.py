@@ -42,10 +42,14 @@ GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESU
 
 
 def parse_shape(text: str) -> dict:
-    rows, warps, stages, split, loop = text.split("x")
+    """``rows x warps x stages x split x loop [x act]`` -> ``make_fused_score`` keywords."""
+    parts = text.split("x")
+    if len(parts) not in (5, 6):
+        raise ValueError(f"shape '{text}' is not rows x warps x stages x split x loop [x act]")
+    rows, warps, stages, split, loop = parts[:5]
     return dict(
         block_rows=int(rows), num_warps=int(warps), num_stages=int(stages), split=int(split),
-        loop=loop,
+        loop=loop, act=parts[5] if len(parts) == 6 else "exp",
     )  # fmt: skip
 
 
@@ -242,8 +246,11 @@ def main(argv=None):
     ap.add_argument("--breakdown", action="store_true", help="device-time split of each shape")
     a = ap.parse_args(argv)
     if a.breakdown:
-        for sh in a.shapes.split(","):
-            breakdown(sh, a.precision)
+        for sh in a.shapes.split(","):  # one failing shape (compile, lowering) costs its line
+            try:
+                breakdown(sh, a.precision)
+            except Exception as ex:  # noqa: BLE001 - reported, the sweep goes on
+                print(json.dumps({"shape": sh, "breakdown": True, "error": repr(ex)[:300]}))
         return None
     if a.reference:
         return reference(a.reference)

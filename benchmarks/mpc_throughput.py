@@ -483,6 +483,7 @@ def main(argv=None):
     ap.add_argument("--floors", action="store_true", help="measure matmul and copy rates first")
     ap.add_argument("--tune", action="store_true", help="sweep the fused kernel's launch shape")
     ap.add_argument("--tune-shapes", default=None, help="e.g. 64x4x1x2xfori (see fused_tune)")
+    ap.add_argument("--tile", default=None, help="fused kernel shape for this run (fused_tune)")
     ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
     ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
     ap.add_argument(
@@ -519,6 +520,12 @@ def main(argv=None):
     print(json.dumps(head), flush=True)
 
     OUT_FILE[0] = args.out
+    if args.tile:  # e.g. the best of ``fused_tune.py --breakdown`` earlier in the same session
+        from benchmarks import fused_tune
+        from mbrl_jax.planning import fused
+
+        fused.TILE.update(fused_tune.parse_shape(args.tile))
+        print(json.dumps({"tile": fused.TILE}), flush=True)
     if args.floors:
         guarded(floors, device)
     if args.tune and gpu:

@@ -42,7 +42,18 @@ KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
 # 64x4x1x2xbloop 0.442 ms, 64x4x1x4xnloop 0.488 ms; the resident-weight ``fori`` shape did not
 # compile within 45 s). A dict so a benchmark can retune it for a run.
 LOOPS = ("fori", "stream", "unroll", "nloop", "bloop", "cat")
-TILE = {"block_rows": 64, "num_warps": 4, "num_stages": 1, "split": 2, "loop": "bloop"}
+# how the kernel evaluates swish: ``exp`` as ``x / (1 + exp(-x))`` (two MUFU ops an element:
+# ex2 and rcp), ``tanh`` as ``h + h·tanh(h)``, ``h = x/2``, with PTX ``tanh.approx.f32`` (one),
+# ``tanh2`` the same with ``tanh.approx.bf16x2`` (two elements per op). See :func:`_swish`.
+ACTS = ("exp", "tanh", "tanh2")
+TILE = {
+    "block_rows": 64,
+    "num_warps": 4,
+    "num_stages": 1,
+    "split": 2,
+    "loop": "bloop",
+    "act": "exp",
+}
 
 
 def _pow2(n: int, lo: int = 16) -> int:
@@ -71,6 +82,41 @@ def _join_perm(n: int, width: int):
     return _join([np.arange(width)[None, :] + k * width for k in range(n)], np.stack)[0]
 
 
+def _swish(impl: str, interpret: bool):
+    """Swish for the kernel body. The multi-function unit (MUFU: 16 results per clock per SM on
+    Hopper) is a floor of this kernel: W needs 3 x 256 activations per row-step, so with two MUFU
+    ops each (``exp``) 25,000 rows x 12 steps take ~0.12 ms on 132 SMs, more than the matmuls'
+    floor. ``tanh`` needs one op, ``tanh2`` half of one; their error (``tanh.approx``: ~2^-11
+    relative; bf16: 2^-8) is below the bf16 rounding of the activations that follows.
+    ``interpret=True`` (no GPU) evaluates the same formula with ``jnp.tanh``."""
+    if impl == "exp":
+        return lambda x: x / (1.0 + jnp.exp(-x))
+    from jax.experimental.pallas import triton as plgpu
+
+    if impl == "tanh":
+        tanh = jnp.tanh if interpret else plgpu.approx_tanh
+    else:
+
+        def tanh(h):
+            hb = h.astype(jnp.bfloat16)
+            if interpret:
+                return jnp.tanh(hb.astype(jnp.float32))
+            [t] = plgpu.elementwise_inline_asm(
+                "tanh.approx.bf16x2 $0, $1;",
+                args=[hb],
+                constraints="=r,r",
+                pack=2,
+                result_shape_dtypes=[jax.ShapeDtypeStruct(hb.shape, jnp.bfloat16)],
+            )
+            return t.astype(jnp.float32)
+
+    def swish(x):
+        h = 0.5 * x
+        return h + h * tanh(h)
+
+    return swish
+
+
 def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:
     """Whether the kernel computes this rollout (mean propagation, quadratic state cost)."""
     return propagation == "mean" and cost.state_weights is not None and spec.history >= 1
@@ -96,6 +142,7 @@ def make_fused_score(
     interpret: bool = False,
     split: int | None = None,
     loop: str | None = None,
+    act: str | None = None,
 ):
     """``score(problem, actions [N, T|1, A], key) -> [N]`` through the fused kernel.
 
@@ -123,6 +170,8 @@ def make_fused_score(
       into one ``[rows, F]`` tile (one K=F dot per output block instead of ``split`` dots), so
       far fewer serialised ``wgmma`` + wait pairs per step; the join interleaves columns, which
       the weights' rows are permuted for in ``prepare``.
+    * ``act``: how swish is evaluated, one of :data:`ACTS` (see :func:`_swish`); other
+      activations ignore it.
     """
     block_rows = TILE["block_rows"] if block_rows is None else block_rows
     num_warps = TILE["num_warps"] if num_warps is None else num_warps
@@ -130,6 +179,9 @@ def make_fused_score(
     split_given = split is not None
     split = int(split) if split_given else TILE["split"]
     loop = TILE["loop"] if loop is None else loop
+    act_impl = TILE.get("act", "exp") if act is None else act
+    if act_impl not in ACTS:
+        raise ValueError(f"unknown act '{act_impl}'; known: {list(ACTS)}")
     if cost.state_weights is None:
         raise ValueError("the fused kernel needs a cost with quadratic state_weights")
     if precision not in KERNEL_PRECISIONS:
@@ -163,8 +215,8 @@ def make_fused_score(
     cd = jnp.bfloat16 if precision == "bfloat16" else jnp.float32
     prec = jax.lax.Precision.HIGHEST if precision == "float32" else jax.lax.Precision.DEFAULT
     act = ACTIVATIONS[spec.activation]
-    if spec.activation == "swish":  # x σ(x) written out: Triton lowers exp and division
-        act = lambda x: x / (1.0 + jnp.exp(-x))
+    if spec.activation == "swish":  # x σ(x) written out: Triton lowers exp, division, tanh
+        act = _swish(act_impl, interpret)
     n_hidden = len(widths)
     tw = 1.0 + cost.terminal_weight
     blocks = range(split)

@@ -47,6 +47,36 @@ def test_fused_score_matches_scan(split, loop, t):
         np.testing.assert_allclose(got(problem, acts, jax.random.key(0)), want, rtol=1e-5)
 
 
+@pytest.mark.parametrize("act,rtol", [("tanh", 1e-5), ("tanh2", 2e-2), ("exp", 1e-5)])
+def test_fused_swish_forms(act, rtol):
+    """The tanh forms of swish (PTX ``tanh.approx`` on a GPU; ``jnp.tanh`` in interpret mode)
+    give the scan's costs; ``tanh2`` rounds the tanh argument to bf16 first."""
+    model, params, norm = build()
+    assert model.spec.activation == "swish"
+    cost = make_cost(CostConfig())
+    ref = jax.jit(make_rollout(model, cost, 5, backend="xla").score)
+    score = make_fused_score(
+        model.spec,
+        cost,
+        5,
+        "float32",
+        block_rows=16,
+        interpret=True,
+        split=2,
+        loop="bloop",
+        act=act,
+    )
+    problem = ModelProblem(params, norm, *history(model.spec))
+    acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(2), (16, 1, 4))
+    want = np.asarray(ref(problem, acts, jax.random.key(0)))
+    got = np.asarray(jax.jit(score)(problem, acts, jax.random.key(0)))
+    np.testing.assert_allclose(got, want, rtol=rtol)
+    if act == "tanh2":  # the bf16 rounding is visible: not the exact function
+        assert np.max(np.abs(got - want) / np.abs(want)) > 1e-6
+    with pytest.raises(ValueError, match="unknown act"):
+        make_fused_score(model.spec, cost, 5, act="erf")
+
+
 def test_fused_planner_batched_and_bf16():
     model, params, norm = build()
     cfg = RandomShooterConfig(num_samples=32, horizon=T, backend="pallas")
