@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call with the GPU measurements issues 3 and 6 still need, most important first.
 #
-# Each step has its own time cap (the caps add up to 8.8 minutes, inside one device
+# Each step has its own time cap (the caps add up to 9 minutes, inside one device
 # command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
 # Needs the carried wheel folders (both git-ignored):
 #   ../shared/gpu/fetch_wheels.sh              -> .whl     (mujoco, mjx, hydra, orbax, ...)
@@ -33,14 +33,14 @@ step() {  # name, cap in seconds, command...
 STEPS="$*"
 want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
 # the session-3 best, then the one-MUFU-op swish forms (act tanh / tanh2: fused._swish)
-SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x4xcatxtanh2,64x4x1x2xcatxtanh2}
+SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2,128x8x1x2xbloopxtanh2}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
 
 if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
-  step profile 80 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16
+  step profile 70 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16
 fi
 if want breakdown; then  # cat has never run on a GPU
-  step breakdown 170 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+  step breakdown 200 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
 fi
 # the lowest device time of the breakdown (if it ran) is the kernel shape of the mpc step
 TILE=$(python3 - "$OUT/breakdown.log" <<'PY' 2>/dev/null
@@ -55,7 +55,7 @@ echo "mpc tile: ${TILE:-default}"
 if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
   step mpc 100 python3 benchmarks/mpc_throughput.py $TILE_ARG --impls jax_pallas,jax,torch_eager,mbrl_lib \
     --precisions bfloat16 --reps 300 --budget-s 5
-  step mpc_cmdbuf 50 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \
+  step mpc_cmdbuf 40 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \
     --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
 fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
