@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One device call with the GPU measurements issues 3 and 6 still need, most important first.
+# One device call with the GPU measurements issues 3 and 6 still need, most important first
+# (a call cut short still returns the logs of the steps before).
 #
 # Each step has its own time cap (the caps add up to 9 minutes, inside one device
 # command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
@@ -36,9 +37,6 @@ want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
 SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2,128x8x1x2xbloopxtanh2}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
 
-if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
-  step profile 70 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16
-fi
 if want breakdown; then  # cat has never run on a GPU
   step breakdown 200 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
 fi
@@ -61,5 +59,8 @@ fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
   step sim 130 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
     --batches 1024,131072 --unroll 1,5 --crazyflow-python python3
+fi
+if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
+  step profile 70 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 $TILE_ARG
 fi
 echo "logs in $OUT"

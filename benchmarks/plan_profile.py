@@ -131,11 +131,17 @@ def main(argv=None):
     ap.add_argument("--top", type=int, default=25, help="op rows in the table")
     ap.add_argument("--trace-dir", default=None, help="keep the trace here (default: temp)")
     ap.add_argument("--quick", action="store_true", help="tiny workload, 3 plans")
+    ap.add_argument("--tile", default=None, help="fused kernel shape (see fused_tune)")
     a = ap.parse_args(argv)
     if a.quick:
         a.workload, a.plans = "64,3,2", 3
     if a.plans < 1:
         ap.error("--plans must be >= 1")
+    if a.tile:
+        from benchmarks import fused_tune
+        from mbrl_jax.planning import fused
+
+        fused.TILE.update(fused_tune.parse_shape(a.tile))
     try:
         use_cpu_devices(a.cpu_devices)
     except RuntimeError:
@@ -146,10 +152,11 @@ def main(argv=None):
     jax.block_until_ready(res.action)
     d = a.trace_dir or tempfile.mkdtemp(prefix="plan_profile_")
     wall = []
+    keys = [jax.random.key(100 + i) for i in range(a.plans)]  # made before: not a plan's cost
     with jax.profiler.trace(d, create_perfetto_trace=True):
         for i in range(a.plans):
             t0 = time.perf_counter()
-            state, res = plan(state, problem, jax.random.key(100 + i))
+            state, res = plan(state, problem, keys[i])
             jax.block_until_ready(res.action)
             wall.append((time.perf_counter() - t0) * 1e3)
     events, names = load_trace(d)
