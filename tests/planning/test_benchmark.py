@@ -65,3 +65,15 @@ def test_union_of_intervals():
 
     assert union_us([(0, 10), (5, 15), (20, 30), (21, 22)]) == 25
     assert union_us([]) == 0
+
+
+def test_fused_tune_shape_grammar():
+    """``rows x warps x stages x split x loop [x act]``: the act defaults to the exp form."""
+    sys.path.insert(0, ROOT)
+    from benchmarks.fused_tune import parse_shape
+
+    kw = parse_shape("64x4x1x2xbloopxtanh2")
+    assert kw == dict(block_rows=64, num_warps=4, num_stages=1, split=2, loop="bloop", act="tanh2")
+    assert parse_shape("128x8x1x2xcat")["act"] == "exp"
+    with pytest.raises(ValueError, match="rows x warps"):
+        parse_shape("64x4x1")
