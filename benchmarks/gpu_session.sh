@@ -34,11 +34,11 @@ step() {  # name, cap in seconds, command...
 STEPS="$*"
 want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
 # the session-3 best, then the one-MUFU-op swish forms (act tanh / tanh2: fused._swish)
-SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2,128x8x1x2xbloopxtanh2}
+SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
 
 if want breakdown; then  # cat has never run on a GPU
-  step breakdown 200 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+  step breakdown 150 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
 fi
 # the lowest device time of the breakdown (if it ran) is the kernel shape of the mpc step
 TILE=$(python3 - "$OUT/breakdown.log" <<'PY' 2>/dev/null
@@ -51,14 +51,16 @@ PY
 TILE_ARG=${TILE:+--tile $TILE}
 echo "mpc tile: ${TILE:-default}"
 if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
-  step mpc 100 python3 benchmarks/mpc_throughput.py $TILE_ARG --impls jax_pallas,jax,torch_eager,mbrl_lib \
+  step mpc 80 python3 benchmarks/mpc_throughput.py $TILE_ARG --impls jax_pallas,jax,torch_eager \
     --precisions bfloat16 --reps 300 --budget-s 5
-  step mpc_cmdbuf 40 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \
-    --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
 fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
   step sim 130 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
     --batches 1024,131072 --unroll 1,5 --crazyflow-python python3
+fi
+if want cmdbuf; then  # the same plans with XLA's command buffers (CUDA graphs) for every op kind
+  step mpc_cmdbuf 40 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \
+    --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
 fi
 if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
   step profile 70 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 $TILE_ARG
