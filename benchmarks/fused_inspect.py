@@ -35,6 +35,9 @@ k = triton.compile(path, target=GPUTarget("cuda", 90, 32),
 ptx = k.asm.get("ptx", "")
 line = {"shared": k.metadata.shared, "wgmma": ptx.count("wgmma.mma_async"),
         "ld_local": ptx.count("ld.local"), "triton": triton.__version__}
+# multi-function-unit work of the activations (static instruction counts in the PTX)
+for op in ("ex2.approx", "rcp.", "div.", "tanh.approx"):
+    line["ptx_" + op.strip(".").replace(".", "_")] = ptx.count(op)
 # registers and spills are decided by ptxas (PTX has virtual registers): the newest ptxas that
 # pip Triton ships reads its PTX version
 import os, re, subprocess, tempfile

@@ -10,6 +10,7 @@
 # Device command (run tool, carry [".whl", ".whl_cf"]):
 #   bash benchmarks/gpu_session.sh
 # Steps can be picked: bash benchmarks/gpu_session.sh profile mpc
+# With little device time left: bash benchmarks/gpu_session.sh quick (breakdown + mpc, ~3 min)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu_session}
@@ -32,13 +33,18 @@ step() {  # name, cap in seconds, command...
 }
 
 STEPS="$*"
+BD_CAP=150 MPC_CAP=80 MPC_IMPLS=jax_pallas,jax,torch_eager
+if [ "$STEPS" = quick ]; then  # ~3 minutes: the kernel's swish forms and the issue-6 plan numbers
+  STEPS="breakdown mpc" BD_CAP=100 MPC_CAP=70 MPC_IMPLS=jax_pallas,torch_eager
+  SHAPES=${SHAPES:-64x4x1x2xbloopxtanh2,64x4x1x2xbloop,64x4x1x2xbloopxtanh}
+fi
 want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
 # the session-3 best, then the one-MUFU-op swish forms (act tanh / tanh2: fused._swish)
 SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
 
 if want breakdown; then  # cat has never run on a GPU
-  step breakdown 150 python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+  step breakdown $BD_CAP python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
 fi
 # the lowest device time of the breakdown (if it ran) is the kernel shape of the mpc step
 TILE=$(python3 - "$OUT/breakdown.log" <<'PY' 2>/dev/null
@@ -51,7 +57,7 @@ PY
 TILE_ARG=${TILE:+--tile $TILE}
 echo "mpc tile: ${TILE:-default}"
 if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
-  step mpc 80 python3 benchmarks/mpc_throughput.py $TILE_ARG --impls jax_pallas,jax,torch_eager \
+  step mpc $MPC_CAP python3 benchmarks/mpc_throughput.py $TILE_ARG --impls $MPC_IMPLS \
     --precisions bfloat16 --reps 300 --budget-s 5
 fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
