@@ -28,8 +28,10 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 SMOKE = os.environ.get("FUSED_TUNE_SMOKE") == "1"
-GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESULTS.md notes v5-v10
+GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESULTS.md notes v5-v14
     "64x4x1x2xbloop",
+    "64x4x1x2xbloopxtanh",  # swish on one MUFU op (v14), never timed on a GPU yet
+    "64x4x1x2xbloopxtanh2",
     "64x4x1x4xbloop",
     "128x8x1x2xbloop",
     "64x4x1x4xnloop",
