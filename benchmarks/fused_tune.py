@@ -55,6 +55,15 @@ def parse_shape(text: str) -> dict:
     )  # fmt: skip
 
 
+def use_tile(shape: str) -> dict:
+    """Makes ``shape`` :data:`mbrl_jax.planning.fused.TILE` for the rest of this process (every
+    fused score built afterwards uses it); returns the new TILE."""
+    from mbrl_jax.planning import fused
+
+    fused.TILE.update(parse_shape(shape))
+    return fused.TILE
+
+
 def workload():
     """``(spec, cost, problem, candidates [N, 1, 4], horizon)`` of W (as mpc_throughput's).
 

@@ -352,7 +352,6 @@ def tune(device, precisions, shapes_arg=None):
     """Fused-kernel launch shapes on W (:mod:`benchmarks.fused_tune`, one process per shape);
     the fastest that passes the 1e-3 choice check becomes :data:`fused.TILE` for this run."""
     from benchmarks import fused_tune
-    from mbrl_jax.planning import fused
 
     best = None
     for prec in (p for p in precisions if p != "float32"):
@@ -362,8 +361,8 @@ def tune(device, precisions, shapes_arg=None):
                 if best is None or fused_tune.rank(ln) < fused_tune.rank(best):
                     best = ln
     if best:
-        fused.TILE.update(fused_tune.parse_shape(best["shape"]))
-        print(json.dumps({"tune_best": fused.TILE, "precision": best["precision"],
+        tile = fused_tune.use_tile(best["shape"])
+        print(json.dumps({"tune_best": tile, "precision": best["precision"],
                           "p50_ms": best["p50_ms"], "device": device}), flush=True)  # fmt: skip
 
 
@@ -521,11 +520,9 @@ def main(argv=None):
 
     OUT_FILE[0] = args.out
     if args.tile:  # e.g. the best of ``fused_tune.py --breakdown`` earlier in the same session
-        from benchmarks import fused_tune
-        from mbrl_jax.planning import fused
+        from benchmarks.fused_tune import use_tile
 
-        fused.TILE.update(fused_tune.parse_shape(args.tile))
-        print(json.dumps({"tile": fused.TILE}), flush=True)
+        print(json.dumps({"tile": use_tile(args.tile)}), flush=True)
     if args.floors:
         guarded(floors, device)
     if args.tune and gpu:

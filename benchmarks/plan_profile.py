@@ -138,10 +138,9 @@ def main(argv=None):
     if a.plans < 1:
         ap.error("--plans must be >= 1")
     if a.tile:
-        from benchmarks import fused_tune
-        from mbrl_jax.planning import fused
+        from benchmarks.fused_tune import use_tile
 
-        fused.TILE.update(fused_tune.parse_shape(a.tile))
+        use_tile(a.tile)
     try:
         use_cpu_devices(a.cpu_devices)
     except RuntimeError:

@@ -179,7 +179,7 @@ def make_fused_score(
     split_given = split is not None
     split = int(split) if split_given else TILE["split"]
     loop = TILE["loop"] if loop is None else loop
-    act_impl = TILE.get("act", "exp") if act is None else act
+    act_impl = TILE["act"] if act is None else act
     if act_impl not in ACTS:
         raise ValueError(f"unknown act '{act_impl}'; known: {list(ACTS)}")
     if cost.state_weights is None:

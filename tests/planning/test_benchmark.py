@@ -77,3 +77,15 @@ def test_fused_tune_shape_grammar():
     assert parse_shape("128x8x1x2xcat")["act"] == "exp"
     with pytest.raises(ValueError, match="rows x warps"):
         parse_shape("64x4x1")
+
+    from benchmarks.fused_tune import use_tile
+    from mbrl_jax.planning import fused
+
+    saved = dict(fused.TILE)
+    try:
+        assert use_tile("32x4x1x1xcatxtanh") is fused.TILE
+        assert fused.TILE == dict(
+            block_rows=32, num_warps=4, num_stages=1, split=1, loop="cat", act="tanh"
+        )
+    finally:
+        fused.TILE.update(saved)
