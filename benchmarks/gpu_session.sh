@@ -62,7 +62,7 @@ if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torc
 fi
 if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
   step sim 130 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
-    --batches 1024,131072 --unroll 1,5 --crazyflow-python python3
+    --batches 1024,131072 --unroll 1,5 --profile 131072 --crazyflow-python python3
 fi
 if want cmdbuf; then  # the same plans with XLA's command buffers (CUDA graphs) for every op kind
   step mpc_cmdbuf 40 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \

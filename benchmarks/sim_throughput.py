@@ -119,10 +119,19 @@ def _time_calls(fn, arg, reps: int, min_s: float) -> tuple[float, float]:
 
 
 def bench_jax_env(
-    backend: str, batches, control_hz: int, steps: int, reps: int, min_s, rows, unroll=1
+    backend: str,
+    batches,
+    control_hz: int,
+    steps: int,
+    reps: int,
+    min_s,
+    rows,
+    unroll=1,
+    profile=(),
 ):
     """``steps`` control steps of ``B`` hovering worlds in one jitted scan, per batch size;
-    ``unroll``: the fast env's substep-loop unroll (``True`` = all), row ``fast_unroll<u>``."""
+    ``unroll``: the fast env's substep-loop unroll (``True`` = all), row ``fast_unroll<u>``;
+    ``profile``: batch sizes whose timed call is also traced (``_profile_call``)."""
     import jax
     import jax.numpy as jnp
 
@@ -153,11 +162,45 @@ def bench_jax_env(
 
         best, median = _time_calls(run, s0, reps, min_s)
         n = b * steps * env.n_substeps
+        if b in profile:
+            _profile_call(run, s0, f"{backend} B={b}", steps * env.n_substeps, rows)
         _emit(rows, {"backend": backend, "B": b, "physics_steps_per_s": n / best,
                      "median_physics_steps_per_s": n / median,
                      "control_steps_per_s": b * steps / best, "device": device,
                      "physics_hz": cfg.physics_hz, "control_hz": control_hz,
                      "steps_per_call": steps * env.n_substeps})  # fmt: skip
+
+
+def _profile_call(fn, arg, label: str, physics_steps: int, rows, top: int = 15):
+    """A ``jax.profiler`` trace of one call of ``fn(arg)``: device busy time and the kernels per
+    physics step (``plan_profile.summarise``; on a CPU, XLA thunks), a JSON line and a table."""
+    import tempfile
+
+    import jax
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from plan_profile import load_trace, summarise
+
+    d = tempfile.mkdtemp(prefix="sim_profile_")
+    with jax.profiler.trace(d):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(arg))
+        wall = (time.perf_counter() - t0) * 1e3
+    out = summarise(*load_trace(d), physics_steps, [wall])  # "per plan" = per physics step
+    sm = out["summary"]
+    row = {"profile": label, "us_per_physics_step": round(1e3 * wall / physics_steps, 3),
+           "device_busy_us_per_physics_step": None if sm["device_busy_ms_per_plan"] is None
+           else round(1e3 * sm["device_busy_ms_per_plan"], 3),
+           "kernels_per_physics_step": sm["kernels_per_plan"],
+           "top": [{"op": r["op"][:80], "us": round(1e3 * r["ms_per_plan"], 3),
+                    "n": r["per_plan"]} for r in out["rows"][:top]]}  # fmt: skip
+    print(json.dumps(row), flush=True)
+    print(
+        f"# {label}: {row['us_per_physics_step']} us a physics step (wall), device busy "
+        f"{row['device_busy_us_per_physics_step']}, kernels {sm['kernels_per_plan']}"
+    )
+    for r in row["top"]:
+        print(f"#  {r['us']:9.3f} us {r['n']:7.2f}x  {r['op']}")
 
 
 def bench_c(control_hz: int, seconds: float, rows):
@@ -256,8 +299,14 @@ def main(argv=None):
         default="1",
         help="comma list of the fast env's substep-loop unrolls to time (1, 5, all)",
     )
+    ap.add_argument(
+        "--profile",
+        default="",
+        help="comma list of batch sizes whose fast (unroll 1st) call is traced: kernels per step",
+    )
     a = ap.parse_args(argv)
     batches = [int(b) for b in a.batches.split(",")]
+    profile = [int(b) for b in a.profile.split(",") if b]
     mjx_batches = [int(b) for b in a.mjx_batches.split(",")]
     steps, reps, min_s = a.steps, a.reps, a.min_seconds
     if a.quick:
@@ -266,9 +315,10 @@ def main(argv=None):
     backends = a.backends.split(",")
     t_start = time.time()
     if "fast" in backends:
-        for u in a.unroll.split(","):
+        for i, u in enumerate(a.unroll.split(",")):
             u = True if u == "all" else int(u)
-            bench_jax_env("fast", batches, a.control_hz, steps, reps, min_s, rows, unroll=u)
+            prof = profile if i == 0 else ()
+            bench_jax_env("fast", batches, a.control_hz, steps, reps, min_s, rows, u, prof)
     if "crazyflow" in backends:  # right after fast: the closest in time, same load
         cf_steps = steps * 500 // a.control_hz
         calls = 100 if a.quick else 500
