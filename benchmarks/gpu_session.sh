@@ -11,6 +11,7 @@
 #   bash benchmarks/gpu_session.sh
 # Steps can be picked: bash benchmarks/gpu_session.sh profile mpc
 # With little device time left: bash benchmarks/gpu_session.sh quick (breakdown + mpc, ~3 min)
+# or short (quick + sim, ~5.5 min)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu_session}
@@ -34,8 +35,10 @@ step() {  # name, cap in seconds, command...
 
 STEPS="$*"
 BD_CAP=150 MPC_CAP=80 MPC_IMPLS=jax_pallas,jax,torch_eager
-if [ "$STEPS" = quick ]; then  # ~3 minutes: the kernel's swish forms and the issue-6 plan numbers
-  STEPS="breakdown mpc" BD_CAP=100 MPC_CAP=70 MPC_IMPLS=jax_pallas,torch_eager
+if [ "$STEPS" = quick ] || [ "$STEPS" = short ]; then
+  # quick, ~3 min: the kernel's swish forms and the issue-6 plan numbers; short adds sim (~5.5 min)
+  [ "$STEPS" = quick ] && STEPS="breakdown mpc" || STEPS="breakdown mpc sim"
+  BD_CAP=100 MPC_CAP=70 MPC_IMPLS=jax_pallas,torch_eager
   SHAPES=${SHAPES:-64x4x1x2xbloopxtanh2,64x4x1x2xbloop,64x4x1x2xbloopxtanh}
 fi
 want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
