@@ -70,3 +70,16 @@ def test_headless_gpu_box_without_egl_imports(entry):
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == "disable"
+
+
+def test_profile_line(capsys):
+    args = ["--backends", "fast", "--batches", "3", "--steps", "2", "--reps", "1",
+            "--min-seconds", "0", "--profile", "3"]  # fmt: skip
+    rows = _bench().main(args)
+    assert [(r["backend"], r["B"]) for r in rows] == [("fast", 3)]  # the profile is not a row
+    prof = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if '"profile"' in ln]
+    assert len(prof) == 1 and prof[0]["profile"] == "fast B=3"
+    assert prof[0]["us_per_physics_step"] > 0
+    assert prof[0]["device_busy_us_per_physics_step"] is None  # no device track on a CPU
+    assert prof[0]["top"] and all(r["us"] >= 0 and r["n"] > 0 for r in prof[0]["top"])
+    assert any("fusion" in r["op"] for r in prof[0]["top"])  # XLA:CPU thunks were read
