@@ -2,7 +2,7 @@
 # One device call with the GPU measurements issues 3 and 6 still need, most important first
 # (a call cut short still returns the logs of the steps before).
 #
-# Each step has its own time cap (the caps add up to 9 minutes, inside one device
+# Each step has its own time cap (the caps add up to about 8 minutes, inside one device
 # command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
 # Needs the carried wheel folders (both git-ignored):
 #   ../shared/gpu/fetch_wheels.sh              -> .whl     (mujoco, mjx, hydra, orbax, ...)

@@ -163,7 +163,7 @@ def bench_jax_env(
         best, median = _time_calls(run, s0, reps, min_s)
         n = b * steps * env.n_substeps
         if b in profile:
-            _profile_call(run, s0, f"{backend} B={b}", steps * env.n_substeps, rows)
+            _profile_call(run, s0, f"{backend} B={b}", steps * env.n_substeps)
         _emit(rows, {"backend": backend, "B": b, "physics_steps_per_s": n / best,
                      "median_physics_steps_per_s": n / median,
                      "control_steps_per_s": b * steps / best, "device": device,
@@ -171,15 +171,14 @@ def bench_jax_env(
                      "steps_per_call": steps * env.n_substeps})  # fmt: skip
 
 
-def _profile_call(fn, arg, label: str, physics_steps: int, rows, top: int = 15):
+def _profile_call(fn, arg, label: str, physics_steps: int, top: int = 15):
     """A ``jax.profiler`` trace of one call of ``fn(arg)``: device busy time and the kernels per
     physics step (``plan_profile.summarise``; on a CPU, XLA thunks), a JSON line and a table."""
     import tempfile
 
     import jax
 
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from plan_profile import load_trace, summarise
+    from benchmarks.plan_profile import load_trace, summarise
 
     d = tempfile.mkdtemp(prefix="sim_profile_")
     with jax.profiler.trace(d):
