@@ -13,8 +13,11 @@ functions of the config, never from writing into it.
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import os
+import types
+import typing
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -166,12 +169,24 @@ def to_yaml(cfg: Any) -> str:
     return OmegaConf.to_yaml(OmegaConf.structured(_thaw(cfg)))
 
 
-def _thaw(v):
+def _thaw(v, hint: Any = None):
+    """Inverse of :func:`_freeze_value`; ``hint`` (the field's annotation) tells a frozen dict
+    (a tuple of ``(key, value)`` pairs) from a frozen list."""
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         base = type(v).__mro__[1] if type(v) in _FROZEN_CLASSES.values() else type(v)
-        return base(**{f.name: _thaw(getattr(v, f.name)) for f in dataclasses.fields(v)})
+        hints = typing.get_type_hints(base)
+        fields = dataclasses.fields(v)
+        return base(**{f.name: _thaw(getattr(v, f.name), hints.get(f.name)) for f in fields})
     if isinstance(v, tuple):
-        return [_thaw(x) for x in v]
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if origin in (typing.Union, types.UnionType):  # Optional[...]: the one that is not None
+            hint = next((a for a in args if a is not type(None)), None)
+            origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if hint is dict or origin in (dict, collections.abc.Mapping):
+            value_hint = args[1] if len(args) == 2 else None
+            return {k: _thaw(x, value_hint) for k, x in v}
+        item_hint = args[0] if origin in (list, tuple, collections.abc.Sequence) and args else None
+        return [_thaw(x, item_hint) for x in v]
     return v
 
 

@@ -39,8 +39,21 @@ def latest_run(experiment_name: str, exclude: str) -> str:
     return max(runs, key=os.path.getmtime)
 
 
-def _terminate_as_interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
+class _StopOnSignal:
+    """SIGINT/SIGTERM handler (Ctrl-C, Slurm preemption): raises ``KeyboardInterrupt`` and
+    remembers the signal, so the experiment also stops at its next check if Python dropped the
+    exception (one raised inside a weakref callback is printed as "Exception ignored" and lost).
+    """
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame):
+        self.signum = signum
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def requested(self) -> bool:
+        return self.signum is not None
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base=None)
@@ -50,7 +63,9 @@ def main(dcfg: DictConfig) -> None:
     cfg = freeze(dcfg)
     from mbrl_jax.experiment.learn_hover import Experiment
 
-    signal.signal(signal.SIGTERM, _terminate_as_interrupt)  # Slurm preemption: save, then exit
+    stop = _StopOnSignal()
+    for signum in (signal.SIGINT, signal.SIGTERM):  # SIGTERM: Slurm preemption; save, then exit
+        signal.signal(signum, stop)
     out = HydraConfig.get().runtime.output_dir
     resume = bool(cfg.resume or cfg.resume_dir)
     run_dir = cfg.resume_dir or (latest_run(cfg.experiment.name, out) if cfg.resume else out)
@@ -59,7 +74,7 @@ def main(dcfg: DictConfig) -> None:
     except RuntimeError as e:
         raise SystemExit(f"error: {e}") from None
     try:
-        exp.run(progress=cfg.progress)
+        exp.run(progress=cfg.progress, stop_requested=stop.requested)
     except KeyboardInterrupt:
         sys.exit(130)
     print(f"results in {run_dir}")

@@ -24,6 +24,7 @@ import csv
 import json
 import os
 import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -249,7 +250,22 @@ class Experiment:
 
     # -- the loop ----------------------------------------------------------------------------
 
-    def run(self, progress: bool = True) -> list[RolloutRow]:
+    def run(
+        self, progress: bool = True, stop_requested: Callable[[], bool] = lambda: False
+    ) -> list[RolloutRow]:
+        """Runs the remaining rollouts; returns the table's rows.
+
+        ``stop_requested`` is polled before each rollout and before each training: when it
+        returns True the run raises ``KeyboardInterrupt`` there (rollouts so far are committed).
+        A signal handler's ``KeyboardInterrupt`` alone is not enough: Python drops an exception
+        raised while a weakref callback or ``__del__`` runs ("Exception ignored in ..."), and
+        JAX runs many, so a Ctrl-C can vanish.
+        """
+
+        def check():
+            if stop_requested():
+                raise KeyboardInterrupt("stop requested")
+
         exp = self.cfg.experiment
         fresh = RunState(-1, ds_lib.empty_dataset(), [], [])
         state = load_state(self.run_dir) if self.resume else fresh
@@ -274,6 +290,7 @@ class Experiment:
         )  # fmt: skip
         try:
             for r in range(state.rollout + 1, exp.num_rollouts + 1):
+                check()
                 t0 = time.perf_counter()
                 bar.set_description(f"rollout {r}/{exp.num_rollouts}")
                 trained_points = len(state.dataset)
@@ -283,6 +300,7 @@ class Experiment:
                     offset = 1 + max((f["flight_id"] for f in state.flights), default=-1)
                     new, flights, trajs = self.mpc_rollout(r, params, norm, offset, bar)
                 dataset = ds_lib.concatenate([state.dataset, new])
+                check()
                 bar.set_postfix_str(f"training on {len(dataset)} points")
                 result = self.train(dataset, r, params)
                 params, norm = result.params, result.normalizer

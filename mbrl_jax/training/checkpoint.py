@@ -105,7 +105,8 @@ def _jsonable(v: Any) -> Any:
 
 def config_to_text(config: Any) -> str:
     """A resolved config as text: JSON for a dataclass, ``DictConfig`` or mapping; a string (e.g.
-    YAML from :func:`mbrl_jax.config.to_yaml`, which keeps dict fields of frozen configs) as is."""
+    YAML from :func:`mbrl_jax.config.to_yaml`, which turns dict fields of frozen configs back into
+    mappings) as is."""
     if config is None:
         return ""
     if isinstance(config, str):
