@@ -84,21 +84,28 @@ def run(flights, samples, members, hidden, horizon, steps, chunk, repeats=3, **p
     }
 
 
+FULL = dict(flights=[10], samples=5000, members=5, hidden=250, steps=100)
+QUICK = dict(flights=[2, 4], samples=200, members=2, hidden=64, steps=50)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes, under a minute on a CPU")
-    ap.add_argument("--flights", type=int, nargs="+", default=[10])
-    ap.add_argument("--samples", type=int, default=5000)
-    ap.add_argument("--members", type=int, default=5)
-    ap.add_argument("--hidden", type=int, default=250)
+    ap.add_argument("--flights", type=int, nargs="+", help="batch sizes B (default 10)")
+    ap.add_argument("--samples", type=int, help="candidates N (default 5000)")
+    ap.add_argument("--members", type=int, help="ensemble members E (default 5)")
+    ap.add_argument("--hidden", type=int, help="hidden width (default 250)")
     ap.add_argument("--horizon", type=int, default=12)
-    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--steps", type=int, help="control steps timed (default 100)")
     ap.add_argument("--chunk", type=int, default=25)
     ap.add_argument("--backend", default="xla", help="planner rollout: xla, pallas or auto")
     ap.add_argument("--precision", default="float32", help="float32, tf32 or bfloat16")
     a = ap.parse_args(argv)
-    if a.quick:
-        a.flights, a.samples, a.members, a.hidden, a.steps = [2, 4], 200, 2, 64, 50
+    # --quick picks small sizes; a size given on the command line still wins
+    sizes = QUICK if a.quick else FULL
+    for name, value in sizes.items():
+        if getattr(a, name) is None:
+            setattr(a, name, value)
     rows = []
     for b in a.flights:
         r = run(

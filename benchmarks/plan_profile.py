@@ -122,19 +122,20 @@ def build(args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--workload", default="5000,12,5", help="N,T,E")
+    ap.add_argument("--workload", help="N,T,E (default 5000,12,5; 64,3,2 with --quick)")
     ap.add_argument("--precision", default="bfloat16")
     ap.add_argument("--backend", default="xla", choices=["xla", "pallas", "auto"])
     ap.add_argument("--devices", type=int, default=0, help="PlannerConfig.devices (0: all)")
     ap.add_argument("--cpu-devices", type=int, default=min(2, os.cpu_count() or 1))
-    ap.add_argument("--plans", type=int, default=20, help="traced plans")
+    ap.add_argument("--plans", type=int, help="traced plans (default 20; 3 with --quick)")
     ap.add_argument("--top", type=int, default=25, help="op rows in the table")
     ap.add_argument("--trace-dir", default=None, help="keep the trace here (default: temp)")
     ap.add_argument("--quick", action="store_true", help="tiny workload, 3 plans")
     ap.add_argument("--tile", default=None, help="fused kernel shape (see fused_tune)")
     a = ap.parse_args(argv)
-    if a.quick:
-        a.workload, a.plans = "64,3,2", 3
+    # --quick picks a tiny workload; a value given on the command line still wins
+    a.workload = a.workload or ("64,3,2" if a.quick else "5000,12,5")
+    a.plans = a.plans if a.plans is not None else (3 if a.quick else 20)
     if a.plans < 1:
         ap.error("--plans must be >= 1")
     if a.tile:

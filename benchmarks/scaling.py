@@ -23,28 +23,25 @@ import jax
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from batched_flights import build, measure  # noqa: E402
 
+FULL = dict(flights=1024, samples=1000, members=5, hidden=250, horizon=12, steps=50, chunk=25)
+QUICK = dict(flights=16, samples=64, members=2, hidden=32, horizon=6, steps=20, chunk=10)
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--flights", type=int, default=1024)
-    ap.add_argument("--samples", type=int, default=1000)
-    ap.add_argument("--members", type=int, default=5)
-    ap.add_argument("--hidden", type=int, default=250)
-    ap.add_argument("--horizon", type=int, default=12)
-    ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--chunk", type=int, default=25)
+    ap.add_argument("--flights", type=int, help="flights B (default 1024)")
+    ap.add_argument("--samples", type=int, help="candidates N (default 1000)")
+    ap.add_argument("--members", type=int, help="ensemble members E (default 5)")
+    ap.add_argument("--hidden", type=int, help="hidden width (default 250)")
+    ap.add_argument("--horizon", type=int, help="horizon T (default 12)")
+    ap.add_argument("--steps", type=int, help="control steps timed (default 50)")
+    ap.add_argument("--chunk", type=int, help="steps per jitted chunk (default 25)")
     a = ap.parse_args(argv)
-    if a.quick:
-        a.flights, a.samples, a.members, a.hidden, a.horizon, a.steps, a.chunk = (
-            16,
-            64,
-            2,
-            32,
-            6,
-            20,
-            10,
-        )
+    # --quick picks small sizes; a size given on the command line still wins
+    for name, value in (QUICK if a.quick else FULL).items():
+        if getattr(a, name) is None:
+            setattr(a, name, value)
     devices = jax.devices()
     counts = [k for k in (1, 2, 4, 8) if k <= len(devices) and a.flights % k == 0]
     env, policy, params, norm = build(a.samples, a.members, a.hidden, a.horizon)

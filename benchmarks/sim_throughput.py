@@ -279,18 +279,20 @@ def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min
             return
 
 
+FULL = dict(batches="1,256,4096", mjx_batches="1,64", steps=100, reps=5, min_seconds=1.0)
+QUICK = dict(batches="1,256,4096", mjx_batches="8", steps=20, reps=3, min_seconds=0.3)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, about 1 min on 2 cores")
-    ap.add_argument("--batches", default="1,256,4096")
-    ap.add_argument("--mjx-batches", default="1,64")
+    ap.add_argument("--batches", help="comma list of B (default 1,256,4096)")
+    ap.add_argument("--mjx-batches", help="B of the full-mjx.step backend (default 1,64; 8 quick)")
     ap.add_argument("--backends", default="fast,mjx,c,crazyflow")
     ap.add_argument("--control-hz", type=int, default=50)
-    ap.add_argument("--steps", type=int, default=100, help="control steps per timed call")
-    ap.add_argument("--reps", type=int, default=5, help="timed calls per batch size, at least")
-    ap.add_argument(
-        "--min-seconds", type=float, default=1.0, help="timed seconds per size, at least"
-    )
+    ap.add_argument("--steps", type=int, help="control steps per timed call (100; 20 quick)")
+    ap.add_argument("--reps", type=int, help="timed calls per batch size, at least (5; 3 quick)")
+    ap.add_argument("--min-seconds", type=float, help="timed seconds per size, at least (1; 0.3)")
     ap.add_argument("--crazyflow-python", default="/tmp/cfvenv/bin/python")
     ap.add_argument("--out", default=None, help="also write the JSON lines here")
     ap.add_argument(
@@ -304,12 +306,14 @@ def main(argv=None):
         help="comma list of batch sizes whose fast (unroll 1st) call is traced: kernels per step",
     )
     a = ap.parse_args(argv)
+    # --quick picks small sizes; a value given on the command line still wins
+    for name, value in (QUICK if a.quick else FULL).items():
+        if getattr(a, name) is None:
+            setattr(a, name, value)
     batches = [int(b) for b in a.batches.split(",")]
     profile = [int(b) for b in a.profile.split(",") if b]
     mjx_batches = [int(b) for b in a.mjx_batches.split(",")]
     steps, reps, min_s = a.steps, a.reps, a.min_seconds
-    if a.quick:
-        batches, mjx_batches, steps, reps, min_s = [1, 256, 4096], [8], 20, 3, 0.3
     rows: list[dict] = []
     backends = a.backends.split(",")
     t_start = time.time()

@@ -113,7 +113,7 @@ def bench_torch(shared, cfg, epochs, device, compile_step=False):
     import torch.nn.functional as F
 
     dev = torch.device(device)
-    t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=dev)
+    t = lambda a: torch.as_tensor(np.array(a, np.float32), device=dev)  # a writable copy
     x, y = t(shared["x"]), t(shared["y"])
     boot = torch.as_tensor(shared["boot"], dtype=torch.long, device=dev)
     e, n = boot.shape
@@ -214,7 +214,7 @@ def print_table(lines):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="4 epochs (under a minute on 2 cores)")
-    p.add_argument("--epochs", type=int, default=60)
+    p.add_argument("--epochs", type=int, help="default 60, 4 with --quick")
     p.add_argument("--rows", type=int, default=10_000)
     p.add_argument("--members", type=int, default=5)
     p.add_argument("--hidden", type=int, nargs="+", default=[250, 250])
@@ -228,8 +228,8 @@ def main(argv=None):
         help="torch.set_num_threads (default: torch's own, one per core)",
     )
     args = p.parse_args(argv)
-    if args.quick:
-        args.epochs = 4
+    if args.epochs is None:
+        args.epochs = 4 if args.quick else 60
     spec = DynamicsSpec(num_members=args.members, hidden=tuple(args.hidden), history=4)
     cfg = TrainConfig(batch_size=args.batch, bucket_rows=1024, progress=False, val_fraction=0.0)
     data = make_data(spec, args.rows)
