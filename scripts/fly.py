@@ -6,7 +6,7 @@ F flights, print the appendix-table row, repeat)::
 
     python -m sim.udp_crazyflie --port 19850 &                # the simulated Crazyflie
     python scripts/fly.py hardware=sim_udp controller=pd flights=2
-    python scripts/fly.py hardware=crazyflie checkpoint=outputs/run/checkpoints flights=10
+    python scripts/fly.py hardware=crazyflie checkpoint=outputs/learn_hover/<date> flights=10
     python scripts/fly.py hardware=sim_udp learn=true rollouts=3 flights=5
 
 Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.npz``, the
@@ -35,6 +35,7 @@ from mbrl_jax.hardware import flightlog, session  # noqa: E402
 from mbrl_jax.hardware.config import HardwareConfig, validate  # noqa: E402
 from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # noqa: E402
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
+from mbrl_jax.training.checkpoint import CheckpointError  # noqa: E402
 from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
 
 CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
@@ -49,7 +50,9 @@ class FlyConfig:
       controller: ``auto`` (``mpc`` if a checkpoint is given, else ``pd``), ``mpc`` (needs
         ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant equilibrium PWMs) or ``random``
         (uniform PWMs in ``equilibrium +- sigma``, the paper's initial data).
-      checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint``.
+      checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint`` (its newest
+        step is flown), or a directory holding one as ``checkpoints/``: a ``scripts/learn.py``
+        run directory or the ``hardware.log_dir`` of a ``learn=true`` run.
       learn: run the learning loop on the robot instead.
       rollouts: R, rollouts of the learning loop.
       initial_flights: random-action flights before the first model.
@@ -83,13 +86,20 @@ def planner_for(cfg: FlyConfig) -> RandomShooterConfig:
     return dataclasses.replace(cfg.planner, p_eq=tuple(hw.equilibrium_pwm), sigma=hw.sigma)
 
 
+def checkpoint_dir(path: str) -> str:
+    """``checkpoint=`` as given, or its ``checkpoints/`` (a run directory or a log_dir)."""
+    sub = os.path.join(path, "checkpoints")
+    return sub if os.path.isdir(sub) else path
+
+
 def mpc_from_checkpoint(cfg: FlyConfig):
     from mbrl_jax.planning.controller import MPCController
     from mbrl_jax.training.checkpoint import CheckpointManager
 
-    with CheckpointManager(cfg.checkpoint, create=False) as mngr:
+    path = checkpoint_dir(cfg.checkpoint)
+    with CheckpointManager(path, create=False) as mngr:
         ck = mngr.restore()
-    print(f"model: {cfg.checkpoint} step {ck.step} (rollout {ck.rollout})", flush=True)
+    print(f"model: {path} step {ck.step} (rollout {ck.rollout})", flush=True)
     return MPCController(ck.model(), ck.params, ck.normalizer, planner_for(cfg), cfg.cost, cfg.seed)
 
 
@@ -164,13 +174,14 @@ def learn(cfg: FlyConfig) -> list:
 @hydra.main(config_path="../conf", config_name="fly", version_base=None)
 def main(dcfg) -> None:
     cfg: FlyConfig = OmegaConf.to_object(dcfg)
-    logging.getLogger("cflib").setLevel(logging.WARNING)
+    for noisy in ("cflib", "absl", "jax"):  # orbax logs every file at INFO, jax its backends
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     try:
         validate(cfg.hardware)
         if cfg.controller not in CONTROLLERS:
             raise ValueError(f"controller={cfg.controller!r}, known: {CONTROLLERS}")
         controller = None if cfg.learn else make_controller(cfg)
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, CheckpointError) as e:
         print(f"fly.py: config error: {e}", file=sys.stderr, flush=True)
         sys.exit(2)
     print(
