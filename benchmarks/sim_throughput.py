@@ -211,6 +211,7 @@ def bench_c(control_hz: int, seconds: float, rows):
 
     cfg = SimConfig(max_time_s=1e6, thrust_scale_std=0.0)
     cf = CrazyflieC(cfg, seed=0)
+    cf.warmup()
     u = hover_pwm(cfg)
     for sensors in (False, True):
         cf.reset()

@@ -10,8 +10,11 @@ Around it, per physics substep, Python applies what the engine cannot: the comma
 8-bit PWM and battery-dependent thrust target (``ctrl``), the battery, and rotor drag
 (``xfrc_applied``). The IMU, low-pass filters and complementary filter are the fast backend's own
 functions (:class:`sim.sensors.SensorModel`), run jitted over the recorded substeps in chunks of
-``CHUNK``. Observations keep per-substep history so ``observe()`` returns the sample from
-``obs_latency_s`` ago, quantised, and repeats the previous one with ``obs_drop_prob``.
+at most ``CHUNK`` (each flush runs the shortest length of :data:`CHUNK_SIZES` that holds its
+substeps, one packed array in and out; :meth:`CrazyflieC.warmup` compiles them all). The host
+work per substep is scalar Python, not numpy on ``[4]`` arrays. Observations keep per-substep
+history so ``observe()`` returns the sample from ``obs_latency_s`` ago, quantised, and repeats the
+previous one with ``obs_drop_prob``.
 
 Usage::
 
@@ -26,6 +29,8 @@ Usage::
 from __future__ import annotations
 
 import collections
+import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -37,9 +42,12 @@ from sim import dynamics as dyn
 from sim.config import SimConfig, validate
 from sim.fast_env import check_termination
 from sim.mujoco_model import load_model
-from sim.sensors import SensorModel, quantise_vbat
+from sim.sensors import SensorModel
 
-CHUNK = 32  # substeps of IMU samples processed per jitted call
+CHUNK = 32  # substeps of IMU samples processed per jitted call, at most
+# a flush of n substeps runs the smallest of these lengths >= n (one compile each, on first use):
+# the call costs ~60 us plus ~5 us a substep on a 2-core CPU, padded ones included
+CHUNK_SIZES = (8, 16, CHUNK)
 
 
 class CrazyflieC:
@@ -61,9 +69,21 @@ class CrazyflieC:
         self._lat = int(round(cfg.obs_latency_s * cfg.physics_hz))
         self._delay = int(round(cfg.cmd_delay_s * cfg.physics_hz))
         self._key = jax.random.key(seed)
-        self._process = jax.jit(self._process_chunk)
+        # per-substep host work in Python floats: numpy costs ~1 us a call on [4]-arrays
+        self._dv = (cfg.battery_v_full - cfg.battery_v_empty) / (cfg.battery_capacity_ah * 3600.0)
+        self._drag = tuple(float(x) for x in self._p.rotor_drag)
+        self._process = _chunk_processor(cfg)
         self._reset_fn = jax.jit(self._sample_reset)
         self.reset()
+
+    def warmup(self) -> None:
+        """Compiles the sensor chunk for every length in :data:`CHUNK_SIZES` (~0.7 s each on a
+        2-core CPU; otherwise each compiles at its first use, a stall a real-time loop notices).
+        Instances with equal configs share the compiled chunks."""
+        scalars = np.zeros(10, np.float32)
+        for size in CHUNK_SIZES:
+            x = np.zeros((size, 16), np.float32)
+            jax.block_until_ready(self._process(self._sens, self._noise_key, x, scalars, 0, 0))
 
     # ---------------------------------------------------------------------------------- setup
     def _sample_reset(self, key):
@@ -89,15 +109,17 @@ class CrazyflieC:
         self._sens = sens
         self._v_oc = float(v_oc)
         self._scale = np.asarray(scale, np.float64)
+        self._scale_l = self._scale.tolist()
         self._step_i = 0
         self._u = np.zeros(4)
+        self._ul = [0.0] * 4
         self._pending: collections.deque = collections.deque()
         self.applied_pwm = np.zeros(4)
         self.done, self.reason, self._airborne = False, constants.RUNNING, False
         self._buf = _Samples()
         first = np.asarray(self._sensors.quantise_obs(self._sensors.read_obs(sens)))
         self._hist = collections.deque([(first, self._vbat_loaded())], maxlen=self._lat + 1)
-        self._last_obs = (first, float(quantise_vbat(self._v_oc)))
+        self._last_obs = (first, _quantise_vbat(self._v_oc))
         self._drop_u = 1.0
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
@@ -121,6 +143,7 @@ class CrazyflieC:
         """Emergency stop: PWMs 0 now, pending commands dropped."""
         self._pending.clear()
         self._u = np.zeros(4)
+        self._ul = [0.0] * 4
         self.applied_pwm = self._u
 
     # -------------------------------------------------------------------------------- physics
@@ -153,8 +176,10 @@ class CrazyflieC:
         return self.data.qpos[a : a + 3].copy(), self.data.qpos[a + 3 : a + 7].copy()
 
     def _apply_pending(self):
-        while self._pending and self._pending[0][0] <= self._step_i:
-            self._u = self._pending.popleft()[1]
+        if self._pending and self._pending[0][0] <= self._step_i:
+            while self._pending and self._pending[0][0] <= self._step_i:
+                self._u = self._pending.popleft()[1]
+            self._ul = self._u.tolist()
         self.applied_pwm = self._u
 
     def _vbat_loaded(self) -> float:
@@ -163,35 +188,58 @@ class CrazyflieC:
         current = self.cfg.battery_amps_per_newton * float(np.sum(self.data.act))
         return self._v_oc - self.cfg.battery_r_int * current
 
-    def _actuate(self, steps: int):
-        """Sets ctrl, rotor drag and the battery for the next ``steps`` substeps."""
+    def _actuate(self, steps: int) -> tuple[float, float]:
+        """Sets ctrl, rotor drag and the battery for the next ``steps`` substeps.
+
+        Returns ``(loaded battery volts, total rotor thrust N)``. Scalar Python on purpose (the
+        same float64 arithmetic as numpy on ``[4]`` arrays, a tenth of the time)."""
         cfg, p, d = self.cfg, self._p, self.data
-        thrust = d.act.copy()
+        thrust = d.act.tolist()
+        total = thrust[0] + thrust[1] + thrust[2] + thrust[3]
         if cfg.battery_enabled:
-            current = cfg.battery_amps_per_newton * float(thrust.sum())
-            dv = (cfg.battery_v_full - cfg.battery_v_empty) / (cfg.battery_capacity_ah * 3600.0)
-            self._v_oc -= dv * current * self._h * steps
-        vbat = self._vbat_loaded()
+            current = cfg.battery_amps_per_newton * total
+            self._v_oc -= self._dv * current * self._h * steps
+            vbat = self._v_oc - cfg.battery_r_int * current
+        else:
+            vbat = self._v_oc
         c2, c1, c0 = p.thrust_poly
-        ue = self._u * (vbat / p.v_ref)
-        d.ctrl[:] = np.where(self._u > 0, (c2 * ue + c1) * ue + c0, 0.0) * self._scale
+        r = vbat / p.v_ref
+        ctrl = [0.0] * 4
+        for i, u in enumerate(self._ul):
+            if u > 0:
+                ue = u * r
+                ctrl[i] = ((c2 * ue + c1) * ue + c0) * self._scale_l[i]
+        d.ctrl[:] = ctrl
         if cfg.rotor_drag:
-            rot = d.xmat[self.ids.body].reshape(3, 3)
-            v = self.data.qvel[self.ids.root_qvel : self.ids.root_qvel + 3]
-            speed = float(np.sum(_rotor_speed_np(thrust, p)))
-            d.xfrc_applied[self.ids.body, :3] = rot @ (-p.rotor_drag * speed * (rot.T @ v))
-        return vbat
+            m = d.xmat[self.ids.body].tolist()  # row-major body-to-world rotation
+            a = self.ids.root_qvel
+            vx, vy, vz = d.qvel[a : a + 3].tolist()
+            speed = _rotor_speed_sum(thrust, p)
+            k0, k1, k2 = (-c * speed for c in self._drag)
+            b0 = k0 * (m[0] * vx + m[3] * vy + m[6] * vz)  # -drag * speed * (R^T v), body frame
+            b1 = k1 * (m[1] * vx + m[4] * vy + m[7] * vz)
+            b2 = k2 * (m[2] * vx + m[5] * vy + m[8] * vz)
+            d.xfrc_applied[self.ids.body, :3] = (
+                m[0] * b0 + m[1] * b1 + m[2] * b2,
+                m[3] * b0 + m[4] * b1 + m[5] * b2,
+                m[6] * b0 + m[7] * b1 + m[8] * b2,
+            )
+        return vbat, total
 
     def _substep(self):
-        d, v = self.data, self.ids.root_qvel
+        d, v, buf = self.data, self.ids.root_qvel, self._buf
         self._apply_pending()
-        vbat = self._actuate(1)
-        omega0 = d.qvel[v + 3 : v + 6].copy()
-        thrust_sum = float(np.sum(d.act))
+        vbat, thrust_sum = self._actuate(1)
+        i = buf.n
+        x = buf.x[i]
+        x[0:3] = d.qvel[v + 3 : v + 6]  # body rates before the step
         mujoco.mj_step(self.model, d)
         # after mj_step, xmat and qacc still describe the pre-step state (forward, then integrate)
-        rot = d.xmat[self.ids.body].copy()
-        self._buf.add(omega0, rot, d.qacc[v : v + 3].copy(), thrust_sum, vbat)
+        x[3:12] = d.xmat[self.ids.body]
+        x[12:15] = d.qacc[v : v + 3]
+        x[15] = thrust_sum
+        buf.vbat.append(vbat)
+        buf.n = i + 1
         self._step_i += 1
 
     def _advance_physics_only(self, n: int):
@@ -205,42 +253,27 @@ class CrazyflieC:
             n -= seg
 
     # -------------------------------------------------------------------------------- sensors
-    def _process_chunk(self, sens, key, omega, rot, acc, thrust, t0, i0, valid, pose):
-        sm, g = self._sensors, jnp.array([0.0, 0.0, -self.cfg.gravity])
-        pos, quat, air, t_end = pose
-        key, k = jax.random.split(key)
-        noise = jax.random.normal(k, (CHUNK, 6))
-
-        def body(s, xs):
-            om, r, a, th, j, nz, ok = xs
-            specific = r.reshape(3, 3).T @ (a - g)
-            t = t0 + (j + 1) * self._h
-            do_est = (i0 + j) % sm.est_ratio == sm.est_ratio - 1
-            s2 = sm.imu_step(s, om, specific, th, t, nz, do_est)
-            s2 = jax.tree.map(lambda x, y: jnp.where(ok, x, y), s2, s)
-            return s2, sm.quantise_obs(sm.read_obs(s2))
-
-        xs = (omega, rot, acc, thrust, jnp.arange(CHUNK), noise, valid)
-        sens, obs = jax.lax.scan(body, sens, xs)
-        air, reason = check_termination(pos, quat, air, t_end, self.cfg)
-        key, k_drop = jax.random.split(key)
-        return sens, key, obs, (air, reason), jax.random.uniform(k_drop)
-
     def _flush(self):
-        n = len(self._buf)
+        buf = self._buf
+        n = buf.n
         if n == 0:
             return
-        om, rot, acc, th, vb = self._buf.arrays()
         i0 = self._step_i - n
-        pose = (*self._pose(), self._airborne, self.time)
-        self._sens, self._noise_key, obs, term, drop_u = self._process(
-            self._sens, self._noise_key, om, rot, acc, th, i0 * self._h, i0, np.arange(CHUNK) < n,
-            pose,
-        )  # fmt: skip
-        obs = np.asarray(obs)
-        self._term_out, self._drop_u = (bool(term[0]), int(term[1])), float(drop_u)
+        a = self.ids.root_qpos
+        scalars = np.empty(10, np.float32)
+        scalars[0] = i0 * self._h
+        scalars[1:8] = self.data.qpos[a : a + 7]
+        scalars[8], scalars[9] = float(self._airborne), self.time
+        # one packed input and output: each argument and result costs a dispatch or a transfer
+        size = next(c for c in CHUNK_SIZES if c >= n)
+        self._sens, self._noise_key, out = self._process(
+            self._sens, self._noise_key, buf.x[:size], scalars, i0 % self._sensors.est_ratio, n
+        )
+        out = np.asarray(out)
+        obs = out[: size * 9].reshape(size, 9)
+        self._term_out, self._drop_u = (bool(out[-3]), int(out[-2])), float(out[-1])
         for j in range(n):
-            self._hist.append((obs[j], vb[j]))
+            self._hist.append((obs[j], buf.vbat[j]))
         self._buf = _Samples()
 
     def observe(self) -> tuple[np.ndarray, float]:
@@ -249,7 +282,7 @@ class CrazyflieC:
             self._drop_u = 1.0  # a drop hits the first observe() after an advance
             return self._last_obs
         obs, vbat = self._hist[0]
-        self._last_obs = (np.asarray(obs, np.float32), float(quantise_vbat(vbat)))
+        self._last_obs = (np.asarray(obs, np.float32), _quantise_vbat(vbat))
         return self._last_obs
 
     @property
@@ -299,31 +332,81 @@ class CrazyflieC:
         return self.cfg.leg_radius - self.cfg.leg_z
 
 
-def _rotor_speed_np(thrust, p: dyn.Params) -> np.ndarray:
-    """numpy twin of :func:`sim.dynamics.rotor_speed` (no JAX dispatch in the substep loop)."""
+_PROCESSORS: dict[str, Callable] = {}
+
+
+def _chunk_processor(cfg: SimConfig) -> Callable:
+    """The jitted sensor chunk of a config, shared by the instances of equal configs."""
+    key_ = repr(cfg)
+    if key_ in _PROCESSORS:
+        return _PROCESSORS[key_]
+    sm = SensorModel(cfg)
+    h = 1.0 / cfg.physics_hz
+
+    def process(sens, key, x, scalars, phase, n):
+        """``x`` [L, 16]: rates, rotation, acceleration, thrust of each substep (the first ``n``
+        valid); ``scalars`` [10]: t0, pos, quat, airborne, t_end. Returns the filter state, the
+        key and one packed ``[L·9 + 3]`` array (observations, airborne, reason, a uniform for
+        the drop). Compiled once per ``L`` in :data:`CHUNK_SIZES`."""
+        size = x.shape[0]
+        g = jnp.array([0.0, 0.0, -cfg.gravity])
+        omega, rot, acc, thrust = x[:, 0:3], x[:, 3:12], x[:, 12:15], x[:, 15]
+        t0, pos, quat, air, t_end = (scalars[0], scalars[1:4], scalars[4:8], scalars[8] > 0,
+                                     scalars[9])  # fmt: skip
+        valid = jnp.arange(size) < n
+        key, k = jax.random.split(key)
+        noise = jax.random.normal(k, (size, 6))
+
+        def body(s, xs):
+            om, r, a, th, j, nz, ok = xs
+            specific = r.reshape(3, 3).T @ (a - g)
+            t = t0 + (j + 1) * h
+            do_est = (phase + j) % sm.est_ratio == sm.est_ratio - 1
+            s2 = sm.imu_step(s, om, specific, th, t, nz, do_est)
+            s2 = jax.tree.map(lambda x, y: jnp.where(ok, x, y), s2, s)
+            return s2, sm.quantise_obs(sm.read_obs(s2))
+
+        xs = (omega, rot, acc, thrust, jnp.arange(size), noise, valid)
+        sens, obs = jax.lax.scan(body, sens, xs)
+        air, reason = check_termination(pos, quat, air, t_end, cfg)
+        key, k_drop = jax.random.split(key)
+        tail = jnp.stack([air.astype(jnp.float32), reason.astype(jnp.float32),
+                          jax.random.uniform(k_drop)])  # fmt: skip
+        return sens, key, jnp.concatenate([obs.reshape(-1), tail])
+
+    _PROCESSORS[key_] = fn = jax.jit(process)
+    return fn
+
+
+def _rotor_speed_sum(thrust, p: dyn.Params) -> float:
+    """Sum over rotors of :func:`sim.dynamics.rotor_speed`, in Python floats (``thrust`` [4])."""
     c2, c1, c0 = p.thrust_poly
     a, b = p.rpm_poly
-    u = (-c1 + np.sqrt(np.maximum(c1 * c1 + 4 * c2 * (thrust - c0), 0.0))) / (2 * c2)
-    return np.where(thrust > c0, a * u + b, b * np.sqrt(np.maximum(thrust, 0.0) / c0))
+    total = 0.0
+    for f in thrust:
+        if f > c0:
+            u = (-c1 + math.sqrt(max(c1 * c1 + 4 * c2 * (f - c0), 0.0))) / (2 * c2)
+            total += a * u + b
+        else:
+            total += b * math.sqrt(max(f, 0.0) / c0)
+    return total
+
+
+def _quantise_vbat(vbat: float) -> float:
+    """:func:`sim.sensors.quantise_vbat` in float32, without a JAX dispatch per observation."""
+    return float(np.round(np.float32(vbat) * np.float32(1000.0)) / np.float32(1000.0))
 
 
 class _Samples:
-    """Per-substep IMU inputs of the current chunk, padded to ``CHUNK`` rows."""
+    """Per-substep IMU inputs of the current chunk, padded to ``CHUNK`` rows.
+
+    ``x`` [CHUNK, 16]: body rates (3), body-to-world rotation (9, row-major), linear
+    acceleration (3), total thrust (1) of each substep; ``vbat`` the loaded battery volts."""
 
     def __init__(self):
-        self.omega = np.zeros((CHUNK, 3), np.float32)
-        self.rot = np.zeros((CHUNK, 9), np.float32)
-        self.acc = np.zeros((CHUNK, 3), np.float32)
-        self.thrust = np.zeros(CHUNK, np.float32)
+        self.x = np.zeros((CHUNK, 16), np.float32)
         self.vbat: list[float] = []
+        self.n = 0
 
     def __len__(self):
-        return len(self.vbat)
-
-    def add(self, omega, rot, acc, thrust, vbat):
-        i = len(self.vbat)
-        self.omega[i], self.rot[i], self.acc[i], self.thrust[i] = omega, rot, acc, thrust
-        self.vbat.append(vbat)
-
-    def arrays(self):
-        return self.omega, self.rot, self.acc, self.thrust, self.vbat
+        return self.n

@@ -88,7 +88,10 @@ def make_physics(spec: str, seed: int) -> Physics:
         room_size=[1000.0, 1000.0, 1000.0],
     )
     cfg = SimConfig(**{k: v for k, v in overrides.items() if k in fields})
-    return physics_cls(cfg, seed)
+    physics = physics_cls(cfg, seed)
+    if hasattr(physics, "warmup"):  # compile now: a compile mid-flight stalls the radio loop
+        physics.warmup()
+    return physics
 
 
 def main(argv: list[str] | None = None) -> None:

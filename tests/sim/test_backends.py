@@ -111,3 +111,27 @@ def test_plot_and_render_a_flight(tmp_path):
     except render.RenderUnavailable as e:
         pytest.skip(str(e))
     assert (tmp_path / "f.gif").stat().st_size > 100 and out.endswith(".gif")
+
+
+def test_c_backend_time_slicing_and_compiles():
+    """How a host slices time does not change the flight (noise off), and the sensor chunks are
+    compiled once per length, shared by instances of one config: no compile mid-flight."""
+    from sim.c_env import CHUNK_SIZES
+
+    a, b = CrazyflieC(CFG, seed=0), CrazyflieC(CFG, seed=0)
+    assert a._process is b._process
+    a.warmup()
+    compiled = a._process._cache_size()
+    assert compiled == len(CHUNK_SIZES)
+    for cf in (a, b):
+        cf.set_body([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], thrust=hover_thrust(CFG))
+    for u in _pwm_sequence(15):
+        a.set_pwm(u)
+        b.set_pwm(u)
+        a.advance(1.0 / HZ)  # one flush of 10 substeps
+        for _ in range(5):
+            b.advance(0.2 / HZ)  # five of 2
+        np.testing.assert_allclose(a.observe()[0], b.observe()[0], atol=1e-6)
+        np.testing.assert_allclose(a.true_state()["pos"], b.true_state()["pos"], atol=1e-9)
+    a.advance(0.3)  # 150 substeps: chunks of 32 and a shorter one
+    assert a._process._cache_size() == compiled
