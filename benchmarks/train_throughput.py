@@ -115,7 +115,7 @@ def bench_torch(shared, cfg, epochs, device, compile_step=False):
     dev = torch.device(device)
     t = lambda a: torch.as_tensor(np.array(a, np.float32), device=dev)  # a writable copy
     x, y = t(shared["x"]), t(shared["y"])
-    boot = torch.as_tensor(shared["boot"], dtype=torch.long, device=dev)
+    boot = torch.as_tensor(np.array(shared["boot"]), dtype=torch.long, device=dev)
     e, n = boot.shape
     s_dim = y.shape[1]
     ws = [t(w).requires_grad_() for w, _ in shared["layers"]]
