@@ -85,10 +85,9 @@ def test_resume_after_interrupt_is_bit_identical(full_run, tmp_path):
     proc = subprocess.Popen(
         [sys.executable, LEARN, "experiment=tiny", f"hydra.run.dir={part}"],
         cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        # a shell without job control starts background jobs with SIGINT ignored, and children
-        # inherit that: give the run the default disposition so Python raises KeyboardInterrupt
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
+    # no preexec_fn (it forks a multithreaded process): a shell without job control starts this
+    # with SIGINT ignored, but learn.py installs its own SIGINT handler, whatever it inherits
     progress = os.path.join(part, "progress.json")
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
