@@ -79,7 +79,9 @@ def dump_ttir(precision: str, shape: str, path: str) -> None:
     try:
         spec, cost, problem, cand, t = workload()
         score = fused.make_fused_score(spec, cost, t, precision, **parse_shape(shape))
-        jax.jit(score).trace(problem, cand, jax.random.key(0)).lower(lowering_platforms=("cuda",))
+        key = jax.random.key(0)  # eager arrays outside the abstract-device context
+        with fused.cuda_target():  # an H100's compute capability, with no GPU here
+            jax.jit(score).trace(problem, cand, key).lower(lowering_platforms=("cuda",))
     finally:
         reg.lowering.lower_jaxpr_to_triton_module = orig
     if not captured:

@@ -25,6 +25,7 @@ Use it through :func:`mbrl_jax.planning.rollout.make_rollout` with ``backend='pa
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import jax
@@ -115,6 +116,22 @@ def _swish(impl: str, interpret: bool):
         return h + h * tanh(h)
 
     return swish
+
+
+def cuda_target(device_kind: str = "NVIDIA H100"):
+    """Context in which ``jit(f).trace(...).lower(lowering_platforms=("cuda",))`` lowers the
+    kernel for ``device_kind`` on a machine without a GPU (tests, ``fused_inspect.py``).
+
+    JAX 0.12 asks the GPU for its compute capability while lowering Pallas' Triton kernels and,
+    with none, reads it from the abstract device of the context mesh; older JAX needs nothing.
+    Trace inside the context, but make eager arrays outside it.
+    """
+    if not hasattr(jax.sharding, "AbstractDevice"):
+        return contextlib.nullcontext()
+    device = jax.sharding.AbstractDevice(device_kind=device_kind, num_cores=None, platform="gpu")
+    return jax.sharding.use_abstract_mesh(
+        jax.sharding.AbstractMesh((1,), ("x",), abstract_device=device)
+    )
 
 
 def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:

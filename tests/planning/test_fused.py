@@ -10,7 +10,7 @@ import pytest
 from mbrl_jax.planning.base import batch_planner
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
 from mbrl_jax.planning.costs import make_cost
-from mbrl_jax.planning.fused import make_fused_score, supports
+from mbrl_jax.planning.fused import cuda_target, make_fused_score, supports
 from mbrl_jax.planning.registry import make_model_planner
 from mbrl_jax.planning.rollout import ModelProblem, make_rollout
 
@@ -117,9 +117,10 @@ def test_kernel_lowers_to_triton():
     for prec in ("bfloat16", "tf32"):
         score = make_fused_score(model.spec, cost, T, prec)
         for shape in [(100, 1, 4), (100, T, 4)]:
-            traced = jax.jit(score).trace(problem, jnp.full(shape, 36000.0), jax.random.key(0))
+            args = (problem, jnp.full(shape, 36000.0), jax.random.key(0))  # eager: outside
             try:
-                lowered = traced.lower(lowering_platforms=("cuda",))
+                with cuda_target():
+                    lowered = jax.jit(score).trace(*args).lower(lowering_platforms=("cuda",))
             except RuntimeError as err:  # a jaxlib without CUDA lowering support
                 pytest.skip(f"no CUDA cross-lowering here: {err}")
             assert "fused_rollout" in lowered.as_text()
