@@ -21,6 +21,7 @@ exact parameters and data of the last finished rollout, so ``resume`` continues 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import time
@@ -54,6 +55,7 @@ from mbrl_jax.planning.base import p_eq_array
 from mbrl_jax.planning.controller import make_policy
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
+from mbrl_jax.training.config import as_train_config
 from sim import constants as sim_constants
 from sim.collect import trajectory_to_dataset
 from sim.fast_env import make_env, takeoff_pwm
@@ -216,11 +218,16 @@ class Experiment:
             chunk=self.cfg.experiment.chunk_steps, with_vbat=self.with_vbat, progress=progress,
         )  # fmt: skip
 
-    def train(self, dataset, r: int, prev=None):
-        """Fits the model on all data so far; warm-starts from ``prev`` params if configured."""
+    def train(self, dataset, r: int, prev=None, progress: bool = True):
+        """Fits the model on all data so far; warm-starts from ``prev`` params if configured.
+
+        ``progress=False`` (the run's ``progress=false``) also hides the epochs' bar."""
         k = jax.random.fold_in(self.rollout_key(r), 1)
         init = None if (prev is None or self.cfg.experiment.retrain_from_scratch) else prev
-        return fit(self.model, dataset, self.cfg.train, k, init_params=init)
+        tcfg = self.cfg.train
+        if not progress:  # a new config object, the frozen one stays as it is
+            tcfg = dataclasses.replace(as_train_config(tcfg), progress=False)
+        return fit(self.model, dataset, tcfg, k, init_params=init)
 
     def initial_rollout(self, bar=None):
         """Rollout 0: random-action flights until ``initial_points`` transitions are logged."""
@@ -302,7 +309,7 @@ class Experiment:
                 dataset = ds_lib.concatenate([state.dataset, new])
                 check()
                 bar.set_postfix_str(f"training on {len(dataset)} points")
-                result = self.train(dataset, r, params)
+                result = self.train(dataset, r, params, progress)
                 params, norm = result.params, result.normalizer
                 self.ckpt.save_result(r, result, self.cfg.train, config=self.config_text, rollout=r)
                 times = np.concatenate([t.flight_time for t in trajs])
