@@ -35,7 +35,7 @@ from mbrl_jax.hardware import flightlog, session  # noqa: E402
 from mbrl_jax.hardware.config import HardwareConfig, validate  # noqa: E402
 from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # noqa: E402
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
-from mbrl_jax.training.checkpoint import CheckpointError  # noqa: E402
+from mbrl_jax.training.checkpoint import CheckpointError, CheckpointManager  # noqa: E402
 from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
 
 CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
@@ -94,7 +94,6 @@ def checkpoint_dir(path: str) -> str:
 
 def mpc_from_checkpoint(cfg: FlyConfig):
     from mbrl_jax.planning.controller import MPCController
-    from mbrl_jax.training.checkpoint import CheckpointManager
 
     path = checkpoint_dir(cfg.checkpoint)
     with CheckpointManager(path, create=False) as mngr:
@@ -129,7 +128,6 @@ def learn(cfg: FlyConfig) -> list:
     from mbrl_jax.experiment import report
     from mbrl_jax.models.dynamics import make_dynamics
     from mbrl_jax.planning.controller import MPCController
-    from mbrl_jax.training.checkpoint import CheckpointManager
     from mbrl_jax.training.config import dynamics_spec
     from mbrl_jax.training.fit import fit
 

@@ -176,9 +176,10 @@ class CrazyflieC:
         return self.data.qpos[a : a + 3].copy(), self.data.qpos[a + 3 : a + 7].copy()
 
     def _apply_pending(self):
-        if self._pending and self._pending[0][0] <= self._step_i:
-            while self._pending and self._pending[0][0] <= self._step_i:
-                self._u = self._pending.popleft()[1]
+        due = self._pending and self._pending[0][0] <= self._step_i
+        while self._pending and self._pending[0][0] <= self._step_i:
+            self._u = self._pending.popleft()[1]
+        if due:
             self._ul = self._u.tolist()
         self.applied_pwm = self._u
 
