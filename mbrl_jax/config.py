@@ -27,6 +27,7 @@ from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.planning.config import CEMConfig, CostConfig, MPPIConfig, RandomShooterConfig
 from mbrl_jax.training.config import ModelConfig, TrainConfig
 from sim.config import SimConfig
+from sim.episode import TakeoffProfile
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 
@@ -55,8 +56,10 @@ class ExperimentConfig:
       chunk_steps: control steps per compiled chunk of flying (early exit granularity).
       keep_checkpoints: how many rollout checkpoints to keep (``None``: all).
 
-    The flight time cap, the takeoff ramp and the termination limits are the simulator's
-    (``sim.max_time_s``, ``sim.takeoff_*``, ``sim.max_angle_deg``).
+    What a flight is (liftoff, airborne-time cap, the termination limits) is the simulator's
+    episode rule (``sim.liftoff_height``, ``sim.max_time_s``, ``sim.max_angle_deg``, ...,
+    :mod:`sim.episode`); the open-loop takeoff is the root ``takeoff`` node.
+
       plots: write the figures after each rollout.
       note: printed at start (e.g. why the CPU default uses a smaller N and E).
     """
@@ -84,6 +87,7 @@ class Config:
     control: ControlConfig = MISSING
     sim: SimConfig = MISSING
     hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
+    takeoff: TakeoffProfile = dataclasses.field(default_factory=TakeoffProfile)
     experiment: ExperimentConfig = MISSING
     seed: int = 0
     resume: bool = False

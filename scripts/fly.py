@@ -11,7 +11,8 @@ F flights, print the appendix-table row, repeat)::
 
 Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.npz``, the
 dataset format ``scripts/learn.py`` reads). Exit status: 0 when the last flight ended normally
-(time up or the angle limit), 1 on any other safety stop (message printed), 2 on a config error.
+(airborne time up, the angle limit, or no liftoff), 1 on any other safety stop (message
+printed), 2 on a config error.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # n
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig  # noqa: E402
 from mbrl_jax.training.checkpoint import CheckpointError, CheckpointManager  # noqa: E402
 from mbrl_jax.training.config import ModelConfig, TrainConfig  # noqa: E402
+from sim.episode import TakeoffProfile, validate_takeoff  # noqa: E402
 
 CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
 
@@ -58,6 +60,8 @@ class FlyConfig:
       initial_flights: random-action flights before the first model.
       planner / cost / model / train: MPC and retraining settings (the planner's action box is
         centred on ``hardware.equilibrium_pwm`` with half-width ``hardware.sigma``).
+      takeoff: the open-loop takeoff, as fractions of ``hardware.equilibrium_pwm``: the same
+        :class:`sim.episode.TakeoffProfile` (and defaults) as the simulated flights.
     """
 
     defaults: list[Any] = dataclasses.field(
@@ -74,6 +78,7 @@ class FlyConfig:
     cost: CostConfig = dataclasses.field(default_factory=CostConfig)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    takeoff: TakeoffProfile = dataclasses.field(default_factory=TakeoffProfile)
     seed: int = 0
 
 
@@ -139,8 +144,9 @@ def learn(cfg: FlyConfig) -> list:
         rng = np.random.default_rng(cfg.seed)
         t = time.monotonic()
         results = session.run_flights(
-            hw, RandomActions(hw.equilibrium_pwm, hw.sigma, rng), cfg.initial_flights, link
-        )
+            hw, RandomActions(hw.equilibrium_pwm, hw.sigma, rng), cfg.initial_flights, link,
+            takeoff=cfg.takeoff,
+        )  # fmt: skip
         rows.append(session.rollout_row(0, results, 0, hw, time.monotonic() - t))
         model, ctrl, key = make_dynamics(dynamics_spec(cfg.model)), None, jax.random.key(cfg.seed)
         for r in range(1, cfg.rollouts + 1):
@@ -157,7 +163,7 @@ def learn(cfg: FlyConfig) -> list:
                 )
             else:
                 ctrl.set_params(fitted.params, fitted.normalizer)
-            results = session.run_flights(hw, ctrl, cfg.flights, link)
+            results = session.run_flights(hw, ctrl, cfg.flights, link, takeoff=cfg.takeoff)
             rows.append(session.rollout_row(r, results, len(data), hw, time.monotonic() - t))
             print(report.format_header())
             for row in rows:
@@ -176,6 +182,7 @@ def main(dcfg) -> None:
         logging.getLogger(noisy).setLevel(logging.WARNING)
     try:
         validate(cfg.hardware)
+        validate_takeoff(cfg.takeoff)
         if cfg.controller not in CONTROLLERS:
             raise ValueError(f"controller={cfg.controller!r}, known: {CONTROLLERS}")
         controller = None if cfg.learn else make_controller(cfg)
@@ -191,7 +198,9 @@ def main(dcfg) -> None:
         if cfg.learn:
             results = learn(cfg)
         else:
-            results = session.run_flights(cfg.hardware, controller, cfg.flights)
+            results = session.run_flights(
+                cfg.hardware, controller, cfg.flights, takeoff=cfg.takeoff
+            )
     except Exception as e:  # noqa: BLE001 - the link (motors stopped) is closed by now
         print(f"fly.py: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
         sys.exit(1)

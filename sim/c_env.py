@@ -40,7 +40,7 @@ import numpy as np
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, validate
-from sim.fast_env import check_termination
+from sim.episode import check_termination, check_termination_np, rest_height
 from sim.mujoco_model import load_model
 from sim.sensors import SensorModel
 
@@ -80,7 +80,7 @@ class CrazyflieC:
         """Compiles the sensor chunk for every length in :data:`CHUNK_SIZES` (~0.7 s each on a
         2-core CPU; otherwise each compiles at its first use, a stall a real-time loop notices).
         Instances with equal configs share the compiled chunks."""
-        scalars = np.zeros(10, np.float32)
+        scalars = np.zeros(11, np.float32)
         for size in CHUNK_SIZES:
             x = np.zeros((size, 16), np.float32)
             jax.block_until_ready(self._process(self._sens, self._noise_key, x, scalars, 0, 0))
@@ -115,7 +115,12 @@ class CrazyflieC:
         self._ul = [0.0] * 4
         self._pending: collections.deque = collections.deque()
         self.applied_pwm = np.zeros(4)
-        self.done, self.reason, self._airborne = False, constants.RUNNING, False
+        self.done, self.reason, self._airborne, self._t_liftoff = (
+            False,
+            constants.RUNNING,
+            False,
+            0.0,
+        )
         self._buf = _Samples()
         first = np.asarray(self._sensors.quantise_obs(self._sensors.read_obs(sens)))
         self._hist = collections.deque([(first, self._vbat_loaded())], maxlen=self._lat + 1)
@@ -130,7 +135,8 @@ class CrazyflieC:
         d.qpos[a : a + 3], d.qpos[a + 3 : a + 7] = pos, quat
         d.qvel[v : v + 3], d.qvel[v + 3 : v + 6] = vel, omega
         d.act[:] = 0.0 if thrust is None else np.broadcast_to(thrust, (4,))
-        self._airborne = bool(np.asarray(pos)[2] > self._rest_z() + self.cfg.liftoff_height)
+        self._airborne = bool(np.asarray(pos)[2] >= rest_height(self.cfg) + self.cfg.liftoff_height)
+        self._t_liftoff = self.time if self._airborne else 0.0
         mujoco.mj_forward(m, d)
 
     # -------------------------------------------------------------------------------- control
@@ -165,10 +171,14 @@ class CrazyflieC:
                     self._flush()
             self._flush()
         if sensors:
-            air, reason = self._term_out  # computed with the last chunk
+            air, t_lift, reason = self._term_out  # computed with the last chunk
         else:
-            air, reason = self._terminate_np()
-        self._airborne, self.reason = bool(air), int(reason)
+            pos, _ = self._pose()
+            rot = self.data.xmat[self.ids.body].reshape(3, 3)
+            air, t_lift, reason = check_termination_np(
+                pos, rot, self._airborne, self._t_liftoff, self.time, self.cfg
+            )
+        self._airborne, self._t_liftoff, self.reason = bool(air), float(t_lift), int(reason)
         self.done = self.reason != constants.RUNNING
 
     def _pose(self):
@@ -261,10 +271,10 @@ class CrazyflieC:
             return
         i0 = self._step_i - n
         a = self.ids.root_qpos
-        scalars = np.empty(10, np.float32)
+        scalars = np.empty(11, np.float32)
         scalars[0] = i0 * self._h
         scalars[1:8] = self.data.qpos[a : a + 7]
-        scalars[8], scalars[9] = float(self._airborne), self.time
+        scalars[8], scalars[9], scalars[10] = float(self._airborne), self.time, self._t_liftoff
         # one packed input and output: each argument and result costs a dispatch or a transfer
         size = next(c for c in CHUNK_SIZES if c >= n)
         self._sens, self._noise_key, out = self._process(
@@ -272,7 +282,8 @@ class CrazyflieC:
         )
         out = np.asarray(out)
         obs = out[: size * 9].reshape(size, 9)
-        self._term_out, self._drop_u = (bool(out[-3]), int(out[-2])), float(out[-1])
+        self._term_out = (bool(out[-4]), float(out[-3]), int(out[-2]))
+        self._drop_u = float(out[-1])
         for j in range(n):
             self._hist.append((obs[j], buf.vbat[j]))
         self._buf = _Samples()
@@ -290,6 +301,16 @@ class CrazyflieC:
     def time(self) -> float:
         return self._step_i * self._h
 
+    @property
+    def airborne(self) -> bool:
+        """The body has lifted off (:mod:`sim.episode`)."""
+        return self._airborne
+
+    @property
+    def flight_time(self) -> float:
+        """Airborne time (s): since liftoff, 0 before it."""
+        return self.time - self._t_liftoff if self._airborne else 0.0
+
     def true_state(self) -> dict[str, np.ndarray]:
         """Ground truth: ``pos, quat, vel`` (world), ``omega`` (body), ``thrust`` [4], ``v_oc``."""
         a, v = self.ids.root_qpos, self.ids.root_qvel
@@ -302,35 +323,6 @@ class CrazyflieC:
             "thrust": d.act.copy(),
             "v_oc": np.array(self._v_oc),
         }
-
-    def _terminate_np(self) -> tuple[bool, int]:
-        """numpy twin of :func:`sim.fast_env.check_termination` (no JAX dispatch per advance)."""
-        cfg = self.cfg
-        pos, q = self._pose()
-        w, x, y, z = q
-        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-        was = self._airborne
-        air = was or pos[2] > self._rest_z() + cfg.liftoff_height
-        rot_z = self.data.xmat[self.ids.body].reshape(3, 3)[2]
-        legs_z = pos[2] + self._p.leg_pos @ rot_z
-        half = np.asarray(cfg.room_size[:2]) / 2 - cfg.body_radius
-        if max(abs(roll), abs(pitch)) > np.radians(cfg.max_angle_deg):
-            return air, constants.ANGLE_LIMIT
-        if was and np.any(legs_z < cfg.leg_radius + 1e-3):
-            return air, constants.CRASH
-        if (
-            np.any(np.abs(pos[:2]) > half)
-            or pos[2] > cfg.room_size[2] - cfg.body_radius
-            or not np.all(np.isfinite(pos))
-        ):
-            return air, constants.LEFT_ROOM
-        if self.time >= cfg.max_time_s - 1e-4:
-            return air, constants.TIME_CAP
-        return air, constants.RUNNING
-
-    def _rest_z(self) -> float:
-        return self.cfg.leg_radius - self.cfg.leg_z
 
 
 _PROCESSORS: dict[str, Callable] = {}
@@ -346,14 +338,14 @@ def _chunk_processor(cfg: SimConfig) -> Callable:
 
     def process(sens, key, x, scalars, phase, n):
         """``x`` [L, 16]: rates, rotation, acceleration, thrust of each substep (the first ``n``
-        valid); ``scalars`` [10]: t0, pos, quat, airborne, t_end. Returns the filter state, the
-        key and one packed ``[L·9 + 3]`` array (observations, airborne, reason, a uniform for
-        the drop). Compiled once per ``L`` in :data:`CHUNK_SIZES`."""
+        valid); ``scalars`` [11]: t0, pos, quat, airborne, t_end, t_liftoff. Returns the filter
+        state, the key and one packed ``[L·9 + 4]`` array (observations, airborne, t_liftoff,
+        reason, a uniform for the drop). Compiled once per ``L`` in :data:`CHUNK_SIZES`."""
         size = x.shape[0]
         g = jnp.array([0.0, 0.0, -cfg.gravity])
         omega, rot, acc, thrust = x[:, 0:3], x[:, 3:12], x[:, 12:15], x[:, 15]
-        t0, pos, quat, air, t_end = (scalars[0], scalars[1:4], scalars[4:8], scalars[8] > 0,
-                                     scalars[9])  # fmt: skip
+        t0, pos, quat, air = scalars[0], scalars[1:4], scalars[4:8], scalars[8] > 0
+        t_end, t_lift = scalars[9], scalars[10]
         valid = jnp.arange(size) < n
         key, k = jax.random.split(key)
         noise = jax.random.normal(k, (size, 6))
@@ -369,9 +361,9 @@ def _chunk_processor(cfg: SimConfig) -> Callable:
 
         xs = (omega, rot, acc, thrust, jnp.arange(size), noise, valid)
         sens, obs = jax.lax.scan(body, sens, xs)
-        air, reason = check_termination(pos, quat, air, t_end, cfg)
+        air, t_lift, reason = check_termination(pos, quat, air, t_lift, t_end, cfg)
         key, k_drop = jax.random.split(key)
-        tail = jnp.stack([air.astype(jnp.float32), reason.astype(jnp.float32),
+        tail = jnp.stack([air.astype(jnp.float32), t_lift, reason.astype(jnp.float32),
                           jax.random.uniform(k_drop)])  # fmt: skip
         return sens, key, jnp.concatenate([obs.reshape(-1), tail])
 

@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
-from sim.fast_env import Env, hover_pwm, random_action, takeoff_pwm
+from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
+from sim.fast_env import Env, hover_pwm, random_action
 
 PolicyStep = Callable[[Any, jax.Array, jax.Array], tuple[Any, jax.Array]]
 
@@ -38,8 +39,10 @@ class Trajectory(NamedTuple):
       vbat: ``[T, B]`` logged volts at obs_t. valid: ``[T, B]`` the row exists (flight not done).
       applied_pwm: ``[T, B, 4]`` PWM the motors ran at the end of step t (after the delay).
       pos: ``[T, B, 3]`` and quat ``[T, B, 4]``: true pose after step t (for plots/renders).
+      airborne: ``[T, B]`` the row is valid and the body had lifted off when obs_t was taken.
+      height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
       reason: ``[B]`` int32 termination reason (``constants.REASONS``; 0 = hit max_steps).
-      flight_time: ``[B]`` seconds flown. num_steps: ``[B]`` valid rows.
+      flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
 
     obs: jax.Array
@@ -51,9 +54,18 @@ class Trajectory(NamedTuple):
     applied_pwm: jax.Array
     pos: jax.Array
     quat: jax.Array
+    airborne: jax.Array
+    height: jax.Array
     reason: jax.Array
     flight_time: jax.Array
     num_steps: jax.Array
+
+
+def step_record(s, s2, pwm, rest: float) -> tuple:
+    """The per-step fields of a :class:`Trajectory` (up to ``reason``) for the step ``s -> s2``
+    under ``pwm [B, 4]`` (``rest``: the resting height); every flight runner logs with it."""
+    return (s.obs, pwm, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat,
+            s.airborne & ~s.done, s.pos[..., 2] - rest)  # fmt: skip
 
 
 def make_run_flights(
@@ -69,14 +81,15 @@ def make_run_flights(
       env: from :func:`sim.fast_env.make_env`.
       policy_step: pure batched policy (see module docstring).
       num_flights: ``B``. max_steps: ``T`` control steps per flight (the scan length).
-      takeoff: ``[K, 4]`` PWMs forced for the first K steps; default
-        :func:`sim.fast_env.takeoff_pwm` of the env's config. Pass ``jnp.zeros((0, 4))`` for none.
+      takeoff: ``[K, 4]`` PWMs forced for the first K steps; default the default
+        :class:`sim.episode.TakeoffProfile` of :func:`hover_pwm`. ``jnp.zeros((0, 4))``: none.
     """
     if takeoff is None:
-        takeoff = takeoff_pwm(env.cfg, env.control_hz)
+        takeoff = takeoff_schedule(TakeoffProfile(), hover_pwm(env.cfg), env.control_hz)
     takeoff = jnp.asarray(takeoff, jnp.float32)
     k_takeoff = int(takeoff.shape[0])
     v_reset, v_step = jax.vmap(env.reset), jax.vmap(env.step)
+    rest = rest_height(env.cfg)
 
     def run(key, policy_state):
         k_reset, k_pol = jax.random.split(key)
@@ -92,12 +105,11 @@ def make_run_flights(
                 pwm = jnp.where(t < k_takeoff, jnp.broadcast_to(ramp, pwm.shape), pwm)
             pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / 256.0) * 256.0
             s2 = v_step(s, pwm)
-            out = (s.obs, pwm, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat)
-            return (s2, ps, k), out
+            return (s2, ps, k), step_record(s, s2, pwm, rest)
 
         (sf, ps, _), outs = jax.lax.scan(body, (states, policy_state, k_pol), jnp.arange(max_steps))
         traj = Trajectory(
-            *outs, reason=sf.reason, flight_time=sf.time, num_steps=jnp.sum(outs[5], 0)
+            *outs, reason=sf.reason, flight_time=sf.flight_time, num_steps=jnp.sum(outs[5], 0)
         )
         return traj, ps
 
@@ -180,7 +192,7 @@ def collect_random(
     """
     p_eq = hover_pwm(env.cfg) if p_eq is None else np.asarray(p_eq, np.float32)
     if max_steps is None:
-        max_steps = int(round(env.cfg.max_time_s * env.control_hz))
+        max_steps = episode_steps(env.cfg, env.control_hz)
     policy = _random_policy_cached(tuple(np.broadcast_to(p_eq, (4,)).tolist()), float(sigma))
     parts, total, offset = [], 0, flight_id_offset
     while total < num_points:

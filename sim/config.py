@@ -115,14 +115,12 @@ class SimConfig:
     room_size: list[float] = dataclasses.field(default_factory=lambda: [4.0, 4.0, 3.0])
     body_radius: float = 0.05  # clearance used for wall/ceiling checks
     max_angle_deg: float = 40.0  # [L19] stop at |pitch| or |roll| > 40 deg
-    max_time_s: float = 10.0
-    liftoff_height: float = 0.02  # above rest height: the flight counts as airborne
+    max_time_s: float = 10.0  # cap on airborne time (sim.episode)
+    liftoff_height: float = 0.05  # above rest height: liftoff, the flight starts counting
+    liftoff_window_s: float = 1.0  # no liftoff this long after the start: ``no_liftoff``, 0 s
     init_attitude_deg: float = 1.0  # std of initial roll/pitch
     init_yaw_deg: float = 0.0  # std of initial yaw
     init_xy: float = 0.0  # std of initial horizontal position
-    takeoff_time_s: float = 0.25  # [L19] open-loop ramp
-    takeoff_start_frac: float = 0.5  # ramp from this fraction of hover PWM ...
-    takeoff_end_frac: float = 1.15  # ... to this fraction of hover PWM
 
     # --- floor contact of the fast backend (spring-damper per leg) -------------------------
     contact_stiffness: float = 400.0  # N/m per leg
@@ -170,6 +168,8 @@ def validate(cfg: SimConfig) -> None:
         raise ValueError("drop probabilities must be in [0, 1)")
     if cfg.motor_tau <= 0:
         raise ValueError("motor_tau must be > 0")
+    if not cfg.liftoff_height > 0 or not cfg.liftoff_window_s > 0 or not cfg.max_time_s > 0:
+        raise ValueError("liftoff_height, liftoff_window_s and max_time_s must be > 0")
     estimator_ratio(cfg)
 
 

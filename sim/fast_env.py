@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Callable
 from statistics import NormalDist
 
@@ -28,6 +27,7 @@ from flax import struct
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, hover_thrust, latency_split, pwm_for_thrust, substeps, validate
+from sim.episode import check_termination
 from sim.sensors import (
     DEG,
     SensorModel,
@@ -48,15 +48,16 @@ class EnvState:
       obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
         quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
       vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
-      time: flight time (s). step_count: control steps taken. done: flight over.
-      reason: int32 index into ``constants.REASONS``.
+      time: time since reset (s). step_count: control steps taken. done: flight over.
+      reason: int32 index into ``constants.REASONS`` (the rules: :mod:`sim.episode`).
       pos, quat, vel, omega: true body state (world m, ``[w,x,y,z]``, world m/s, body rad/s).
       thrust: ``[4]`` rotor thrust (N), the motor lag state. v_oc: battery open-circuit voltage.
       thrust_scale: ``[4]`` per-motor thrust factor (asymmetry, collision shift).
       sensor: IMU filter and estimator states. obs_pipe: ``[k, 9]`` observations in flight.
       cmd_queue: ``[k + 2, 4]`` commands not yet (fully) applied, oldest first.
-      airborne: the body has lifted off. key: PRNG key of the world's noise, constant: control
-        step ``n`` draws Threefry of ``(key, n, index)`` (:func:`sim.sensors.random_pairs`).
+      airborne: the body has lifted off. t_liftoff: ``time`` of liftoff (0 before it); the
+        flight time is :attr:`flight_time`. key: PRNG key of the world's noise, constant:
+        control step ``n`` draws Threefry of ``(key, n, index)`` (:func:`sim.sensors.random_pairs`).
     """
 
     obs: jnp.ndarray
@@ -77,7 +78,13 @@ class EnvState:
     obs_pipe: jnp.ndarray
     cmd_queue: jnp.ndarray
     airborne: jnp.ndarray
+    t_liftoff: jnp.ndarray
     key: jnp.ndarray
+
+    @property
+    def flight_time(self) -> jnp.ndarray:
+        """Airborne time (s): since liftoff, 0 before it."""
+        return jnp.where(self.airborne, self.time - self.t_liftoff, 0.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -101,30 +108,6 @@ def hover_pwm(cfg: SimConfig, vbat: float | None = None) -> np.ndarray:
     return np.array([pwm_for_thrust(cfg, f / s, vbat) for s in cfg.thrust_scale], np.float32)
 
 
-def takeoff_pwm(target, control_hz: float, duration_s: float = 0.25) -> jax.Array:
-    """The paper's open-loop takeoff ramp, ``[K, 4]`` PWMs on the 256 grid, K = duration * rate.
-
-    Args:
-      target: a :class:`SimConfig` (ramp from ``takeoff_start_frac`` to ``takeoff_end_frac`` of
-        :func:`hover_pwm` over ``takeoff_time_s``) or final PWMs ``[4]``/scalar (ramp from half).
-      control_hz: control rate. duration_s: ramp length when ``target`` is not a config.
-    """
-    if isinstance(target, SimConfig):
-        hover = hover_pwm(target)
-        start, end = hover * target.takeoff_start_frac, hover * target.takeoff_end_frac
-        duration_s = target.takeoff_time_s
-    else:
-        end = np.broadcast_to(np.asarray(target, np.float32), (4,))
-        start = 0.5 * end
-    k = max(int(round(duration_s * control_hz)), 1)
-    frac = np.arange(1, k + 1, dtype=np.float32)[:, None] / k
-    ramp = start[None] + (end - start)[None] * frac
-    ramp = np.clip(
-        np.floor(ramp / constants.PWM_GRID) * constants.PWM_GRID, 0, constants.PWM_GRID_MAX
-    )
-    return jnp.asarray(ramp, jnp.float32)
-
-
 def random_action(key, p_eq, sigma) -> jax.Array:
     """Uniform PWMs on the 256 grid in ``[p_eq - sigma, p_eq + sigma]``, clipped to 0..65280.
 
@@ -136,38 +119,6 @@ def random_action(key, p_eq, sigma) -> jax.Array:
     hi = jnp.maximum(hi, lo)
     k = jax.random.randint(key, p_eq.shape, lo, hi + 1)
     return (k * constants.PWM_GRID).astype(jnp.float32)
-
-
-def rest_height(cfg: SimConfig) -> float:
-    """Height of the COM of a level body resting on its legs."""
-    return cfg.leg_radius - cfg.leg_z
-
-
-def check_termination(pos, quat, was_airborne, time, cfg: SimConfig):
-    """``(airborne, reason)`` of a pose; reason 0 while running (priority angle, crash, room, time).
-
-    Shared by every backend so they end flights alike. Crash: a leg touches the floor after
-    liftoff. Left the room: within ``body_radius`` of a wall or the ceiling, or non-finite state.
-    """
-    any_of = functools.partial(functools.reduce, jnp.logical_or)  # no reductions: they fuse badly
-    rpy = dyn.euler_from_quat(quat)
-    angle = jnp.maximum(jnp.abs(rpy[0]), jnp.abs(rpy[1])) > math.radians(cfg.max_angle_deg)
-    airborne = was_airborne | (pos[2] > rest_height(cfg) + cfg.liftoff_height)
-    row = dyn.parts(dyn.quat_to_mat(quat)[2])
-    legs_z = [pos[2] + dyn.const_dot(leg, row) for leg in dyn.make_params(cfg).leg_pos]
-    crash = was_airborne & any_of([z < cfg.leg_radius + 1e-3 for z in legs_z])
-    half = np.asarray(cfg.room_size[:2], np.float32) / 2 - cfg.body_radius
-    left = any_of(
-        [jnp.abs(pos[0]) > half[0], jnp.abs(pos[1]) > half[1]]
-        + [pos[2] > cfg.room_size[2] - cfg.body_radius]
-        + [~jnp.isfinite(x) for x in (*dyn.parts(pos), *dyn.parts(quat))]
-    )
-    timecap = time >= cfg.max_time_s - 1e-4
-    reason = jnp.int32(constants.RUNNING)
-    for cond, code in ((timecap, constants.TIME_CAP), (left, constants.LEFT_ROOM),
-                       (crash, constants.CRASH), (angle, constants.ANGLE_LIMIT)):  # fmt: skip
-        reason = jnp.where(cond, jnp.int32(code), reason)  # last assignment wins: priority order
-    return airborne, reason
 
 
 def initial_pose(key, cfg: SimConfig, settle_s: float = 0.2):
@@ -290,6 +241,7 @@ def make_env(
             obs_pipe=jnp.tile(obs[None], (k_obs, 1)),
             cmd_queue=jnp.zeros((k_cmd + 2, 4)),
             airborne=jnp.zeros((), bool),
+            t_liftoff=jnp.zeros(()),
             key=k_next,
         )
 
@@ -367,7 +319,7 @@ def make_env(
         if cfg.obs_drop_prob > 0:
             dropped = jnp.real(noise[-1]) < z_obs_drop
             delivered = jnp.where(dropped, s.obs, delivered)
-        airborne, reason = check_termination(pos, quat, s.airborne, t, cfg)
+        airborne, t_liftoff, reason = check_termination(pos, quat, s.airborne, s.t_liftoff, t, cfg)
         if cfg.collision_shift:
             w_coll, _ = random_pairs(s.key, s.step_count, 3 * n_sub + 1)
             hit = jax.nn.one_hot(w_coll % 4, 4)
@@ -392,6 +344,7 @@ def make_env(
             obs_pipe=pipe,
             cmd_queue=queue,
             airborne=airborne,
+            t_liftoff=t_liftoff,
             key=s.key,
         )
         return jax.tree.map(lambda old, nw: jnp.where(s.done, old, nw), s, new)

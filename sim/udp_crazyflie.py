@@ -85,6 +85,7 @@ def make_physics(spec: str, seed: int) -> Physics:
         max_angle_deg=180.0,
         max_time_s=1e9,
         liftoff_height=1e9,  # never "crashed": a fallen body keeps lying on the floor, simulated
+        liftoff_window_s=1e9,  # nor "no_liftoff"
         room_size=[1000.0, 1000.0, 1000.0],
     )
     cfg = SimConfig(**{k: v for k, v in overrides.items() if k in fields})

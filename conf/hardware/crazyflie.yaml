@@ -11,9 +11,9 @@ sigma: 5000
 pwm_min: 0
 pwm_max: 60000
 control_hz: 50
-max_flight_s: 6.0
-takeoff_ramp_s: 0.25         # paper: 250 ms open-loop ramp-up
-takeoff_ramp_start: 0.5
+max_flight_s: 6.0            # airborne time
+liftoff_height: 0.05         # liftoff: this far above rest (mbrl_jax/hardware/airborne.py)
+liftoff_window_s: 1.0        # no liftoff by then: NO_LIFTOFF, motors off
 angle_limit_deg: 40          # paper: stop at |pitch| or |roll| > 40 deg
 link_timeout_s: 0.1
 max_frozen_samples: 10

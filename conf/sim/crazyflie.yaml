@@ -67,13 +67,11 @@ room_size: [4.0, 4.0, 3.0]
 body_radius: 0.05  # clearance used for wall/ceiling checks
 max_angle_deg: 40.0  # [L19] stop at |pitch| or |roll| > 40 deg
 max_time_s: 10.0
-liftoff_height: 0.02  # above rest height: the flight counts as airborne
+liftoff_height: 0.05  # above rest height: liftoff, the flight starts counting (sim/episode.py)
+liftoff_window_s: 1.0  # no liftoff this long after the start ends the flight as no_liftoff
 init_attitude_deg: 1.0  # std of initial roll/pitch
 init_yaw_deg: 0.0  # std of initial yaw
 init_xy: 0.0  # std of initial horizontal position
-takeoff_time_s: 0.25  # [L19] open-loop ramp
-takeoff_start_frac: 0.5  # ramp from this fraction of hover PWM ...
-takeoff_end_frac: 1.15  # ... to this fraction of hover PWM
 
 # floor contact of the fast backend (spring-damper per leg)
 contact_stiffness: 400.0  # N/m per leg

@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim.collect import Trajectory
+from sim.collect import Trajectory, step_record
+from sim.episode import rest_height
 from sim.fast_env import Env, random_action
 
 PWM_GRID = 256.0
@@ -70,6 +71,7 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, wi
     takeoff = jnp.asarray(np.array(takeoff_key, np.float32).reshape(-1, 4))
     k_takeoff = int(takeoff.shape[0])
     v_step = jax.vmap(env.step)
+    rest = rest_height(env.cfg)
 
     def body(carry: FlightCarry, _):
         s, ps, key, t = carry
@@ -90,8 +92,7 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, wi
             ps, pwm = closed_loop(ps)
         pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / PWM_GRID) * PWM_GRID
         s2 = v_step(s, pwm)
-        out = (s.obs, pwm, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat)
-        return FlightCarry(s2, ps, key, t + 1), out
+        return FlightCarry(s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
 
     @jax.jit
     def advance(carry: FlightCarry):
@@ -121,11 +122,11 @@ def fly(
     """Flies ``num_flights`` flights from the ground at once, until all are done.
 
     Args:
-      env: the fast batched env (``sim.fast_env.make_env``); its config's ``max_time_s`` ends
-        flights that last.
+      env: the fast batched env (``sim.fast_env.make_env``); its config's episode rule
+        (:mod:`sim.episode`) ends flights.
       policy / policy_state: see :class:`FlightPolicy`; the state must be batched for the flights.
       key: PRNG key (resets, policy sampling).
-      max_steps: upper bound on control steps (``max_time_s * control_hz``).
+      max_steps: upper bound on control steps (:func:`sim.episode.episode_steps`).
       takeoff: ``[K, 4]`` PWMs of the open-loop takeoff ramp.
       chunk: control steps per compiled call (the granularity of early exit).
       with_vbat: append the logged battery voltage to the policy's observation (extra channel).
@@ -158,14 +159,19 @@ def fly(
     return Trajectory(
         *cols,
         reason=np.asarray(sf.reason),
-        flight_time=np.asarray(sf.time),
+        flight_time=np.asarray(sf.flight_time),
         num_steps=valid.sum(0),
     )
 
 
-def flown_pitch_roll(traj: Trajectory, skip_steps: int) -> np.ndarray:
-    """``[m, 2]`` logged (pitch, roll) of every valid step after the takeoff ramp."""
-    valid = np.asarray(traj.valid).copy()
-    valid[:skip_steps] = False
+def flown_pitch_roll(traj: Trajectory) -> np.ndarray:
+    """``[m, 2]`` logged (pitch, roll) of every step flown after liftoff (airborne time)."""
+    air = np.asarray(traj.airborne)
     obs = np.asarray(traj.obs)
-    return np.stack([obs[..., 4][valid], obs[..., 3][valid]], axis=-1)
+    return np.stack([obs[..., 4][air], obs[..., 3][air]], axis=-1)
+
+
+def airborne_heights(traj: Trajectory) -> list[np.ndarray]:
+    """Per flight, the true heights above rest (m) of the steps flown after liftoff."""
+    air, h = np.asarray(traj.airborne), np.asarray(traj.height)
+    return [h[air[:, b], b] for b in range(air.shape[1])]

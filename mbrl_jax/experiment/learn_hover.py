@@ -37,6 +37,7 @@ from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.experiment import plots
 from mbrl_jax.experiment.evaluation import flight_predictions
 from mbrl_jax.experiment.flights import (
+    airborne_heights,
     flown_pitch_roll,
     fly,
     mpc_flight_policy,
@@ -58,7 +59,8 @@ from mbrl_jax.training.checkpoint import CheckpointManager
 from mbrl_jax.training.config import as_train_config
 from sim import constants as sim_constants
 from sim.collect import trajectory_to_dataset
-from sim.fast_env import make_env, takeoff_pwm
+from sim.episode import episode_steps, takeoff_schedule
+from sim.fast_env import make_env
 
 
 class RunState(NamedTuple):
@@ -184,12 +186,12 @@ class Experiment:
         self.config_text = config_text if config_text is not None else to_yaml(cfg)
         self.hz = float(cfg.control.hz)
         self.env = make_env(cfg.sim, self.hz)
-        self.max_steps = int(round(cfg.sim.max_time_s * self.hz))
-        self.takeoff = np.asarray(takeoff_pwm(cfg.sim, self.hz))
-        self.k_takeoff = self.takeoff.shape[0]
+        self.max_steps = episode_steps(cfg.sim, self.hz)
         self.model = make_dynamics(dynamics_spec(cfg.model))
         self.with_vbat = "vbat" in tuple(cfg.model.extra_channels)
         self.p_eq = np.asarray(p_eq_array(cfg.planner))
+        # the vehicle's equilibrium PWMs, not the simulator's true hover: as on a real robot
+        self.takeoff = takeoff_schedule(cfg.takeoff, self.p_eq, self.hz)
         self.random_policy = random_flight_policy(self.p_eq, float(cfg.planner.sigma))
         # the policy is built once; each rollout passes its trained params and normaliser in
         params0 = self.model.init(jax.random.key(0))
@@ -247,6 +249,10 @@ class Experiment:
             i += 1
         ds = ds_lib.concatenate(parts)
         ds = ds.select(np.arange(exp.initial_points))  # the paper's exact count
+        # the cut drops the last flights' rows: the flight table lists what the data holds
+        ids, counts = np.unique(ds.flight_ids, return_counts=True)
+        kept = dict(zip(ids.tolist(), counts.tolist(), strict=True))
+        flights = [dict(f, points=kept[f["flight_id"]]) for f in flights if f["flight_id"] in kept]
         return ds, flights, trajs
 
     def mpc_rollout(self, r: int, params, norm, offset: int, bar=None):
@@ -314,16 +320,18 @@ class Experiment:
                 self.ckpt.save_result(r, result, self.cfg.train, config=self.config_text, rollout=r)
                 times = np.concatenate([t.flight_time for t in trajs])
                 reasons = np.concatenate([t.reason for t in trajs])
-                pr = np.concatenate([flown_pitch_roll(t, self.k_takeoff) for t in trajs])
+                pr = np.concatenate([flown_pitch_roll(t) for t in trajs])
+                heights = [h for t in trajs for h in airborne_heights(t)]
                 row = summarize_flights(
                     r, times, reasons, sim_constants.REASONS, pr, len(new), trained_points,
                     self.cfg.sim.max_time_s, time.perf_counter() - t0,
+                    heights_m=heights,
                 )  # fmt: skip
                 state = RunState(r, dataset, state.flights + flights, state.rows + [row])
                 _commit(self.run_dir, state)
                 (tqdm.write if progress else print)(format_row(row))
                 if exp.plots:
-                    self.plot(state, params, norm)
+                    self._plot_safely(state, params, norm)
                 bar.update(1)
         except KeyboardInterrupt:
             bar.close()
@@ -336,6 +344,15 @@ class Experiment:
         self.ckpt.close()
         return state.rows
 
+    def _plot_safely(self, state: RunState, params, norm) -> None:
+        """A figure never turns a finished rollout into a failed run: errors become a warning."""
+        try:
+            self.plot(state, params, norm)
+        except Exception as e:  # noqa: BLE001 - any plotting failure is reported, not raised
+            print(
+                f"warning: figures of rollout {state.rollout} not written: {type(e).__name__}: {e}"
+            )
+
     def plot(self, state: RunState, params, norm) -> None:
         d = self.run_dir
         plots.learning_curve(
@@ -346,7 +363,10 @@ class Experiment:
         plots.time_vs_points(
             state.rows, os.path.join(d, "time_vs_points.png"), self.cfg.control.name
         )
-        last = [f for f in state.flights if f["rollout"] == state.rollout]
+        present = set(np.unique(state.dataset.flight_ids).tolist())
+        last = [
+            f for f in state.flights if f["rollout"] == state.rollout and f["flight_id"] in present
+        ]
         longest = max(last, key=lambda f: f["points"]) if last else None
         if longest is not None and longest["points"] > self.model.spec.history + 1:
             truth, one, multi = flight_predictions(

@@ -2,7 +2,11 @@
 
 Columns (Lambert et al. 2019, appendix table): rollout R, mean flight time (ms), its std, points
 collected in the rollout, total points the flying model was trained on, RMS pitch & roll (deg);
-plus the count of each termination reason and the share of flights that reached the time cap.
+plus the share of flights that lifted off, the mean and minimum true height above rest while
+airborne, the share that reached the time cap and the count of each termination reason.
+
+Flight time is airborne time (:mod:`sim.episode`): a flight that never left the floor counts 0 s,
+and RMS pitch & roll and the heights are taken over the steps flown after liftoff only.
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ COLUMNS = (
     "collected_points",
     "trained_points",
     "rms_pitch_roll_deg",
+    "frac_liftoff",
+    "mean_height_m",
+    "min_height_m",
     "frac_at_cap",
     "reasons",
     "wall_s",
@@ -36,6 +43,9 @@ class RolloutRow:
     collected_points: int
     trained_points: int
     rms_pitch_roll_deg: float
+    frac_liftoff: float
+    mean_height_m: float
+    min_height_m: float
     frac_at_cap: float
     reasons: str
     wall_s: float
@@ -54,20 +64,26 @@ def summarize_flights(
     trained_points: int,
     time_cap_s: float,
     wall_s: float = float("nan"),
+    lifted_off: np.ndarray | None = None,
+    heights_m: list[np.ndarray] | None = None,
 ) -> RolloutRow:
     """Builds a row from per-flight results.
 
     Args:
-      flight_times_s: ``[F]`` seconds each flight lasted after takeoff.
+      flight_times_s: ``[F]`` airborne seconds of each flight.
       reasons: ``[F]`` int termination reason per flight (index into ``reason_names``).
-      pitch_roll_deg: ``[m, 2]`` logged pitch and roll of every controlled step of the rollout.
+      pitch_roll_deg: ``[m, 2]`` logged pitch and roll of every airborne step of the rollout.
       time_cap_s: the flight time cap (a flight within half a control step of it counts as capped).
+      lifted_off: ``[F]`` bool, the flight left the floor (default: airborne time > 0).
+      heights_m: per flight, true heights above rest of its airborne steps (NaN when none).
     """
     t = np.asarray(flight_times_s, np.float64) * 1000.0
     counts = {reason_names[int(r)]: int(np.sum(reasons == r)) for r in np.unique(reasons)}
     rms = (
         float(np.sqrt(np.mean(np.square(pitch_roll_deg)))) if len(pitch_roll_deg) else float("nan")
     )
+    lifted = (t > 0) if lifted_off is None else np.asarray(lifted_off, bool)
+    h = np.concatenate([np.asarray(x, np.float64) for x in heights_m]) if heights_m else []
     return RolloutRow(
         rollout=int(rollout),
         mean_time_ms=float(t.mean()),
@@ -75,16 +91,24 @@ def summarize_flights(
         collected_points=int(collected_points),
         trained_points=int(trained_points),
         rms_pitch_roll_deg=rms,
+        frac_liftoff=float(np.mean(lifted)) if len(lifted) else float("nan"),
+        mean_height_m=float(np.mean(h)) if len(h) else float("nan"),
+        min_height_m=float(np.min(h)) if len(h) else float("nan"),
         frac_at_cap=float(np.mean(t >= 1000.0 * time_cap_s - 1e-6)),
         reasons=";".join(f"{k}:{v}" for k, v in sorted(counts.items())),
         wall_s=float(wall_s),
     )
 
 
+def _cm(metres: float) -> str:
+    return "-" if not np.isfinite(metres) else f"{100 * metres:.1f}cm"
+
+
 def format_header() -> str:
     return (
         f"{'R':>3} | {'mean time (ms)':>14} | {'std (ms)':>9} | {'collected':>9} | "
-        f"{'trained':>8} | {'RMS p&r (deg)':>13} | {'at cap':>6} | {'wall (s)':>8} | reasons"
+        f"{'trained':>8} | {'RMS p&r (deg)':>13} | {'lifted':>7} | {'h mean':>8} | "
+        f"{'h min':>7} | {'at cap':>6} | {'wall (s)':>8} | reasons"
     )
 
 
@@ -92,7 +116,9 @@ def format_row(row: RolloutRow) -> str:
     return (
         f"{row.rollout:>3} | {row.mean_time_ms:>14.0f} | {row.std_time_ms:>9.0f} | "
         f"{row.collected_points:>9d} | {row.trained_points:>8d} | "
-        f"{row.rms_pitch_roll_deg:>13.2f} | {row.frac_at_cap:>6.0%} | {row.wall_s:>8.1f} | "
+        f"{row.rms_pitch_roll_deg:>13.2f} | {row.frac_liftoff:>7.0%} | "
+        f"{_cm(row.mean_height_m):>8} | {_cm(row.min_height_m):>7} | "
+        f"{row.frac_at_cap:>6.0%} | {row.wall_s:>8.1f} | "
         f"{row.reasons}"
     )
 
@@ -124,6 +150,9 @@ def read_csv(path: str) -> list[RolloutRow]:
                     collected_points=int(rec["collected_points"]),
                     trained_points=int(rec["trained_points"]),
                     rms_pitch_roll_deg=float(rec["rms_pitch_roll_deg"]),
+                    frac_liftoff=float(rec["frac_liftoff"]),
+                    mean_height_m=float(rec["mean_height_m"]),
+                    min_height_m=float(rec["min_height_m"]),
                     frac_at_cap=float(rec["frac_at_cap"]),
                     reasons=rec["reasons"],
                     wall_s=float(rec["wall_s"]),

@@ -29,9 +29,11 @@ class HardwareConfig:
       sigma: half-width of the MPC's action box around ``equilibrium_pwm`` (PWM units).
       pwm_min / pwm_max: safe range every command is clamped to (during flight).
       control_hz: control rate, 25..100 Hz.
-      max_flight_s: a flight ends (motors off) after this long.
-      takeoff_ramp_s: open-loop ramp to ``equilibrium_pwm`` before the controller (paper: 250 ms).
-      takeoff_ramp_start: ramp starts at this fraction of ``equilibrium_pwm``.
+      max_flight_s: a flight ends (motors off) after this long airborne (from liftoff).
+      liftoff_height: liftoff is the body this far above its resting height (m), as in the
+        simulator (:mod:`sim.episode`); estimated by :mod:`mbrl_jax.hardware.airborne`.
+      liftoff_window_s: a flight that has not lifted off this long after its start stops
+        (``NO_LIFTOFF``, 0 s of flight). The open-loop takeoff is the root ``takeoff`` node.
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg).
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
       max_frozen_samples: stop after this many consecutive bit-identical samples (0: off).
@@ -60,8 +62,8 @@ class HardwareConfig:
     pwm_max: float = 60000.0
     control_hz: float = 50.0
     max_flight_s: float = 6.0
-    takeoff_ramp_s: float = 0.25
-    takeoff_ramp_start: float = 0.5
+    liftoff_height: float = 0.05
+    liftoff_window_s: float = 1.0
     angle_limit_deg: float = 40.0
     link_timeout_s: float = 0.1
     max_frozen_samples: int = 10
@@ -101,7 +103,8 @@ def validate(cfg: HardwareConfig) -> HardwareConfig:
         raise ValueError(f"hardware.control_hz: {cfg.control_hz} outside 25..100 Hz")
     if not 0 < cfg.flush_interval_s <= 0.1:
         raise ValueError(f"hardware.flush_interval_s: {cfg.flush_interval_s} must be in (0, 0.1]")
-    for name in ("link_timeout_s", "max_flight_s", "connect_timeout_s", "angle_limit_deg"):
+    for name in ("link_timeout_s", "max_flight_s", "connect_timeout_s", "angle_limit_deg",
+                 "liftoff_height", "liftoff_window_s"):  # fmt: skip
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"hardware.{name}: {v} must be > 0")

@@ -6,8 +6,9 @@ Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. At each deadlin
    id, so that the state it plans from is the answer to the command it sent (``app`` mode);
 2. takes the newest sample and checks it (:class:`~.safety.StateMonitor`: link, staleness,
    40 deg angle limit, battery);
-3. during the first ``takeoff_ramp_s`` flies the paper's open-loop ramp to the equilibrium PWMs
-   (fed to the controller's ``record`` if it has one), afterwards asks ``controller.act(state)``;
+3. during the first steps flies the open-loop takeoff (:func:`sim.episode.takeoff_schedule` of the
+   equilibrium PWMs, the same profile as the simulated flights; fed to the controller's
+   ``record`` if it has one), afterwards asks ``controller.act(state)``;
 4. validates and clamps the PWMs (:func:`~.safety.check_action`), quantises them to the
    firmware's 256-step grid and sends them with the next sequence id;
 5. appends the step to the flight journal (:mod:`.flightlog`) and pets the guardian.
@@ -16,6 +17,10 @@ Deadline accounting per step: ``latency = t_send - deadline`` (wake-up lateness 
 planning + send), ``jitter`` = lateness of the wake-up itself; a step whose command leaves later
 than one period after its deadline is *missed*; the periods it overran are skipped (no bursts) and
 counted as missed too. ``max_missed_deadlines`` consecutive misses stop the flight.
+
+Flight time is airborne time, as in the simulator: liftoff is estimated from the IMU
+(:mod:`.airborne`); ``max_flight_s`` counts from it, and a flight that has not lifted off
+``liftoff_window_s`` after its start stops as ``NO_LIFTOFF`` with 0 s.
 
 Whatever ends the flight (time up, a safety stop, an exception, a signal through the guardian),
 ``finally`` sends the stop: zero PWMs plus the firmware's stop, before anything else happens.
@@ -31,9 +36,11 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from mbrl_jax.hardware import packets
+from mbrl_jax.hardware.airborne import LiftoffDetector
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
 from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
+from sim.episode import TakeoffProfile, takeoff_schedule
 
 
 class Controller(Protocol):
@@ -68,19 +75,12 @@ class FlightResult(NamedTuple):
     t_trigger: float  # monotonic time the stop condition was detected
     t_stop: float  # monotonic time the stop was sent
     journal: str
+    airborne_s: float = 0.0  # flight time: since the detected liftoff (0: none)
 
 
 def quantize(pwm) -> np.ndarray:
     """PWMs as the firmware applies them: the high byte, ``round(pwm / 256) * 256``."""
     return np.asarray(packets.unpack_pwm_hi(packets.pack_pwm_hi(pwm)), np.float64)
-
-
-def ramp_pwm(cfg: HardwareConfig, t: float) -> np.ndarray:
-    """Open-loop take-off ramp: from ``takeoff_ramp_start * p_eq`` to ``p_eq`` over the ramp."""
-    frac = cfg.takeoff_ramp_start + (1.0 - cfg.takeoff_ramp_start) * min(
-        1.0, t / cfg.takeoff_ramp_s
-    )
-    return np.asarray(cfg.equilibrium_pwm, np.float64) * frac
 
 
 def _sleep_until(t: float) -> None:
@@ -111,6 +111,7 @@ def fly(
     writer: FlightLogWriter,
     guardian: Guardian,
     flight_id: int = 0,
+    takeoff: TakeoffProfile | None = None,
 ) -> FlightResult:
     """Flies one flight and always stops the motors. Never raises for a flight-ending condition.
 
@@ -120,6 +121,7 @@ def fly(
       cfg: validated :class:`~.config.HardwareConfig`.
       writer: the flight's journal, closed by the caller.
       guardian: the running :class:`~.safety.Guardian` (signals, stuck-loop watchdog).
+      takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
 
     Returns:
       :class:`FlightResult`: why it ended (a clear message), timing, the journal path.
@@ -132,6 +134,8 @@ def fly(
         cfg.link_timeout_s,
         cfg.max_frozen_samples,
     )
+    ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm, cfg.control_hz)
+    liftoff = LiftoffDetector(cfg.liftoff_height)
     echo_mode = cfg.command_mode == "app"
     record = getattr(controller, "record", None)
     lat: list[float] = []
@@ -162,15 +166,18 @@ def fly(
             if fault is not None:
                 raise fault
             t_flight = now - t0
-            if t_flight >= cfg.max_flight_s:
-                stop = SafetyStop(StopReason.COMPLETED, f"{t_flight:.2f} s")
-                break
             obs = np.array(sample.state, np.float32)
+            if not liftoff.update(obs, now) and t_flight >= cfg.liftoff_window_s:
+                stop = SafetyStop(StopReason.NO_LIFTOFF, f"none {t_flight:.2f} s after the start")
+                break
+            if liftoff.airborne_time(now) >= cfg.max_flight_s:
+                stop = SafetyStop(StopReason.COMPLETED, f"{liftoff.airborne_time(now):.2f} s")
+                break
             if echo_mode and seq:
                 n_pair += 1
                 paired += int(sample.seq == seq)
-            if t_flight < cfg.takeoff_ramp_s:
-                phase, raw = 0, ramp_pwm(cfg, t_flight)
+            if k < len(ramp):
+                phase, raw = 0, ramp[k].astype(np.float64)
             else:
                 phase, raw = 1, controller.act(obs)
             pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)
@@ -241,6 +248,8 @@ def fly(
             t_stop=t_stop,
             steps=len(lat),
             missed=missed,
+            t_liftoff=liftoff.t_liftoff,
+            airborne_s=liftoff.airborne_time(t_stop),
         )
     return FlightResult(
         flight_id,
@@ -251,4 +260,5 @@ def fly(
         stop.t,
         t_stop,
         writer.path,
+        liftoff.airborne_time(t_stop),
     )

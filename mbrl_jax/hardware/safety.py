@@ -31,10 +31,11 @@ import numpy as np
 
 
 class StopReason(enum.Enum):
-    """Why a flight ended. ``COMPLETED`` and ``CONTROLLER_DONE`` are the only clean endings."""
+    """Why a flight ended. ``COMPLETED``, ``CONTROLLER_DONE`` and ``NO_LIFTOFF`` are clean."""
 
     COMPLETED = "flight time reached"
     CONTROLLER_DONE = "controller finished"
+    NO_LIFTOFF = "no liftoff within the liftoff window"
     ANGLE_LIMIT = "angle limit"
     NAN_ACTION = "planner output NaN/inf"
     ACTION_RANGE = "planner output out of range"
@@ -48,7 +49,7 @@ class StopReason(enum.Enum):
 
     @property
     def is_fault(self) -> bool:
-        return self not in (StopReason.COMPLETED, StopReason.CONTROLLER_DONE)
+        return self not in (StopReason.COMPLETED, StopReason.CONTROLLER_DONE, StopReason.NO_LIFTOFF)
 
 
 class SafetyStop(Exception):

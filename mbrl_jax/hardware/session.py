@@ -24,11 +24,17 @@ from mbrl_jax.hardware.config import HardwareConfig, validate
 from mbrl_jax.hardware.link import CrazyflieLink
 from mbrl_jax.hardware.loop import Controller, FlightResult, fly
 from mbrl_jax.hardware.safety import Guardian, StopReason
+from sim.episode import TakeoffProfile
 
 logger = logging.getLogger(__name__)
 
 # stop reasons that end a flight but not the session (the paper's learning flights end so)
-FLIGHT_ENDINGS = (StopReason.COMPLETED, StopReason.CONTROLLER_DONE, StopReason.ANGLE_LIMIT)
+FLIGHT_ENDINGS = (
+    StopReason.COMPLETED,
+    StopReason.CONTROLLER_DONE,
+    StopReason.ANGLE_LIMIT,
+    StopReason.NO_LIFTOFF,
+)
 
 
 def open_link(cfg: HardwareConfig) -> CrazyflieLink:
@@ -68,6 +74,7 @@ def run_flights(
     link: CrazyflieLink | None = None,
     between_flights: Callable[[int], None] | None = None,
     verbose: bool = True,
+    takeoff: TakeoffProfile | None = None,
 ) -> list[FlightResult]:
     """Flies ``n_flights`` flights (fewer if a fault ends the session) and journals each.
 
@@ -76,6 +83,7 @@ def run_flights(
       controller: anything with ``reset()`` / ``act(obs[9]) -> pwm[4]``.
       link: an open link to reuse (closed by the caller), else one is opened and closed here.
       between_flights: called with the next flight id before each flight (e.g. wait for Enter).
+      takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
 
     Returns:
       One :class:`~.loop.FlightResult` per flown flight; the last one says why a session ended.
@@ -105,7 +113,7 @@ def run_flights(
                     flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s
                 )
                 try:
-                    result = fly(link, controller, cfg, writer, g, fid)
+                    result = fly(link, controller, cfg, writer, g, fid, takeoff)
                 finally:
                     writer.close()
                 flightlog.export_npz(writer.path)
@@ -113,7 +121,8 @@ def run_flights(
                 if verbose:
                     s = result.stats
                     print(
-                        f"flight {fid}: {result.duration_s:.2f} s, {s.n_steps} steps, "
+                        f"flight {fid}: {result.airborne_s:.2f} s airborne "
+                        f"({result.duration_s:.2f} s in all), {s.n_steps} steps, "
                         f"latency p50 {s.latency_p50_ms:.1f} ms p99 {s.latency_p99_ms:.1f} ms, "
                         f"missed {s.missed}, paired {s.paired_frac:.0%} -- {result.message}",
                         flush=True,
@@ -135,8 +144,8 @@ def rollout_row(
 ):
     """The sim experiment's appendix-table row (:mod:`mbrl_jax.experiment.report`) of a rollout.
 
-    Flight time is counted from the end of the take-off ramp; RMS pitch & roll over the
-    controller phase of all flights; collected points are the paired dataset rows.
+    Flight time is airborne time (from the detected liftoff, :mod:`.airborne`); RMS pitch & roll
+    over the controller phase of all flights; collected points are the paired dataset rows.
     """
     from mbrl_jax.experiment import report
 
@@ -149,13 +158,13 @@ def rollout_row(
             angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, [4, 3]])
     return report.summarize_flights(
         rollout,
-        np.array([max(0.0, r.duration_s - cfg.takeoff_ramp_s) for r in results]),
+        np.array([r.airborne_s for r in results]),
         np.array([names.index(r.reason.name) for r in results]),
         names,
         np.concatenate(angles) if angles else np.zeros((0, 2)),
         points,
         n_trained,
-        cfg.max_flight_s - cfg.takeoff_ramp_s,
+        cfg.max_flight_s,
         wall_s,
     )
 

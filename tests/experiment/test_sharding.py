@@ -21,7 +21,8 @@ from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics
 from mbrl_jax.planning.config import RandomShooterConfig
 from mbrl_jax.planning.controller import make_policy
 from sim.config import SimConfig
-from sim.fast_env import make_env, takeoff_pwm
+from sim.episode import TakeoffProfile, takeoff_schedule
+from sim.fast_env import hover_pwm, make_env
 
 assert len(jax.devices()) == 4, jax.devices()
 cfg = SimConfig(max_time_s=0.6)
@@ -32,7 +33,7 @@ o = np.ones
 norm = Normalizer(o(9) * 0, o(9) * 10, o(4) * 30000, o(4) * 42000, o(9) * 0, o(9))
 policy = make_policy(model, params, norm, RandomShooterConfig(num_samples=32, horizon=4))
 fp = mpc_flight_policy(policy)
-ramp = np.asarray(takeoff_pwm(cfg, 50.0))
+ramp = takeoff_schedule(TakeoffProfile(), hover_pwm(cfg), 50.0)
 runs = {}
 for name, devs in (("one", jax.devices()[:1]), ("four", None)):
     traj = fly(env, fp, policy.init(8, params, norm), jax.random.key(3), 8, 30, ramp, chunk=10,

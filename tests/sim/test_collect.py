@@ -9,7 +9,8 @@ import numpy as np
 from mbrl_jax.data import dataset as ds_lib
 from sim import collect, constants
 from sim.config import SimConfig
-from sim.fast_env import hover_pwm, make_env, takeoff_pwm
+from sim.episode import TakeoffProfile, takeoff_schedule
+from sim.fast_env import hover_pwm, make_env
 
 
 def test_random_collection_has_exact_points_and_schema():
@@ -36,14 +37,20 @@ def test_policy_flights_one_compile_ramp_and_stop_at_done():
         return ps + 1, jnp.broadcast_to(p_eq, (obs.shape[0], 4))
 
     for seed in range(2):
-        traj, ps = collect.run_flights(env, policy, jnp.zeros(()), jax.random.key(seed), 3, 60)
-    assert len(traces) == 1 and int(ps) == 60
-    ramp = np.asarray(takeoff_pwm(env.cfg, 50))
-    np.testing.assert_array_equal(np.asarray(traj.actions[: len(ramp), 0]), ramp)
+        traj, ps = collect.run_flights(env, policy, jnp.zeros(()), jax.random.key(seed), 3, 120)
+    assert len(traces) == 1 and int(ps) == 120
+    ramp = takeoff_schedule(TakeoffProfile(), hover_pwm(env.cfg), 50)
+    np.testing.assert_array_equal(np.asarray(traj.actions[: len(ramp)]), np.stack([ramp] * 3, 1))
     n = np.asarray(traj.num_steps)
-    assert np.all(n <= 50)  # the 1 s time cap ends every flight by step 50
     assert all(int(r) != constants.RUNNING for r in np.asarray(traj.reason))
-    np.testing.assert_allclose(np.asarray(traj.flight_time), n / 50, atol=1e-4)
+    # airborne time: from liftoff (the first airborne row) to the end of the flight
+    air = np.asarray(traj.airborne)
+    for b in range(3):
+        rows = np.flatnonzero(air[:, b])
+        flown = 0.0 if len(rows) == 0 else (n[b] - rows[0] + 1) / 50
+        assert abs(float(traj.flight_time[b]) - flown) < 1e-4
+        assert np.all(np.asarray(traj.height)[rows, b] >= env.cfg.liftoff_height)
+        assert float(traj.flight_time[b]) <= 1.0 + 1e-4  # the airborne cap
     ds = collect.trajectory_to_dataset(traj, flight_id_offset=10)
     assert len(ds) == n.sum() and set(np.unique(ds.flight_ids)) == {10, 11, 12}
     skipped = collect.trajectory_to_dataset(traj, skip_steps=len(ramp))

@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, hover_thrust
-from sim.fast_env import hover_pwm, make_env, random_action, takeoff_pwm
+from sim.fast_env import hover_pwm, make_env, random_action
 from tests.sim.conftest import clean_cfg, in_air, rollout
 
 HZ = 50
@@ -146,7 +146,7 @@ def test_latency_and_command_delay_shift_by_whole_steps():
 
 
 def test_termination_reasons_fire_and_freeze():
-    cfg = clean_cfg(max_time_s=1.0, room_size=[4.0, 4.0, 3.0])
+    cfg = clean_cfg(max_time_s=1.0, room_size=[4.0, 4.0, 3.0], liftoff_window_s=0.5)
     env = make_env(cfg, HZ)
     base = env.reset(jax.random.key(0))
     f = hover_thrust(cfg)
@@ -155,23 +155,29 @@ def test_termination_reasons_fire_and_freeze():
         in_air(base, thrust=f),  # tilt by uneven motors -> angle limit
         in_air(base, z=0.3, thrust=0.0),  # motors off after liftoff -> crash
         in_air(base, thrust=f, vel=(4.0, 0.0, 0.0)),  # drift into a wall -> left room
-        base,  # stays on the floor -> time cap
+        in_air(base, thrust=f),  # hovers at the equilibrium PWMs -> time cap
+        base,  # stays on the floor -> no liftoff (at the liftoff window, 0 s of flight)
     ]
     seqs = [
         jnp.tile(jnp.array([u + 6000, u, u, u]), (60, 1)),
         jnp.zeros((60, 4)),
+        jnp.full((60, 4), u),
         jnp.full((60, 4), u),
         jnp.zeros((60, 4)),
     ]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *starts)
     states = jax.jit(jax.vmap(lambda s, q: rollout(env, s, q)))(stacked, jnp.stack(seqs))
     reasons = np.asarray(states.reason[:, -1])
-    expected = [constants.ANGLE_LIMIT, constants.CRASH, constants.LEFT_ROOM, constants.TIME_CAP]
+    expected = [constants.ANGLE_LIMIT, constants.CRASH, constants.LEFT_ROOM, constants.TIME_CAP,
+                constants.NO_LIFTOFF]  # fmt: skip
     np.testing.assert_array_equal(reasons, expected)
     assert constants.REASONS[constants.TIME_CAP] == "time_cap"
-    # time cap exactly at max_time_s, and frozen afterwards
+    # time cap exactly at max_time_s of airborne time, and frozen afterwards
     t_done = np.asarray(states.time[3])
     assert abs(t_done[-1] - 1.0) < 1e-4 and np.all(t_done[50:] == t_done[49])
+    assert abs(float(states.flight_time[3, -1]) - 1.0) < 1e-4
+    t_floor = np.asarray(states.time[4])
+    assert abs(t_floor[-1] - 0.5) < 1e-4 and float(states.flight_time[4, -1]) == 0.0
     pos = np.asarray(states.pos[0])
     first = int(np.argmax(np.asarray(states.done[0])))
     assert np.all(pos[first:] == pos[first])
@@ -210,11 +216,7 @@ def test_unrolled_substep_loop_flies_the_same(unroll):
     np.testing.assert_array_equal(np.asarray(b.reason), np.asarray(a.reason))
 
 
-def test_helpers_takeoff_and_random_action():
-    cfg = SimConfig()
-    ramp = np.asarray(takeoff_pwm(cfg, 50))
-    assert ramp.shape == (12, 4) and np.all(np.diff(ramp[:, 0]) >= 0) and np.all(ramp % 256 == 0)
-    assert ramp[-1, 0] > hover_pwm(cfg)[0]
+def test_helpers_random_action():
     p_eq = jnp.array([36334.0, 36847.0, 39682.0, 33483.0])
     a = np.asarray(random_action(jax.random.key(0), jnp.tile(p_eq, (2000, 1)), 5000.0))
     assert np.all(a % 256 == 0) and np.all(a >= 0) and np.all(a <= 65280)
