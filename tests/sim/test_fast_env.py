@@ -92,7 +92,7 @@ def test_motor_lag_time_constant_from_step():
 
 
 def test_rest_on_floor_reads_plus_g_and_filter_converges():
-    cfg = SimConfig(estimator_init_error_deg=8.0, obs_drop_prob=0.0, max_time_s=20.0)
+    cfg = SimConfig(estimator_init_error_deg=8.0, obs_drop_prob=0.0, liftoff_window_s=20.0)
     env = make_env(cfg, HZ)
     s0 = env.reset(jax.random.key(3))
     err0 = np.abs(np.asarray(dyn.euler_from_quat(s0.sensor.q_est) - dyn.euler_from_quat(s0.quat)))

@@ -1,0 +1,138 @@
+"""One set of defaults on robots unlike the nominal one: takeoff, and (``--learn``) learning.
+
+    python benchmarks/robustness.py                 # takeoff of every variant, 256 flights each
+    python benchmarks/robustness.py --quick         # 32 flights each (CI smoke)
+    python benchmarks/robustness.py --learn --variants nominal,heavy15   # + the main job each
+
+Each variant is a set of :class:`sim.config.SimConfig` overrides (body, motors, battery, sensors,
+radio timing). The takeoff part flies the default :class:`sim.episode.TakeoffProfile` of the
+*nominal* equilibrium PWM (what a user would configure, not the variant's true hover) and reports
+at the hand-over: the share of flights >= ``liftoff_height`` above rest, the true height and
+vertical speed (p5 / p50 / p95), and flights already ended (tipped over). ``--learn`` runs the
+learning experiment (``experiment`` config, default the CPU default) on each variant with the
+same defaults and reports its last rollout's table row.
+
+Prints one JSON line per variant and a closing table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sim.config import SimConfig
+from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
+from sim.fast_env import make_env
+
+NOMINAL_P_EQ = 36344.1  # planner.p_eq of conf/planner/*.yaml: the nominal robot's hover PWM
+
+VARIANTS: dict[str, dict] = {
+    "nominal": {},
+    "heavy15": dict(mass=0.027 * 1.15),
+    "light10": dict(mass=0.027 * 0.9),
+    "battery_3.70V": dict(battery_v0_range=[3.70, 3.70]),
+    "battery_4.20V": dict(battery_v0_range=[4.20, 4.20]),
+    "weak_m2": dict(thrust_scale=[1.0, 0.9, 1.0, 1.0]),
+    "slow_motors": dict(motor_tau=0.06),
+    "noisy_imu": dict(gyro_vibration_dps=3.0, accel_vibration=1.5),
+    "laggy_radio": dict(obs_latency_s=0.02, cmd_delay_s=0.012, obs_drop_prob=0.08),
+}
+
+
+def _handover_fn(cfg: SimConfig, hz: float, flights: int):
+    env = make_env(cfg, hz)
+
+    @jax.jit
+    def run(schedule, key):
+        s = jax.vmap(env.reset)(jax.random.split(key, flights))
+
+        def body(s, u):
+            return jax.vmap(env.step)(s, jnp.broadcast_to(u, (flights, 4))), None
+
+        s, _ = jax.lax.scan(body, s, schedule)
+        return s.pos[:, 2] - rest_height(cfg), s.vel[:, 2], s.done
+
+    return run
+
+
+def takeoff_stats(cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int):
+    sched = jnp.asarray(takeoff_schedule(profile, NOMINAL_P_EQ, hz))
+    h, vz, done = (
+        np.asarray(x) for x in _handover_fn(cfg, hz, flights)(sched, jax.random.key(seed))
+    )
+    pct = lambda x: [float(np.percentile(x, q)) for q in (5, 50, 95)]  # noqa: E731
+    return {
+        "airborne_at_handover": float(np.mean(h >= cfg.liftoff_height)),
+        "height_m_p5_p50_p95": pct(h),
+        "vz_mps_p5_p50_p95": pct(vz),
+        "ended_during_takeoff": float(np.mean(done)),
+    }
+
+
+def learn_stats(overrides: dict, experiment: str, seed: int) -> dict:
+    """Runs ``scripts/learn.py``'s experiment on a variant; its last table row."""
+    from mbrl_jax.config import compose, freeze, to_yaml
+    from mbrl_jax.experiment.learn_hover import Experiment
+
+    ov = [f"experiment={experiment}", f"seed={seed}", "progress=false", "experiment.plots=false"]
+    ov += [f"sim.{k}={json.dumps(v)}" for k, v in overrides.items()]
+    dcfg = compose(ov)
+    cfg = freeze(dcfg)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        rows = Experiment(cfg, d, config_text=to_yaml(dcfg)).run(progress=False)
+    last = rows[-1]
+    return {**dataclasses.asdict(last), "learn_wall_s": time.perf_counter() - t0}
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated names")
+    ap.add_argument("--flights", type=int, default=None, help="takeoff flights per variant")
+    ap.add_argument("--hz", type=float, default=50.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="32 flights per variant")
+    ap.add_argument("--learn", action="store_true", help="also run the learning experiment")
+    ap.add_argument("--experiment", default="learn_hover", help="experiment config for --learn")
+    args = ap.parse_args(argv)
+    flights = args.flights or (32 if args.quick else 256)
+    names = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
+    out = []
+    for name in names:
+        ov = VARIANTS[name]
+        cfg = SimConfig(**ov)
+        rec = {"bench": "robustness", "variant": name, "overrides": ov, "flights": flights,
+               "hz": args.hz, "device": jax.devices()[0].device_kind,
+               **takeoff_stats(cfg, TakeoffProfile(), args.hz, flights, args.seed)}  # fmt: skip
+        if args.learn:
+            rec["learn"] = learn_stats(ov, args.experiment, args.seed)
+        print(json.dumps(rec), flush=True)
+        out.append(rec)
+    head = f"\n{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
+    head += f" {'tipped':>6}" + ("  last rollout: lifted, at cap, mean time" if args.learn else "")
+    print(head)
+    for r in out:
+        h = "/".join(f"{100 * x:.1f}" for x in r["height_m_p5_p50_p95"])
+        line = f"{r['variant']:<14} {r['airborne_at_handover']:>8.0%} {h:>20} "
+        line += f"{r['vz_mps_p5_p50_p95'][1]:>12.2f} {r['ended_during_takeoff']:>6.0%}"
+        if "learn" in r:
+            lr = r["learn"]
+            line += (
+                f"  {lr['frac_liftoff']:.0%}, {lr['frac_at_cap']:.0%}, {lr['mean_time_ms']:.0f} ms"
+            )
+        print(line)
+    return out
+
+
+if __name__ == "__main__":
+    main()
