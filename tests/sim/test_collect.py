@@ -47,7 +47,7 @@ def test_policy_flights_one_compile_ramp_and_stop_at_done():
     air = np.asarray(traj.airborne)
     for b in range(3):
         rows = np.flatnonzero(air[:, b])
-        flown = 0.0 if len(rows) == 0 else (n[b] - rows[0]) / 50  # liftoff: obs time of its first row
+        flown = 0.0 if len(rows) == 0 else (n[b] - rows[0]) / 50  # from its first row
         assert abs(float(traj.flight_time[b]) - flown) < 1e-4
         assert np.all(np.asarray(traj.height)[rows, b] >= env.cfg.liftoff_height)
         assert float(traj.flight_time[b]) <= 1.0 + 1e-4  # the airborne cap
