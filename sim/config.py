@@ -111,6 +111,13 @@ class SimConfig:
     obs_drop_prob: float = 0.02  # a dropped log packet repeats the previous observation
     cmd_drop_prob: float = 0.0  # a dropped command keeps the previous PWM
 
+    # --- height sensor: Z-ranger v2 / Flow v2 deck, VL53L1x (sim/zranger.py) ----------------
+    zrange_hz: float = 40.0  # [BC] zranger2 task period 25 ms
+    zrange_noise_m: float = 0.003  # std near the floor; estimate from the VL53L1x datasheet
+    zrange_noise_frac: float = 0.01  # + this fraction of the range
+    zrange_max_m: float = 4.0  # VL53L1x long distance mode
+    zrange_drop_prob: float = 0.02  # an invalid sample holds the last reading
+
     # --- room and episodes ------------------------------------------------------------------
     room_size: list[float] = dataclasses.field(default_factory=lambda: [4.0, 4.0, 3.0])
     body_radius: float = 0.05  # clearance used for wall/ceiling checks

@@ -36,6 +36,7 @@ from sim.sensors import (
     quantise_vbat,
     random_pairs,
 )
+from sim.zranger import zrange_at_rest, zrange_step
 
 Integrator = Callable[..., tuple]
 
@@ -45,6 +46,7 @@ class EnvState:
     """One world (add a leading batch axis under ``vmap``).
 
     Attributes:
+      zrange: height sensor reading (m, whole mm; :mod:`sim.zranger`), sampled at its own rate.
       obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
         quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
       vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
@@ -62,6 +64,7 @@ class EnvState:
 
     obs: jnp.ndarray
     vbat: jnp.ndarray
+    zrange: jnp.ndarray
     applied_pwm: jnp.ndarray
     time: jnp.ndarray
     step_count: jnp.ndarray
@@ -225,6 +228,7 @@ def make_env(
         return EnvState(
             obs=obs,
             vbat=quantise_vbat(v_oc),
+            zrange=jnp.float32(zrange_at_rest(cfg)),
             applied_pwm=jnp.zeros(4),
             time=jnp.zeros(()),
             step_count=jnp.zeros((), jnp.int32),
@@ -328,6 +332,17 @@ def make_env(
         new = EnvState(
             obs=delivered,
             vbat=quantise_vbat(vbat),
+            zrange=zrange_step(
+                s.zrange,
+                s.pos[2],
+                dyn.quat_to_mat(s.quat)[2, 2],
+                s.time,
+                t,
+                s.key,
+                s.step_count,
+                3 * n_sub + 2,
+                cfg,
+            ),  # fmt: skip
             applied_pwm=queue[1],
             time=t,
             step_count=s.step_count + 1,
