@@ -129,6 +129,8 @@ def main(argv: list[str] | None = None) -> None:
             fh.write(str(server.port))
         os.replace(tmp, args.port_file)
     print(f"sim.udp_crazyflie listening on udp://127.0.0.1:{server.port}", flush=True)
+    if not args.no_app:
+        print(server.fw.core_note, flush=True)
     server.serve()
     sys.exit(0)
 

@@ -13,6 +13,7 @@ import dataclasses
 import math
 
 from mbrl_jax.hardware import packets
+from sim import fw_core
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port; >= 4: V2 TOC/log/param commands
 FIRMWARE_NAME = b"sim-udp"
@@ -39,6 +40,9 @@ PARAM_TYPES = {
     "float": 0x06,
 }
 PARAM_RO = 0x40
+# the app's log and param variables, as firmware/mbrl_app/src/mbrl_app.c declares them
+APP_LOG_TOC = (("mbrl.seq", "uint16_t"), ("mbrl.pwm", "uint32_t"))
+APP_PARAM_TOC = (("mbrl.wdMs", "uint16_t", 0), ("mbrl.stopped", "uint8_t", PARAM_RO))
 
 
 @dataclasses.dataclass
@@ -83,47 +87,119 @@ def fault_due(t_rel: float | None, at: float) -> bool:
     return t_rel is not None and at >= 0 and t_rel >= at
 
 
+class PyCore:
+    """A pure-Python stand-in for the C core (:class:`sim.fw_core.HostCore`), same interface.
+
+    Used only where the C core cannot be built (no C compiler); the server says so in its log
+    and the record file, and the hardware tests warn (fail under ``CI=true``).
+    """
+
+    kind = "python"
+
+    def __init__(self, wd_ms: int, path: str | None = None):
+        self.path, self.n_rejected = "", 0
+        self.init(wd_ms)
+
+    def init(self, wd_ms: int) -> None:
+        self.pwm, self.seq, self.last_ms = (0, 0, 0, 0), 0, 0
+        self.have_cmd = self.latched = False
+        self.wd_ms = wd_ms
+
+    @property
+    def last_pwm(self) -> tuple[int, int, int, int]:
+        return self.pwm
+
+    def on_packet(self, data: bytes, now: float) -> int:
+        try:
+            cmd = packets.decode_command(bytes(data))
+        except ValueError:
+            self.n_rejected += 1
+            return -1
+        self.latched = (self.latched and not cmd.start) or cmd.stop
+        self.pwm, self.seq = cmd.pwm, cmd.seq
+        self.last_ms, self.have_cmd = fw_core.tick_ms(now), True
+        return 0
+
+    def output(self, now: float) -> tuple[int, int, int, int]:
+        stale = not self.have_cmd or (fw_core.tick_ms(now) - self.last_ms) % 2**32 > self.wd_ms
+        return (0, 0, 0, 0) if self.latched or stale else self.pwm
+
+
+def make_core(wd_ms: int) -> tuple[fw_core.HostCore | PyCore, str]:
+    """The app's C core built for the host, else the Python stand-in; and a one-line note."""
+    try:
+        core = fw_core.HostCore(wd_ms)
+        return core, f"firmware core: C ({core.path})"
+    except fw_core.CoreUnavailable as e:
+        return PyCore(wd_ms), f"firmware core: PYTHON FALLBACK ({e})"
+
+
 class Firmware:
-    """The firmware's motor decision: app packet + latch + watchdog, motorPowerSet, supervisor."""
+    """The firmware's motor decision, as crazyflie-firmware 2026.08 takes it (see
+    ``firmware/README.md`` for the file:line of each rule):
+
+    - ``motorPowerSet.enable = 1``: the four ``motorPowerSet.m*`` values reach the motors
+      whatever else happens; ``motorsSetRatio`` substitutes them for every ratio it is given,
+      the zeros of ``motorsStop`` included, so neither a disarmed or locked supervisor nor its
+      emergency stop stops them (and there is no watchdog);
+    - else the supervisor: zero while locked (emergency stop) or, where arming is required,
+      disarmed;
+    - else the mbrl app (when built in): whatever its C core (``mbrl_core_output``) outputs,
+      i.e. the last command while younger than ``mbrl.wdMs`` and not latched by STOP.
+    """
 
     def __init__(self, needs_arming: bool, has_app: bool):
         self.needs_arming = needs_arming
         self.has_app = has_app
+        self.core, self.core_note = make_core(packets.APP_WATCHDOG_MS)
         self.reset()
 
     def reset(self) -> None:
-        self.app_pwm = (0, 0, 0, 0)
-        self.app_seq = 0
-        self.app_t = -math.inf
-        self.latched = False
-        self.wd_ms = packets.APP_WATCHDOG_MS
+        self.core.init(packets.APP_WATCHDOG_MS)
         self.mp_enable = 0
         self.mp = [0, 0, 0, 0]
         self.armed = False
         self.locked = False
         self.setpoint_t = -math.inf
 
-    def on_command(self, cmd: packets.Command, now: float) -> None:
-        if cmd.start:
-            self.latched = False
-        if cmd.stop:
-            self.latched = True
-        self.app_pwm, self.app_seq, self.app_t = cmd.pwm, cmd.seq, now
+    # what the app's log and param variables read (mbrl.seq, mbrl.stopped, mbrl.wdMs)
+    @property
+    def app_seq(self) -> int:
+        return self.core.seq
+
+    @property
+    def latched(self) -> bool:
+        return self.core.latched
+
+    @property
+    def wd_ms(self) -> int:
+        return self.core.wd_ms
+
+    @wd_ms.setter
+    def wd_ms(self, v: int) -> None:
+        self.core.wd_ms = v
+
+    def on_app_packet(self, payload: bytes, now: float) -> int:
+        """An app-channel payload, handed to the core as ``appMain`` does; 0 or -1 (rejected)."""
+        return self.core.on_packet(payload, now)
 
     def applied(self, now: float) -> tuple[tuple[int, ...], str]:
+        if self.mp_enable == 1:
+            return tuple(int(m) for m in self.mp), "motorPowerSet"
         if self.locked:
             return (0, 0, 0, 0), "emergency-stop"
         if self.needs_arming and not self.armed:
             return (0, 0, 0, 0), "disarmed"
-        if self.mp_enable:
-            return tuple(int(m) for m in self.mp), "motorPowerSet"
         if not self.has_app:
             return (0, 0, 0, 0), "idle"
-        if self.latched:
-            return (0, 0, 0, 0), "stop-latch"
-        if now - self.app_t > self.wd_ms / 1000.0:
-            return (0, 0, 0, 0), "watchdog" if self.app_t > -math.inf else "idle"
-        return self.app_pwm, "app"
+        pwm = self.core.output(now)
+        if any(pwm):
+            return pwm, "app"
+        if self.core.latched:
+            return pwm, "stop-latch"
+        if not self.core.have_cmd:
+            return pwm, "idle"
+        return pwm, "app" if not any(self.core.last_pwm) else "watchdog"
 
 
 class LogBlock:

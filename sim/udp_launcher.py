@@ -28,8 +28,11 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.link import CrazyflieLink
+from mbrl_jax.hardware.pd import AttitudePD
 from sim.udp_firmware import FAULT_PARAMS, NEVER
 from sim.udp_server import read_record
 
@@ -47,18 +50,28 @@ class SimServer:
       *args: further command-line arguments of the server (``--no-app``, ``--needs-arming``,
         fault flags).
       max_seconds: the server exits by itself after this long.
+      env: extra environment variables of the server (e.g. ``MBRL_CORE_LIB``, the app core
+        library to load: :mod:`sim.fw_core`).
 
     Attributes:
       port / uri: where it listens (``udp://127.0.0.1:<port>``).
       record: path of the applied-PWM record.
       proc: the :class:`subprocess.Popen`.
+      core_note: the server's ``firmware core: ...`` line: the C core (and its library) or the
+        Python stand-in (and why); ``""`` for ``--no-app``.
 
     Raises:
       RuntimeError: the server exited or did not listen within ``START_TIMEOUT_S`` (with the
         tail of its log).
     """
 
-    def __init__(self, workdir: str, *args: str, max_seconds: float = 240.0):
+    def __init__(
+        self,
+        workdir: str,
+        *args: str,
+        max_seconds: float = 240.0,
+        env: dict[str, str] | None = None,
+    ):
         os.makedirs(workdir, exist_ok=True)
         self.record = os.path.join(workdir, "applied_pwm.csv")
         port_file = os.path.join(workdir, "port")
@@ -79,7 +92,13 @@ class SimServer:
             str(max_seconds),
             *args,
         ]
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
+        )
         t_end = time.monotonic() + START_TIMEOUT_S
         while not os.path.exists(port_file):
             if self.proc.poll() is not None or time.monotonic() > t_end:
@@ -90,6 +109,25 @@ class SimServer:
         with open(port_file) as f:
             self.port = int(f.read())
         self.uri = f"udp://127.0.0.1:{self.port}"
+        self.core_note = self._core_note("--no-app" in args)
+
+    def _core_note(self, no_app: bool) -> str:
+        """The server's "firmware core: ..." line (which app core it runs), "" without an app."""
+        if no_app:
+            return ""
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end:
+            with open(self.log.name) as f:
+                for line in f:
+                    if line.startswith("firmware core:"):
+                        return line.strip()
+            time.sleep(0.02)
+        return "firmware core: unknown (no line in the server log)"
+
+    @property
+    def runs_c_core(self) -> bool:
+        """Whether the server's app is the C core of ``firmware/mbrl_app`` built for the host."""
+        return self.core_note.startswith("firmware core: C ")
 
     def rows(self) -> list[tuple[float, tuple[int, int, int, int], str]]:
         """The applied-PWM record so far: ``[(t_monotonic, (m1..m4), cause)]``."""
@@ -164,3 +202,74 @@ def set_faults(link: CrazyflieLink, **faults) -> None:
             return
         time.sleep(0.01)
     raise AssertionError(f"fault params not echoed: {link.cf.param.values.get('sim')}")
+
+
+# ---- fault-to-stop latency, measured on the robot's side ------------------------------------
+HOST_FAULTS = ("exception", "nan", "range", "slow")
+
+
+class FaultyController:
+    """Host-side fault injection: attitude-PD hover whose ``at``-th ``act`` call on misbehaves.
+
+    ``mode``: ``exception`` (raises), ``nan`` (returns a NaN PWM), ``range`` (returns 1e6),
+    ``slow`` (sleeps ``slow_s`` before answering). ``t_inject`` is the ``time.monotonic()`` of
+    the first misbehaving call (the same system-wide clock the simulated Crazyflie records on),
+    ``None`` until then; :meth:`reset` clears it.
+    """
+
+    def __init__(
+        self, mode: str, at: int = 10, equilibrium_pwm=SIM_EQUILIBRIUM_PWM, slow_s: float = 0.06
+    ):
+        if mode not in HOST_FAULTS:
+            raise ValueError(f"fault mode {mode!r}: expected one of {HOST_FAULTS}")
+        self.mode, self.at, self.slow_s = mode, at, slow_s
+        self.pd = AttitudePD(tuple(equilibrium_pwm))
+        self.reset()
+
+    def reset(self) -> None:
+        self.n, self.t_inject = 0, None
+        self.pd.reset()
+
+    def act(self, obs):
+        self.n += 1
+        if self.n < self.at:
+            return self.pd.act(obs)
+        if self.t_inject is None:
+            self.t_inject = time.monotonic()
+        if self.mode == "exception":
+            raise RuntimeError("injected planner exception")
+        if self.mode == "nan":
+            return np.array([np.nan, 1.0, 1.0, 1.0])
+        if self.mode == "range":
+            return np.full(4, 1e6)
+        time.sleep(self.slow_s)
+        return self.pd.act(obs)
+
+
+def injected_at(rows, name: str, after: float = -np.inf) -> float:
+    """When the simulated Crazyflie injected fault ``name`` (its ``fault:<name>`` record row),
+    the first one after ``after``.
+
+    Raises:
+      AssertionError: no such row (the fault never took effect).
+    """
+    times = [t for t, _, cause in rows if cause == "fault:" + name and t >= after]
+    assert times, f"fault {name} was never injected after {after:.3f}"
+    return times[0]
+
+
+def first_zero(rows, t_from: float) -> tuple[float, str]:
+    """The first moment from ``t_from`` on at which the applied PWMs are all zero (a zero
+    command applied, the STOP latch, the watchdog's cut, ...) and the record's cause for it;
+    ``(inf, "")`` if the motors never reached zero.
+
+    The record holds every change of the applied PWMs, so motors already at zero at ``t_from``
+    count as reaching zero at ``t_from``.
+    """
+    before = [r for r in rows if r[0] < t_from and not r[2].startswith("fault:")]
+    if before and before[-1][1] == (0, 0, 0, 0):
+        return t_from, before[-1][2]
+    for t, pwm, cause in rows:
+        if t >= t_from and pwm == (0, 0, 0, 0) and not cause.startswith("fault:"):
+            return t, cause
+    return float("inf"), ""

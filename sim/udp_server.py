@@ -60,12 +60,13 @@ import numpy as np
 
 from mbrl_jax.hardware import packets
 from sim.udp_firmware import (
+    APP_LOG_TOC,
+    APP_PARAM_TOC,
     FAULT_PARAMS,
     FIRMWARE_NAME,
     LOG_STRUCT,
     LOG_TYPES,
     NEVER,
-    PARAM_RO,
     PARAM_TYPES,
     PROTOCOL_VERSION,
     Faults,
@@ -141,15 +142,16 @@ class SimCrazyflie:
         log += [("stateEstimate.z", "float", self._true_z)]  # sim: true height, for tests
         log += [(f"motor.m{i + 1}", "uint32_t", lambda i=i: self.pwm[i]) for i in range(4)]
         if self.fw.has_app:
-            log += [
-                ("mbrl.seq", "uint16_t", lambda: self.fw.app_seq),
-                ("mbrl.pwm", "uint32_t", lambda: packets.pack_pwm_hi(self.pwm)),
-            ]
+            get = {
+                "mbrl.seq": lambda: self.fw.app_seq,
+                "mbrl.pwm": lambda: packets.pack_pwm_hi(self.pwm),
+            }
+            log += [(n, t, get[n]) for n, t in APP_LOG_TOC]
         self.log_toc = log
         params = [("motorPowerSet.enable", "uint8_t", 0)]
         params += [(n, "uint16_t", 0) for n in packets.MOTOR_POWER_PARAMS]
         if self.fw.has_app:
-            params += [("mbrl.wdMs", "uint16_t", 0), ("mbrl.stopped", "uint8_t", PARAM_RO)]
+            params += list(APP_PARAM_TOC)
         params += [("sim.reset", "uint8_t", 0)]
         params += [(n, t, 0) for n, (_, t, _) in FAULT_PARAMS.items()]
         self.param_toc = params
@@ -204,6 +206,7 @@ class SimCrazyflie:
         self.pwm = (0, 0, 0, 0)
         self.t_reset = self.t_phys = time.monotonic()
         self.t_takeoff: float | None = None
+        self.injected: set[str] = set()
         self.frozen: tuple[np.ndarray, float] | None = None
         self.physics_done_reported = False
         self._take_sample(self.t_phys)
@@ -225,7 +228,32 @@ class SimCrazyflie:
             self._event(f"physics done: {self.physics.reason}", now)
         self._update_motors(now)
 
+    def _note_faults(self, now: float) -> None:
+        """Records each time-based fault once, at the instant it took effect (takeoff + its
+        time: every packet, sample and motor decision from then on sees it), as a record row
+        with cause ``fault:<name>``."""
+        t_rel = self._t_rel(now)
+        if t_rel is None:
+            return
+        for name, at in self._fault_times():
+            if name not in self.injected and fault_due(t_rel, at):
+                self.injected.add(name)
+                self._event(f"fault {name}", now, cause="fault:" + name, t=self.t_takeoff + at)
+
+    def _fault_times(self) -> list[tuple[str, float]]:
+        f = self.faults
+        out = [
+            ("link_drop", f.link_drop_at),
+            ("log_stop", f.log_stop_at),
+            ("freeze_sensor", f.freeze_sensor_at),
+            ("vbat_drop", f.vbat_drop_at),
+        ]
+        if f.stuck_motor >= 0:
+            out.append(("stuck_motor", f.stuck_at))
+        return out
+
     def _update_motors(self, now: float) -> None:
+        self._note_faults(now)
         pwm, cause = self.fw.applied(now)
         f, t_rel = self.faults, self._t_rel(now)
         if f.stuck_motor >= 0 and fault_due(t_rel, f.stuck_at):
@@ -258,10 +286,12 @@ class SimCrazyflie:
         self.frozen = self._sample
 
     # ---- I/O -------------------------------------------------------------------------------
-    def _event(self, text: str, now: float, cause: str = "event") -> None:
+    def _event(self, text: str, now: float, cause: str = "event", t: float | None = None) -> None:
         if self.record and cause != "event":
             p = self.pwm
-            self.record.write(f"{now:.6f},{p[0]},{p[1]},{p[2]},{p[3]},{cause}\n")
+            self.record.write(
+                f"{now if t is None else t:.6f},{p[0]},{p[1]},{p[2]},{p[3]},{cause}\n"
+            )
 
     def _link_dropped(self, now: float) -> bool:
         f, t_rel = self.faults, self._t_rel(now)
@@ -336,11 +366,7 @@ class SimCrazyflie:
         elif ch == 0 and len(p) >= 2 and p[0] == 1:
             self.fw.armed = bool(p[1])
         elif ch == packets.CHANNEL_APP and self.fw.has_app:
-            try:
-                cmd = packets.decode_command(p)
-            except ValueError:
-                return
-            self.fw.on_command(cmd, now)
+            self.fw.on_app_packet(p, now)
 
     def _supervisor(self, ch: int, p: bytes, now: float) -> None:
         fw = self.fw
@@ -382,6 +408,7 @@ class SimCrazyflie:
         if cmd == 5:  # reset: cflib sends it on every connect; fault times restart at takeoff
             self.blocks.clear()
             self.t_takeoff = None
+            self.injected = set()
             self._send(5, 1, b"\x05\x00\x00")
             return
         bid = p[1] if len(p) > 1 else 0
@@ -495,11 +522,13 @@ class SimCrazyflie:
 
 
 def read_record(path: str) -> list[tuple[float, tuple[int, int, int, int], str]]:
-    """Parses a ``--record`` file: ``[(t_monotonic, (m1..m4), cause)]`` in time order."""
+    """Parses a ``--record`` file: ``[(t_monotonic, (m1..m4), cause)]`` sorted by time (a fault
+    row carries the instant the fault took effect, noticed up to one server cycle later)."""
     rows = []
     with open(path) as f:
         for line in f:
             parts = line.strip().split(",")
             if len(parts) == 6:
                 rows.append((float(parts[0]), tuple(int(x) for x in parts[1:5]), parts[5]))
+    rows.sort(key=lambda r: r[0])
     return rows

@@ -8,6 +8,9 @@ only, with the launcher's helpers (re-exported here) and :func:`zero_since`.
 
 from __future__ import annotations
 
+import os
+import warnings
+
 import pytest
 
 pytest.importorskip("cflib")
@@ -23,13 +26,42 @@ from sim.udp_launcher import (  # noqa: E402
 # what the test modules import from here; make_cfg(server, tmp_path, **overrides) is the
 # launcher's hardware_config
 make_cfg = hardware_config
-__all__ = ["ROOT", "SimServer", "make_cfg", "open_link", "set_faults", "sim", "zero_since"]
+__all__ = [
+    "ROOT",
+    "SimServer",
+    "in_ci",
+    "make_cfg",
+    "open_link",
+    "require_c_core",
+    "set_faults",
+    "sim",
+    "zero_since",
+]
+
+
+def in_ci() -> bool:
+    """Whether this is a CI run (``CI=true``): missing tools fail there instead of skipping."""
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+def require_c_core(server: SimServer) -> None:
+    """The simulated Crazyflie must run the app's C core; if it fell back to the Python stand-in,
+    fail under CI and warn (visibly, in pytest's summary) elsewhere."""
+    if server.runs_c_core:
+        return
+    if in_ci():
+        server.stop()
+        pytest.fail(f"the simulated Crazyflie does not run the C core: {server.core_note}")
+    warnings.warn(
+        f"hardware tests fly the PYTHON stand-in of the app: {server.core_note}", stacklevel=2
+    )
 
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     """One simulated Crazyflie (app firmware, auto-armed) shared by a test module."""
     server = SimServer(str(tmp_path_factory.mktemp("sim")))
+    require_c_core(server)
     yield server
     server.stop()
 

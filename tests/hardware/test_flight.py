@@ -1,10 +1,22 @@
 """Flights through real cflib against the simulated Crazyflie: hover, and every safety stop.
 
-Each safety case asserts what the issue asks: the flight ends with a clear message, and the
-simulated Crazyflie applies zero PWMs within one control period of the moment the host detected
-the condition (link faults: within the firmware watchdog of the last command it received).
+Each safety case asserts that the flight ends with a clear message and bounds the time from the
+fault to the first zero PWMs the simulated Crazyflie applied (its record, on the system-wide
+monotonic clock), by the bound that kind of fault has by design:
+
+- planner exception, NaN, out-of-range PWMs (injected in the host, their time taken there): one
+  control period;
+- the robot's log stream stops (injected and timed by the simulated Crazyflie): the host's
+  ``link_timeout_s`` plus one period;
+- the link drops both ways (same): the firmware app's watchdog, 100 ms;
+- slow planner, stuck motor, low battery, frozen sensor: one period from the host's detection
+  (their detection has no fixed delay from the fault; see ``benchmarks/safety_latency.py``).
+
+``SLACK`` is the scheduling allowance of a loaded 2-core CI machine (two processes on loopback);
+``benchmarks/safety_latency.py`` reports the full distributions.
 """
 
+import shutil
 import threading
 import time
 
@@ -16,10 +28,12 @@ from mbrl_jax.hardware import flightlog, packets
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
+from sim import fw_core
+from sim.udp_launcher import FaultyController, first_zero, injected_at
 from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0
-SLACK = 0.010  # the simulated Crazyflie's own scheduling on a loaded 2-core CI machine
+SLACK = 0.015  # scheduling of host and simulated Crazyflie on a loaded 2-core CI machine
 
 
 def _fly(sim, tmp_path, controller=None, faults=None, **cfg_overrides):
@@ -70,45 +84,33 @@ def test_take_off_hover_stop_and_find_the_flight(sim, tmp_path):
     assert zero_since(rows, result.t_trigger) - result.t_trigger < PERIOD + SLACK
 
 
-class Failing:
-    """A controller that misbehaves from its ``at``-th call on."""
-
-    def __init__(self, mode, at=20):
-        self.mode, self.at, self.n = mode, at, 0
-        self.pd = AttitudePD((37376.0,) * 4)
-
-    def reset(self):
-        self.n = 0
-
-    def act(self, obs):
-        self.n += 1
-        if self.n >= self.at:
-            if self.mode == "exception":
-                raise RuntimeError("planner crashed")
-            if self.mode == "nan":
-                return np.array([np.nan, 1.0, 1.0, 1.0])
-            if self.mode == "range":
-                return np.full(4, 1e6)
-            if self.mode == "slow":
-                time.sleep(3 * PERIOD)
-        return self.pd.act(obs)
-
-
 @pytest.mark.parametrize(
     "mode, reason",
     [
         ("exception", StopReason.EXCEPTION),
         ("nan", StopReason.NAN_ACTION),
         ("range", StopReason.ACTION_RANGE),
-        ("slow", StopReason.MISSED_DEADLINES),
     ],
 )
-def test_planner_faults_stop_within_one_period(sim, tmp_path, mode, reason):
-    _, result = _fly(sim, tmp_path, Failing(mode), max_missed_deadlines=3)
+def test_host_faults_stop_the_motors_within_one_period_of_the_fault(sim, tmp_path, mode, reason):
+    # measured on the robot's side: from the moment the planner misbehaved (host clock) to the
+    # first zero PWMs the simulated Crazyflie applied (its record, same CLOCK_MONOTONIC)
+    ctrl = FaultyController(mode, at=20)
+    _, result = _fly(sim, tmp_path, ctrl)
     assert result.reason is reason, result.message
     assert reason.name in result.message
-    t_zero = zero_since(sim.rows(), result.t_trigger)
-    assert t_zero - result.t_trigger < PERIOD + SLACK, (t_zero, result.t_trigger)
+    t_zero, cause = first_zero(sim.rows(), ctrl.t_inject)
+    assert cause == "stop-latch", cause  # the host's STOP packet, latched by the C core
+    assert t_zero - ctrl.t_inject < PERIOD + SLACK, (t_zero, ctrl.t_inject)
+
+
+def test_slow_planner_stops_on_missed_deadlines(sim, tmp_path):
+    # by design: max_missed_deadlines periods overrun, then the stop within one period
+    ctrl = FaultyController("slow", at=20, slow_s=3 * PERIOD)
+    _, result = _fly(sim, tmp_path, ctrl, max_missed_deadlines=3)
+    assert result.reason is StopReason.MISSED_DEADLINES, result.message
+    t_zero, _ = first_zero(sim.rows(), ctrl.t_inject)
+    assert t_zero - ctrl.t_inject < 3 * PERIOD + PERIOD + SLACK, (t_zero, ctrl.t_inject)
 
 
 @pytest.mark.parametrize(
@@ -116,29 +118,75 @@ def test_planner_faults_stop_within_one_period(sim, tmp_path, mode, reason):
     [
         ({"stuckMotor": 1, "stuckPwm": 0, "stuckAt": 350}, StopReason.ANGLE_LIMIT),
         ({"vbatDropAt": 500, "vbatLowMv": 3000}, StopReason.LOW_BATTERY),
-        ({"logStopAt": 500}, StopReason.STALE_STATE),
         ({"freezeAt": 500}, StopReason.FROZEN_STATE),
     ],
 )
-def test_robot_faults_stop_within_one_period(sim, tmp_path, faults, reason):
+def test_robot_faults_stop_within_one_period_of_detection(sim, tmp_path, faults, reason):
+    # no bound from the injection by design (the body must tilt 40 deg; the battery and
+    # freeze checks debounce over samples): from the host's detection, one control period
     _, result = _fly(sim, tmp_path, faults=faults, max_flight_s=3.0)
     assert result.reason is reason, result.message
-    t_zero = zero_since(sim.rows(), result.t_trigger)
+    t_zero, _ = first_zero(sim.rows(), result.t_trigger)
     assert t_zero - result.t_trigger < PERIOD + SLACK, (t_zero, result.t_trigger)
 
 
-def test_link_drop_stops_on_both_sides(sim, tmp_path):
-    # the link goes silent both ways: the host's stop cannot arrive, the firmware app's
-    # watchdog stops the motors 100 ms after the last command it received
-    cfg, result = _fly(sim, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 1500})
+def test_log_stop_stops_the_motors_within_the_link_timeout_of_the_fault(sim, tmp_path):
+    # the robot's log stream stops (commands still arrive): the host sees no new sample for
+    # link_timeout_s (default 0.1 s), checks at its next step, and stops
+    cfg, result = _fly(sim, tmp_path, faults={"logStopAt": 500}, link_timeout_s=0.1)
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = sim.rows()
-    t_zero = zero_since(rows, result.t_trigger)
-    assert [r for r in rows if r[0] == t_zero][0][2] == "watchdog"
+    t_inject = injected_at(rows, "log_stop", after=result.t_stop - 5.0)
+    t_zero, cause = first_zero(rows, t_inject)
+    assert cause == "stop-latch", cause
+    bound = cfg.link_timeout_s + PERIOD + SLACK
+    assert t_zero - t_inject < bound, (t_zero - t_inject, bound)
+
+
+def _fly_link_drop(sim, tmp_path):
+    """A flight whose link goes silent both ways 500 ms after takeoff, for 1.5 s: the result,
+    and fault -> first zero PWMs on the robot (s) with the record's cause of that zero."""
+    cfg, result = _fly(
+        sim, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 1500}, link_timeout_s=0.1
+    )
+    rows = sim.rows()
+    t_inject = injected_at(rows, "link_drop", after=result.t_stop - 5.0)
+    t_zero, cause = first_zero(rows, t_inject)
+    time.sleep(max(0.0, t_inject + 1.5 - time.monotonic()) + 0.1)  # let the drop window pass
+    return cfg, result, t_zero - t_inject, cause
+
+
+def test_link_drop_stops_the_motors_by_the_firmware_watchdog(sim, tmp_path):
+    # the host's stop cannot arrive; the app's C watchdog stops the motors 100 ms after the last
+    # command it received, which is before the drop
+    cfg, result, latency, cause = _fly_link_drop(sim, tmp_path)
+    assert result.reason is StopReason.STALE_STATE, result.message
+    assert cause == "watchdog", cause
+    assert latency < packets.APP_WATCHDOG_MS / 1e3 + SLACK, latency
     last_cmd = flightlog.read_flight(result.journal).steps["t_send"][-1]
-    assert t_zero - last_cmd < packets.APP_WATCHDOG_MS / 1e3 + PERIOD + SLACK
     assert result.t_trigger - last_cmd < cfg.link_timeout_s + 2 * PERIOD
-    time.sleep(1.2)  # let the drop window pass before the next test
+
+
+def test_the_link_drop_test_catches_a_core_without_its_watchdog(tmp_path):
+    # the same flight against the app's C core with its watchdog condition cut out: the motors
+    # run on through the drop, so the bound above is violated (the test can fail)
+    if fw_core.compiler() is None:
+        pytest.skip("no C compiler")
+    src = tmp_path / "src"
+    shutil.copytree(fw_core.SRC_DIR, src)
+    core_c = (src / "mbrl_core.c").read_text()
+    cut = "(uint32_t)(now_ms - core->last_ms) > core->wd_ms"
+    assert cut in core_c, "mbrl_core.c changed: update this mutation"
+    (src / "mbrl_core.c").write_text(core_c.replace(cut, "((void)now_ms, 0)"))
+    lib = fw_core.build(str(src), str(tmp_path / "lib"))
+    server = SimServer(str(tmp_path / "sim"), env={fw_core.ENV_LIB: lib})
+    try:
+        assert server.runs_c_core and lib in server.core_note, server.core_note
+        _, result, latency, cause = _fly_link_drop(server, tmp_path)
+    finally:
+        server.stop()
+    assert result.reason is StopReason.STALE_STATE, result.message
+    assert latency > packets.APP_WATCHDOG_MS / 1e3 + SLACK, (latency, cause)
 
 
 def test_link_loss_when_the_crazyflie_vanishes(tmp_path):

@@ -1,5 +1,12 @@
-"""The simulated Crazyflie as stock firmware that needs arming: cflib connects, the app mode is
-refused with a clear message, motors stay off until armed, and ``motor_power_param`` mode flies."""
+"""The simulated Crazyflie as stock firmware that needs arming (no mbrl app): cflib connects, the
+app mode is refused with a clear message, and ``motor_power_param`` mode flies, with the safety
+cases of ``test_flight.py``. The stock firmware's ``motorPowerSet`` override sits below the
+supervisor (crazyflie-firmware 2026.08 ``src/drivers/src/motors.c:709-712``: ``motorsSetRatio``
+substitutes the parameters for any ratio, the zeros of ``motorsStop`` included), so on this path
+only the host's own zero writes stop the motors: arming, the emergency stop and a lost link do
+not (see ``firmware/README.md``)."""
+
+import time
 
 import pytest
 
@@ -8,10 +15,11 @@ from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
-from tests.hardware.conftest import SimServer, make_cfg, zero_since
+from sim.udp_launcher import FaultyController, first_zero, injected_at
+from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0
-SLACK = 0.010
+SLACK = 0.015  # as test_flight.py
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +35,21 @@ def test_app_mode_needs_the_firmware_app(stock, tmp_path):
         CrazyflieLink(cfg.uri, "app").open()
 
 
-def test_motors_stay_off_until_armed(stock, tmp_path):
+def test_motor_power_set_spins_the_motors_even_disarmed(stock, tmp_path):
     cfg = make_cfg(stock, tmp_path, command_mode="motor_power_param", arm="never")
+    t0 = time.monotonic()
     with CrazyflieLink(cfg.uri, cfg.command_mode, cfg.arm) as link:
         assert not link.cf.supervisor.is_armed
         link.begin_flight()
         for seq in range(20):
             link.send_pwm([30000] * 4, seq)
+            time.sleep(0.01)
+        time.sleep(0.05)
         link.stop()
-    assert all(pwm == (0, 0, 0, 0) for _, pwm, _ in stock.rows())
+        time.sleep(0.1)
+    rows = [r for r in stock.rows() if r[0] >= t0]
+    assert any(p == (30000,) * 4 and c == "motorPowerSet" for _, p, c in rows)
+    assert rows[-1][1] == (0, 0, 0, 0)  # the host's zero writes and enable = 0
 
 
 def test_motor_power_param_flight(stock, tmp_path):
@@ -49,3 +63,51 @@ def test_motor_power_param_flight(stock, tmp_path):
     assert (fl.steps["echo"] == -1).all()  # stock firmware echoes no id
     # pairing by the logged PWMs still yields training rows
     assert len(flightlog.flight_to_dataset(fl)) > 0.5 * len(fl.steps["step"])
+
+
+def _fly_stock(stock, tmp_path, controller=None, faults=None, **overrides):
+    cfg = make_cfg(stock, tmp_path, command_mode="motor_power_param", **overrides)
+    link = open_link(cfg)
+    try:
+        set_faults(link, **(faults or {}))
+        ctrl = controller or AttitudePD(cfg.equilibrium_pwm)
+        (result,) = run_flights(cfg, ctrl, 1, link=link, verbose=False)
+    finally:
+        link.close()
+    return cfg, result
+
+
+@pytest.mark.parametrize(
+    "mode, reason", [("exception", StopReason.EXCEPTION), ("nan", StopReason.NAN_ACTION)]
+)
+def test_stock_path_host_faults_stop_within_one_period_of_the_fault(stock, tmp_path, mode, reason):
+    ctrl = FaultyController(mode, at=20)
+    _, result = _fly_stock(stock, tmp_path, ctrl)
+    assert result.reason is reason, result.message
+    t_zero, cause = first_zero(stock.rows(), ctrl.t_inject)
+    # four zero writes: the motors are at zero when the last one is applied
+    assert cause == "motorPowerSet", cause
+    assert t_zero - ctrl.t_inject < PERIOD + SLACK, (t_zero, ctrl.t_inject)
+
+
+def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
+    cfg, result = _fly_stock(stock, tmp_path, faults={"logStopAt": 500}, link_timeout_s=0.1)
+    assert result.reason is StopReason.STALE_STATE, result.message
+    rows = stock.rows()
+    t_inject = injected_at(rows, "log_stop", after=result.t_stop - 5.0)
+    t_zero, _ = first_zero(rows, t_inject)
+    assert t_zero - t_inject < cfg.link_timeout_s + PERIOD + SLACK
+
+
+def test_stock_path_link_drop_leaves_the_motors_running(stock, tmp_path):
+    # no watchdog on motorPowerSet, and the emergency stop would not stop it either: when the
+    # link drops, the last PWMs stay applied until the host's zero writes get through again
+    _, result = _fly_stock(
+        stock, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 800}, link_timeout_s=0.1
+    )
+    assert result.reason is StopReason.STALE_STATE, result.message
+    rows = stock.rows()
+    t_inject = injected_at(rows, "link_drop", after=result.t_stop - 5.0)
+    time.sleep(max(0.0, t_inject + 0.8 - time.monotonic()) + 0.1)
+    t_zero, _ = first_zero(stock.rows(), t_inject)
+    assert t_zero - t_inject > 0.8, "motors stopped during the drop: nothing on this path can"

@@ -86,6 +86,10 @@ bool controllerOutOfTreeTest(void)
 void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const sensorData_t *sensors,
                          const state_t *state, const stabilizerStep_t stabilizerStep)
 {
+  (void)setpoint; /* the PWMs come from the app channel, not from the commander */
+  (void)sensors;
+  (void)state;
+  (void)stabilizerStep;
   uint16_t pwm[4];
   taskENTER_CRITICAL();
   mbrl_core_output(&core, nowMs(), pwm);

@@ -1,7 +1,8 @@
 /* Host test driver of mbrl_core (built by tests/hardware/test_firmware.py with gcc).
  * stdin, one line per event:  "P <now_ms> <hex payload>"  or  "O <now_ms>"
  * stdout per P: "R <rc> <seq> <flags-latched>"; per O: "O <m1> <m2> <m3> <m4>"; per D (decode
- * only): "D <rc> <m1> <m2> <m3> <m4> <seq> <flags>" for "D <hex payload>".
+ * only): "D <rc> <m1> <m2> <m3> <m4> <seq> <flags>" for "D <hex payload>"; per K (log packing):
+ * "K <word>" for "K <m1> <m2> <m3> <m4>" (mbrl_pack_pwm_hi, the word logged as mbrl.pwm).
  */
 #include <stdio.h>
 #include <string.h>
@@ -41,6 +42,12 @@ int main(void)
       size_t n = parse_hex(hex, buf, sizeof buf);
       int rc = mbrl_decode_command(buf, n, &c);
       printf("D %d %u %u %u %u %u %u\n", rc, c.pwm[0], c.pwm[1], c.pwm[2], c.pwm[3], c.seq, c.flags);
+    } else if (line[0] == 'K') {
+      unsigned m[4];
+      if (sscanf(line, "K %u %u %u %u", &m[0], &m[1], &m[2], &m[3]) == 4) {
+        uint16_t pwm[4] = {(uint16_t)m[0], (uint16_t)m[1], (uint16_t)m[2], (uint16_t)m[3]};
+        printf("K %lu\n", (unsigned long)mbrl_pack_pwm_hi(pwm));
+      }
     }
   }
   return 0;
