@@ -66,7 +66,9 @@ def test_motor_power_param_flight(stock, tmp_path):
 
 
 def _fly_stock(stock, tmp_path, controller=None, faults=None, **overrides):
-    cfg = make_cfg(stock, tmp_path, command_mode="motor_power_param", **overrides)
+    # arm="never": the previous fault flight's emergency stop left the supervisor locked (a real
+    # Crazyflie then needs a reboot), and motorPowerSet spins the motors regardless
+    cfg = make_cfg(stock, tmp_path, command_mode="motor_power_param", arm="never", **overrides)
     link = open_link(cfg)
     try:
         set_faults(link, **(faults or {}))
