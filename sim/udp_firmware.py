@@ -1,10 +1,12 @@
 """The emulated firmware behind the simulated Crazyflie's link (:mod:`sim.udp_crazyflie`).
 
 What a Crazyflie's firmware decides, with no sockets and no clock of its own (times are passed
-in): the protocol constants and the TOC type codes it announces, the motor decision of the
-project's firmware app (:class:`Firmware`: app packet, STOP latch, watchdog, ``motorPowerSet``,
-supervisor), the state of one log block (:class:`LogBlock`), and the injectable faults
-(:class:`Faults`) with the sim-only parameters that set them at run time (:data:`FAULT_PARAMS`).
+in): the protocol constants and the TOC type codes it announces, the motor decision
+(:class:`Firmware`: ``motorPowerSet``, supervisor, and the project's firmware app, whose packet
+handling, STOP latch and watchdog are its own C code, :mod:`sim.fw_core`, or where that cannot be
+built the stand-in :class:`PyCore`), the state of one log block (:class:`LogBlock`), and the
+injectable faults (:class:`Faults`) with the sim-only parameters that set them at run time
+(:data:`FAULT_PARAMS`).
 """
 
 from __future__ import annotations

@@ -14,8 +14,9 @@ port/ch    behaviour
 15/3       null packet (0xFF, cflib's UDP scan probe): answered with a null packet
 13/1       platform version: protocol :data:`~sim.udp_firmware.PROTOCOL_VERSION`, firmware
            ``sim-udp``
-13/2       app channel: the project's PWM packet (:mod:`mbrl_jax.hardware.packets`), applied
-           by the emulated firmware app with its STOP latch and watchdog (``mbrl.wdMs``)
+13/2       app channel: the project's PWM packet (:mod:`mbrl_jax.hardware.packets`), handed
+           to the firmware app's own C core (``mbrl_core.c`` via :mod:`sim.fw_core`: decoder,
+           STOP latch, watchdog ``mbrl.wdMs``, sequence echo)
 13/0       legacy platform commands (arming request)
 9/0, 9/1   supervisor: state bitfield, arm/disarm, emergency stop (latches motors off)
 5/0, 5/1   log TOC (V2, CRC so cflib can cache), reset/create/append/start/stop/delete blocks
@@ -25,16 +26,18 @@ port/ch    behaviour
 3/0, 7/x   commander setpoints (feed the commander watchdog; no stock attitude controller)
 =========  =====================================================================================
 
-Motors follow the emulated firmware (:class:`~sim.udp_firmware.Firmware`):
-``motorPowerSet.enable`` -> the four ``motorPowerSet.m*`` params; else the app's last command
-while it is fresher than the watchdog and not latched by STOP; else zero. Nothing runs unless the
-supervisor allows it (armed where arming is required, not locked by an emergency stop).
+Motors follow the emulated firmware (:class:`~sim.udp_firmware.Firmware`), as
+crazyflie-firmware 2026.08 decides them: ``motorPowerSet.enable`` -> the four ``motorPowerSet.m*``
+params, whatever the supervisor says; else zero while the supervisor forbids it (locked by an
+emergency stop, or disarmed where arming is required); else what the app's C core outputs.
 
 The physics is a pluggable object (:class:`Physics`), by default ``sim.c_env.CrazyflieC`` driven
 in real time on the monotonic clock: before each packet is handled and each log sample is taken
 the physics is advanced to "now". Every change of the applied PWMs is appended to the record file
 as ``t_monotonic,m1,m2,m3,m4,cause`` (flushed at once; :func:`read_record` parses it), so tests
 can check when motors stopped against host events on the same system-wide ``CLOCK_MONOTONIC``.
+Each time-based fault also gets one row, cause ``fault:<name>`` (``link_drop``, ``log_stop``,
+``freeze_sensor``, ``vbat_drop``, ``stuck_motor``), stamped with the instant it took effect.
 
 Faults (:class:`~sim.udp_firmware.Faults`) count from *takeoff*, the first non-zero applied PWM
 since the last ``sim.reset`` or connection; they are set at start or at run time through the

@@ -261,3 +261,12 @@ def test_app_log_and_param_tables_match_the_host():
     assert dict(APP_LOG_TOC) == packets.APP_LOG_VARS
     assert {n: t for n, t, _ in APP_PARAM_TOC} == packets.APP_PARAMS
     assert {n for n, _, f in APP_PARAM_TOC if f & PARAM_RO} == {"mbrl.stopped"}
+
+
+def test_normalized_force_round_trips_every_app_pwm():
+    # mbrl_app.c sends pwm / 65535.0f; 2026.08's powerDistributionForce stores f * UINT16_MAX in
+    # an int32 (truncating): in single precision that is pwm again for every multiple of 256
+    pwm = np.arange(256, dtype=np.float32) * np.float32(256)
+    f = pwm / np.float32(65535.0)
+    back = np.trunc(f * np.float32(65535)).astype(np.int64)
+    np.testing.assert_array_equal(back, pwm.astype(np.int64))
