@@ -12,7 +12,12 @@ kind           injected (and timed) by                      bound by design
 ``nan``        the host: the planner returns a NaN PWM      one control period
 ``log_stop``   the simulated Crazyflie: log stream stops    ``link_timeout_s`` + one period
 ``link_drop``  the simulated Crazyflie: silent both ways    the firmware watchdog (``mbrl.wdMs``)
+                                                            + its 1 ms tick
 =============  ===========================================  ======================================
+
+(The last command the robot received is older than the fault, so the watchdog's cut comes at
+most ``wdMs`` + 1 ms after it: the core stamps commands in whole ms ticks. The simulated
+Crazyflie decides the motors every <= 2 ms, the firmware every 1 ms.)
 
 ``--command-latency N`` also times N single commands from the host's send to the robot applying
 them, for the app packet and for the stock firmware's ``motorPowerSet`` parameter writes (one
@@ -71,6 +76,7 @@ class Row:
     lat_ms: list[float]
     causes: dict[str, int]
     wrong_reason: int = 0
+    other_stops: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def summary(self) -> dict:
         lat = np.asarray(self.lat_ms) if self.lat_ms else np.full(1, np.nan)
@@ -84,6 +90,7 @@ class Row:
             max_ms=round(float(lat.max()), 2),
             over_bound=int((lat > self.bound_ms).sum()),
             wrong_reason=self.wrong_reason,
+            other_stops=self.other_stops,
             zero_by=self.causes,
         )
 
@@ -94,9 +101,12 @@ def fly_kind(server: SimServer, link, cfg, kind: str, n: int) -> Row:
         "exception": period,
         "nan": period,
         "log_stop": cfg.link_timeout_s + period,
-        "link_drop": packets.APP_WATCHDOG_MS / 1e3,
+        "link_drop": (packets.APP_WATCHDOG_MS + 1) / 1e3,  # + the 1 ms tick of the stamp
     }[kind]
     row = Row(kind, cfg.control_hz, bound * 1e3, [], {})
+    # faults count from takeoff: put the body back first, or the new fault is due at once
+    link.set_param("sim.reset", 1)
+    time.sleep(0.1)
     if kind in ("log_stop", "link_drop"):
         name = {"log_stop": "logStopAt", "link_drop": "linkDropAt"}[kind]
         set_faults(link, **{name: FAULT_AT_MS, "linkDropFor": DROP_FOR_MS})
@@ -113,11 +123,15 @@ def fly_kind(server: SimServer, link, cfg, kind: str, n: int) -> Row:
             t_inject = ctrl.t_inject
         else:
             try:
-                t_inject = injected_at(rows, kind, after=res.t_stop - 5.0)
+                t_inject = injected_at(rows, kind, after=res.t_stop - res.duration_s)
             except AssertionError:
                 t_inject = None
+        if t_inject is not None:
+            rows = server.rows_settled(t_inject)
         if res.reason is not EXPECTED[kind] or t_inject is None:
             row.wrong_reason += 1
+            why = f"{res.reason.name}: {res.message}"[:80]
+            row.other_stops[why] = row.other_stops.get(why, 0) + 1
         else:
             t_zero, cause = first_zero(rows, t_inject)
             row.lat_ms.append((t_zero - t_inject) * 1e3)
@@ -178,6 +192,7 @@ def main() -> None:
         try:
             print(server.core_note, flush=True)
             for hz in (float(h) for h in args.hz.split(",")):
+                os.makedirs(os.path.join(tmp, f"run{hz:g}", "toc"), exist_ok=True)
                 cfg = hardware_config(
                     server,
                     os.path.join(tmp, f"run{hz:g}"),

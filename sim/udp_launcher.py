@@ -133,6 +133,16 @@ class SimServer:
         """The applied-PWM record so far: ``[(t_monotonic, (m1..m4), cause)]``."""
         return read_record(self.record)
 
+    def rows_settled(self, t_from: float, timeout: float = 1.0):
+        """:meth:`rows` once the motors reached zero at or after ``t_from`` (the host's stop may
+        still be on its way when the caller returns from a flight), or after ``timeout``."""
+        t_end = time.monotonic() + timeout
+        while True:
+            rows = self.rows()
+            if first_zero(rows, t_from)[0] < float("inf") or time.monotonic() > t_end:
+                return rows
+            time.sleep(0.01)
+
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s; closes the log. Safe to call twice."""
         if self.proc.poll() is None:

@@ -8,7 +8,7 @@ monotonic clock), by the bound that kind of fault has by design:
   control period;
 - the robot's log stream stops (injected and timed by the simulated Crazyflie): the host's
   ``link_timeout_s`` plus one period;
-- the link drops both ways (same): the firmware app's watchdog, 100 ms;
+- the link drops both ways (same): the firmware app's watchdog, 100 ms + its 1 ms tick;
 - slow planner, stuck motor, low battery, frozen sensor: one period from the host's detection
   (their detection has no fixed delay from the fault; see ``benchmarks/safety_latency.py``).
 
@@ -99,7 +99,7 @@ def test_host_faults_stop_the_motors_within_one_period_of_the_fault(sim, tmp_pat
     _, result = _fly(sim, tmp_path, ctrl)
     assert result.reason is reason, result.message
     assert reason.name in result.message
-    t_zero, cause = first_zero(sim.rows(), ctrl.t_inject)
+    t_zero, cause = first_zero(sim.rows_settled(ctrl.t_inject), ctrl.t_inject)
     assert cause == "stop-latch", cause  # the host's STOP packet, latched by the C core
     assert t_zero - ctrl.t_inject < PERIOD + SLACK, (t_zero, ctrl.t_inject)
 
@@ -109,7 +109,7 @@ def test_slow_planner_stops_on_missed_deadlines(sim, tmp_path):
     ctrl = FaultyController("slow", at=20, slow_s=3 * PERIOD)
     _, result = _fly(sim, tmp_path, ctrl, max_missed_deadlines=3)
     assert result.reason is StopReason.MISSED_DEADLINES, result.message
-    t_zero, _ = first_zero(sim.rows(), ctrl.t_inject)
+    t_zero, _ = first_zero(sim.rows_settled(ctrl.t_inject), ctrl.t_inject)
     assert t_zero - ctrl.t_inject < 3 * PERIOD + PERIOD + SLACK, (t_zero, ctrl.t_inject)
 
 
@@ -126,7 +126,7 @@ def test_robot_faults_stop_within_one_period_of_detection(sim, tmp_path, faults,
     # freeze checks debounce over samples): from the host's detection, one control period
     _, result = _fly(sim, tmp_path, faults=faults, max_flight_s=3.0)
     assert result.reason is reason, result.message
-    t_zero, _ = first_zero(sim.rows(), result.t_trigger)
+    t_zero, _ = first_zero(sim.rows_settled(result.t_trigger), result.t_trigger)
     assert t_zero - result.t_trigger < PERIOD + SLACK, (t_zero, result.t_trigger)
 
 
@@ -136,7 +136,7 @@ def test_log_stop_stops_the_motors_within_the_link_timeout_of_the_fault(sim, tmp
     cfg, result = _fly(sim, tmp_path, faults={"logStopAt": 500}, link_timeout_s=0.1)
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = sim.rows()
-    t_inject = injected_at(rows, "log_stop", after=result.t_stop - 5.0)
+    t_inject = injected_at(rows, "log_stop", after=result.t_stop - result.duration_s)
     t_zero, cause = first_zero(rows, t_inject)
     assert cause == "stop-latch", cause
     bound = cfg.link_timeout_s + PERIOD + SLACK
@@ -150,7 +150,7 @@ def _fly_link_drop(sim, tmp_path):
         sim, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 1500}, link_timeout_s=0.1
     )
     rows = sim.rows()
-    t_inject = injected_at(rows, "link_drop", after=result.t_stop - 5.0)
+    t_inject = injected_at(rows, "link_drop", after=result.t_stop - result.duration_s)
     t_zero, cause = first_zero(rows, t_inject)
     time.sleep(max(0.0, t_inject + 1.5 - time.monotonic()) + 0.1)  # let the drop window pass
     return cfg, result, t_zero - t_inject, cause
@@ -162,7 +162,7 @@ def test_link_drop_stops_the_motors_by_the_firmware_watchdog(sim, tmp_path):
     cfg, result, latency, cause = _fly_link_drop(sim, tmp_path)
     assert result.reason is StopReason.STALE_STATE, result.message
     assert cause == "watchdog", cause
-    assert latency < packets.APP_WATCHDOG_MS / 1e3 + SLACK, latency
+    assert latency < (packets.APP_WATCHDOG_MS + 1) / 1e3 + SLACK, latency
     last_cmd = flightlog.read_flight(result.journal).steps["t_send"][-1]
     assert result.t_trigger - last_cmd < cfg.link_timeout_s + 2 * PERIOD
 
@@ -186,7 +186,7 @@ def test_the_link_drop_test_catches_a_core_without_its_watchdog(tmp_path):
     finally:
         server.stop()
     assert result.reason is StopReason.STALE_STATE, result.message
-    assert latency > packets.APP_WATCHDOG_MS / 1e3 + SLACK, (latency, cause)
+    assert latency > (packets.APP_WATCHDOG_MS + 1) / 1e3 + SLACK, (latency, cause)
 
 
 def test_link_loss_when_the_crazyflie_vanishes(tmp_path):

@@ -86,7 +86,7 @@ def test_stock_path_host_faults_stop_within_one_period_of_the_fault(stock, tmp_p
     ctrl = FaultyController(mode, at=20)
     _, result = _fly_stock(stock, tmp_path, ctrl)
     assert result.reason is reason, result.message
-    t_zero, cause = first_zero(stock.rows(), ctrl.t_inject)
+    t_zero, cause = first_zero(stock.rows_settled(ctrl.t_inject), ctrl.t_inject)
     # four zero writes: the motors are at zero when the last one is applied
     assert cause == "motorPowerSet", cause
     assert t_zero - ctrl.t_inject < PERIOD + SLACK, (t_zero, ctrl.t_inject)
@@ -96,7 +96,7 @@ def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
     cfg, result = _fly_stock(stock, tmp_path, faults={"logStopAt": 500}, link_timeout_s=0.1)
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = stock.rows()
-    t_inject = injected_at(rows, "log_stop", after=result.t_stop - 5.0)
+    t_inject = injected_at(rows, "log_stop", after=result.t_stop - result.duration_s)
     t_zero, _ = first_zero(rows, t_inject)
     assert t_zero - t_inject < cfg.link_timeout_s + PERIOD + SLACK
 
@@ -109,7 +109,7 @@ def test_stock_path_link_drop_leaves_the_motors_running(stock, tmp_path):
     )
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = stock.rows()
-    t_inject = injected_at(rows, "link_drop", after=result.t_stop - 5.0)
+    t_inject = injected_at(rows, "link_drop", after=result.t_stop - result.duration_s)
     time.sleep(max(0.0, t_inject + 0.8 - time.monotonic()) + 0.1)
     t_zero, _ = first_zero(stock.rows(), t_inject)
     assert t_zero - t_inject > 0.8, "motors stopped during the drop: nothing on this path can"
