@@ -8,6 +8,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -270,3 +271,25 @@ def test_normalized_force_round_trips_every_app_pwm():
     f = pwm / np.float32(65535.0)
     back = np.trunc(f * np.float32(65535)).astype(np.int64)
     np.testing.assert_array_equal(back, pwm.astype(np.int64))
+
+
+def test_first_use_build_is_safe_across_processes(tmp_path):
+    # test processes that start together build the library once and all load the same file
+    _need("gcc")
+    code = (
+        "import sys; from sim import fw_core; "
+        "print(fw_core.HostCore(100, fw_core.build(out_dir=sys.argv[1])).path)"
+    )
+    env = {**os.environ, "PYTHONPATH": os.path.dirname(FIRMWARE)}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True, env=env
+        )
+        for _ in range(4)
+    ]
+    paths = {p.communicate(timeout=60)[0].strip() for p in procs}
+    assert all(p.returncode == 0 for p in procs)
+    assert len(paths) == 1 and os.path.exists(paths.pop())
+    assert [f for f in os.listdir(tmp_path) if f.endswith(".so")] == [
+        os.path.basename(fw_core.build(out_dir=str(tmp_path)))
+    ]
