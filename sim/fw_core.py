@@ -147,6 +147,10 @@ class HostCore:
         return tuple(self.state.pwm)
 
     @property
+    def last_ms(self) -> int:
+        return self.state.last_ms
+
+    @property
     def latched(self) -> bool:
         return bool(self.state.latched)
 

@@ -185,6 +185,19 @@ class Firmware:
         """An app-channel payload, handed to the core as ``appMain`` does; 0 or -1 (rejected)."""
         return self.core.on_packet(payload, now)
 
+    def watchdog_due(self, now: float) -> float | None:
+        """When the app's watchdog will cut the running motors (the first 1 ms tick at which the
+        last command is older than ``wdMs``), so the server wakes for it as the firmware's 1 kHz
+        loop would; None when no cut is pending."""
+        core = self.core
+        if self.mp_enable == 1 or not self.has_app or not core.have_cmd or core.latched:
+            return None
+        if not any(core.last_pwm):
+            return None
+        tick = math.floor(now * 1000.0)
+        left = (core.last_ms + core.wd_ms + 1 - tick) % 2**32
+        return None if left >= 2**31 else (tick + left) / 1000.0
+
     def applied(self, now: float) -> tuple[tuple[int, ...], str]:
         if self.mp_enable == 1:
             return tuple(int(m) for m in self.mp), "motorPowerSet"

@@ -490,6 +490,9 @@ class SimCrazyflie:
                 due = [b.next_t for b in self.blocks.values() if b.started]
                 if self.delayed:
                     due.append(self.delayed[0][0])
+                wd_due = self.fw.watchdog_due(now)
+                if wd_due is not None:
+                    due.append(wd_due)
                 wait = min([now + 0.002, *due]) - now
                 readable, _, _ = select.select([self.sock], [], [], max(0.0, wait))
                 if readable:

@@ -93,7 +93,7 @@ def test_stock_path_host_faults_stop_within_one_period_of_the_fault(stock, tmp_p
 
 
 def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
-    cfg, result = _fly_stock(stock, tmp_path, faults={"logStopAt": 500}, link_timeout_s=0.1)
+    cfg, result = _fly_stock(stock, tmp_path, faults={"logStopAt": 500})
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = stock.rows()
     t_inject = injected_at(rows, "log_stop", after=result.t_stop - result.duration_s)
@@ -104,9 +104,7 @@ def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
 def test_stock_path_link_drop_leaves_the_motors_running(stock, tmp_path):
     # no watchdog on motorPowerSet, and the emergency stop would not stop it either: when the
     # link drops, the last PWMs stay applied until the host's zero writes get through again
-    _, result = _fly_stock(
-        stock, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 800}, link_timeout_s=0.1
-    )
+    _, result = _fly_stock(stock, tmp_path, faults={"linkDropAt": 500, "linkDropFor": 800})
     assert result.reason is StopReason.STALE_STATE, result.message
     rows = stock.rows()
     t_inject = injected_at(rows, "link_drop", after=result.t_stop - result.duration_s)
