@@ -146,6 +146,8 @@ def command_latency(server: SimServer, cfg, n: int) -> dict:
     link = open_link(cfg)
     sends = []
     try:
+        link.set_param("sim.reset", 1)  # clears an earlier flight's emergency-stop lock
+        time.sleep(0.1)
         set_faults(link)
         link.begin_flight()
         base = np.asarray(cfg.equilibrium_pwm) * 0.5
