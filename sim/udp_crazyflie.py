@@ -6,7 +6,10 @@ CRTP port, how the emulated firmware decides the motors, and the record file are
 :mod:`sim.udp_server` (the server, :class:`~sim.udp_server.SimCrazyflie`) and
 :mod:`sim.udp_firmware` (the firmware's rules and the faults). ``--physics module:Class`` picks
 the simulated body (default ``sim.c_env:CrazyflieC``), built by :func:`make_physics`. Every change
-of the applied PWMs is appended to ``--record`` as ``t_monotonic,m1,m2,m3,m4,cause``.
+of the applied PWMs is appended to ``--record`` as ``t_monotonic,m1,m2,m3,m4,cause``. The app's
+packet handling, STOP latch and watchdog are ``firmware/mbrl_app/src/mbrl_core.c`` itself, built
+for the host on first use (:mod:`sim.fw_core`; ``MBRL_CORE_LIB`` loads another build); the
+server prints which core it runs (``firmware core: C (...)`` or ``PYTHON FALLBACK (why)``).
 
 Fault injection (times in seconds after *takeoff*: the first non-zero applied PWM since the
 last ``sim.reset`` or connection):

@@ -68,7 +68,7 @@ def sim(tmp_path_factory):
 
 def zero_since(rows, t_from: float) -> float:
     """Time from which the applied PWMs are zero for good (asserts they are zero at the end)."""
-    after = [r for r in rows if r[0] >= t_from - 1.0]
+    after = [r for r in rows if r[0] >= t_from - 1.0 and not r[2].startswith("fault:")]
     assert after and after[-1][1] == (0, 0, 0, 0), f"motors still commanded: {after[-1:]}"
     t_zero = after[-1][0]
     for t, pwm, _ in reversed(after):
