@@ -293,3 +293,13 @@ def test_first_use_build_is_safe_across_processes(tmp_path):
     assert [f for f in os.listdir(tmp_path) if f.endswith(".so")] == [
         os.path.basename(fw_core.build(out_dir=str(tmp_path)))
     ]
+
+
+def test_without_a_c_compiler_the_sim_says_it_runs_the_python_stand_in(monkeypatch):
+    from sim import udp_firmware
+
+    monkeypatch.delenv(fw_core.ENV_LIB, raising=False)
+    monkeypatch.setattr(fw_core, "compiler", lambda: None)
+    core, note = udp_firmware.make_core(packets.APP_WATCHDOG_MS)
+    assert isinstance(core, PyCore)
+    assert note.startswith("firmware core: PYTHON FALLBACK") and "no C compiler" in note
