@@ -136,8 +136,12 @@ def fly_kind(server: SimServer, link, cfg, kind: str, n: int) -> Row:
             t_zero, cause = first_zero(rows, t_inject)
             row.lat_ms.append((t_zero - t_inject) * 1e3)
             row.causes[cause] = row.causes.get(cause, 0) + 1
-        if kind == "link_drop" and t_inject is not None:
-            time.sleep(max(0.0, t_inject + DROP_FOR_MS / 1e3 - time.monotonic()) + 0.1)
+        if kind == "link_drop":
+            # the drop comes FAULT_AT_MS after takeoff even when the flight ended before it:
+            # wait it out, or the next flight's reset (a param write) is lost in it
+            t_takeoff = res.t_stop - res.duration_s
+            t_end = (FAULT_AT_MS + DROP_FOR_MS) / 1e3 + 0.1 + t_takeoff
+            time.sleep(max(0.0, t_end - time.monotonic()))
     return row
 
 
