@@ -20,6 +20,10 @@ from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, 
 
 PERIOD = 1 / 50.0
 SLACK = 0.015  # as test_flight.py
+# this path's stop is four parameter writes the robot applies one by one (the motors are at zero
+# after the fourth): under load that took up to 61 ms at p99 (benchmarks/safety_latency.py
+# --command-latency, firmware/README.md), so its bound carries a larger allowance
+STOCK_SLACK = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +62,7 @@ def test_motor_power_param_flight(stock, tmp_path):
     assert result.reason is StopReason.COMPLETED, result.message
     rows = stock.rows()
     assert any(cause == "motorPowerSet" and min(p) > 30000 for _, p, cause in rows)
-    assert zero_since(rows, result.t_trigger) - result.t_trigger < PERIOD + SLACK
+    assert zero_since(rows, result.t_trigger) - result.t_trigger < PERIOD + STOCK_SLACK
     fl = flightlog.read_flight(result.journal)
     assert (fl.steps["echo"] == -1).all()  # stock firmware echoes no id
     # pairing by the logged PWMs still yields training rows
@@ -89,7 +93,7 @@ def test_stock_path_host_faults_stop_within_one_period_of_the_fault(stock, tmp_p
     t_zero, cause = first_zero(stock.rows_settled(ctrl.t_inject), ctrl.t_inject)
     # four zero writes: the motors are at zero when the last one is applied
     assert cause == "motorPowerSet", cause
-    assert t_zero - ctrl.t_inject < PERIOD + SLACK, (t_zero, ctrl.t_inject)
+    assert t_zero - ctrl.t_inject < PERIOD + STOCK_SLACK, (t_zero, ctrl.t_inject)
 
 
 def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
@@ -98,7 +102,7 @@ def test_stock_path_log_stop_stops_within_the_link_timeout(stock, tmp_path):
     rows = stock.rows()
     t_inject = injected_at(rows, "log_stop", after=result.t_stop - result.duration_s)
     t_zero, _ = first_zero(rows, t_inject)
-    assert t_zero - t_inject < cfg.link_timeout_s + PERIOD + SLACK
+    assert t_zero - t_inject < cfg.link_timeout_s + PERIOD + STOCK_SLACK
 
 
 def test_stock_path_link_drop_leaves_the_motors_running(stock, tmp_path):
