@@ -19,10 +19,10 @@ from sim.udp_launcher import FaultyController, first_zero, injected_at
 from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0
-SLACK = 0.015  # as test_flight.py
-# this path's stop is four parameter writes the robot applies one by one (the motors are at zero
-# after the fourth): under load that took up to 61 ms at p99 (benchmarks/safety_latency.py
-# --command-latency, firmware/README.md), so its bound carries a larger allowance
+# test_flight.py allows 15 ms of scheduling; this path's stop is four parameter writes the robot
+# applies one by one (the motors are at zero after the fourth): under load that took up to 61 ms
+# at p99 (benchmarks/safety_latency.py --command-latency, firmware/README.md), so its bound
+# carries a larger allowance
 STOCK_SLACK = 0.05
 
 
