@@ -14,8 +14,9 @@ port/ch    behaviour
 15/3       null packet (0xFF, cflib's UDP scan probe): answered with a null packet
 13/1       platform version: protocol :data:`~sim.udp_firmware.PROTOCOL_VERSION`, firmware
            ``sim-udp``
-13/2       app channel: the project's PWM packet (:mod:`mbrl_jax.hardware.packets`), applied
-           by the emulated firmware app with its STOP latch and watchdog (``mbrl.wdMs``)
+13/2       app channel: the project's PWM packet (:mod:`mbrl_jax.hardware.packets`), handed
+           to the firmware app's own C core (``mbrl_core.c`` via :mod:`sim.fw_core`: decoder,
+           STOP latch, watchdog ``mbrl.wdMs``, sequence echo)
 13/0       legacy platform commands (arming request)
 9/0, 9/1   supervisor: state bitfield, arm/disarm, emergency stop (latches motors off)
 5/0, 5/1   log TOC (V2, CRC so cflib can cache), reset/create/append/start/stop/delete blocks
@@ -25,16 +26,18 @@ port/ch    behaviour
 3/0, 7/x   commander setpoints (feed the commander watchdog; no stock attitude controller)
 =========  =====================================================================================
 
-Motors follow the emulated firmware (:class:`~sim.udp_firmware.Firmware`):
-``motorPowerSet.enable`` -> the four ``motorPowerSet.m*`` params; else the app's last command
-while it is fresher than the watchdog and not latched by STOP; else zero. Nothing runs unless the
-supervisor allows it (armed where arming is required, not locked by an emergency stop).
+Motors follow the emulated firmware (:class:`~sim.udp_firmware.Firmware`), as
+crazyflie-firmware 2026.08 decides them: ``motorPowerSet.enable`` -> the four ``motorPowerSet.m*``
+params, whatever the supervisor says; else zero while the supervisor forbids it (locked by an
+emergency stop, or disarmed where arming is required); else what the app's C core outputs.
 
 The physics is a pluggable object (:class:`Physics`), by default ``sim.c_env.CrazyflieC`` driven
 in real time on the monotonic clock: before each packet is handled and each log sample is taken
 the physics is advanced to "now". Every change of the applied PWMs is appended to the record file
 as ``t_monotonic,m1,m2,m3,m4,cause`` (flushed at once; :func:`read_record` parses it), so tests
 can check when motors stopped against host events on the same system-wide ``CLOCK_MONOTONIC``.
+Each time-based fault also gets one row, cause ``fault:<name>`` (``link_drop``, ``log_stop``,
+``freeze_sensor``, ``vbat_drop``, ``stuck_motor``), stamped with the instant it took effect.
 
 Faults (:class:`~sim.udp_firmware.Faults`) count from *takeoff*, the first non-zero applied PWM
 since the last ``sim.reset`` or connection; they are set at start or at run time through the
@@ -60,12 +63,13 @@ import numpy as np
 
 from mbrl_jax.hardware import packets
 from sim.udp_firmware import (
+    APP_LOG_TOC,
+    APP_PARAM_TOC,
     FAULT_PARAMS,
     FIRMWARE_NAME,
     LOG_STRUCT,
     LOG_TYPES,
     NEVER,
-    PARAM_RO,
     PARAM_TYPES,
     PROTOCOL_VERSION,
     Faults,
@@ -141,15 +145,16 @@ class SimCrazyflie:
         log += [("stateEstimate.z", "float", self._true_z)]  # sim: true height, for tests
         log += [(f"motor.m{i + 1}", "uint32_t", lambda i=i: self.pwm[i]) for i in range(4)]
         if self.fw.has_app:
-            log += [
-                ("mbrl.seq", "uint16_t", lambda: self.fw.app_seq),
-                ("mbrl.pwm", "uint32_t", lambda: packets.pack_pwm_hi(self.pwm)),
-            ]
+            get = {
+                "mbrl.seq": lambda: self.fw.app_seq,
+                "mbrl.pwm": lambda: packets.pack_pwm_hi(self.pwm),
+            }
+            log += [(n, t, get[n]) for n, t in APP_LOG_TOC]
         self.log_toc = log
         params = [("motorPowerSet.enable", "uint8_t", 0)]
         params += [(n, "uint16_t", 0) for n in packets.MOTOR_POWER_PARAMS]
         if self.fw.has_app:
-            params += [("mbrl.wdMs", "uint16_t", 0), ("mbrl.stopped", "uint8_t", PARAM_RO)]
+            params += list(APP_PARAM_TOC)
         params += [("sim.reset", "uint8_t", 0)]
         params += [(n, t, 0) for n, (_, t, _) in FAULT_PARAMS.items()]
         self.param_toc = params
@@ -204,6 +209,7 @@ class SimCrazyflie:
         self.pwm = (0, 0, 0, 0)
         self.t_reset = self.t_phys = time.monotonic()
         self.t_takeoff: float | None = None
+        self.injected: set[str] = set()
         self.frozen: tuple[np.ndarray, float] | None = None
         self.physics_done_reported = False
         self._take_sample(self.t_phys)
@@ -225,7 +231,32 @@ class SimCrazyflie:
             self._event(f"physics done: {self.physics.reason}", now)
         self._update_motors(now)
 
+    def _note_faults(self, now: float) -> None:
+        """Records each time-based fault once, at the instant it took effect (takeoff + its
+        time: every packet, sample and motor decision from then on sees it), as a record row
+        with cause ``fault:<name>``."""
+        t_rel = self._t_rel(now)
+        if t_rel is None:
+            return
+        for name, at in self._fault_times():
+            if name not in self.injected and fault_due(t_rel, at):
+                self.injected.add(name)
+                self._event(f"fault {name}", now, cause="fault:" + name, t=self.t_takeoff + at)
+
+    def _fault_times(self) -> list[tuple[str, float]]:
+        f = self.faults
+        out = [
+            ("link_drop", f.link_drop_at),
+            ("log_stop", f.log_stop_at),
+            ("freeze_sensor", f.freeze_sensor_at),
+            ("vbat_drop", f.vbat_drop_at),
+        ]
+        if f.stuck_motor >= 0:
+            out.append(("stuck_motor", f.stuck_at))
+        return out
+
     def _update_motors(self, now: float) -> None:
+        self._note_faults(now)
         pwm, cause = self.fw.applied(now)
         f, t_rel = self.faults, self._t_rel(now)
         if f.stuck_motor >= 0 and fault_due(t_rel, f.stuck_at):
@@ -258,10 +289,12 @@ class SimCrazyflie:
         self.frozen = self._sample
 
     # ---- I/O -------------------------------------------------------------------------------
-    def _event(self, text: str, now: float, cause: str = "event") -> None:
+    def _event(self, text: str, now: float, cause: str = "event", t: float | None = None) -> None:
         if self.record and cause != "event":
             p = self.pwm
-            self.record.write(f"{now:.6f},{p[0]},{p[1]},{p[2]},{p[3]},{cause}\n")
+            self.record.write(
+                f"{now if t is None else t:.6f},{p[0]},{p[1]},{p[2]},{p[3]},{cause}\n"
+            )
 
     def _link_dropped(self, now: float) -> bool:
         f, t_rel = self.faults, self._t_rel(now)
@@ -336,11 +369,7 @@ class SimCrazyflie:
         elif ch == 0 and len(p) >= 2 and p[0] == 1:
             self.fw.armed = bool(p[1])
         elif ch == packets.CHANNEL_APP and self.fw.has_app:
-            try:
-                cmd = packets.decode_command(p)
-            except ValueError:
-                return
-            self.fw.on_command(cmd, now)
+            self.fw.on_app_packet(p, now)
 
     def _supervisor(self, ch: int, p: bytes, now: float) -> None:
         fw = self.fw
@@ -382,6 +411,7 @@ class SimCrazyflie:
         if cmd == 5:  # reset: cflib sends it on every connect; fault times restart at takeoff
             self.blocks.clear()
             self.t_takeoff = None
+            self.injected = set()
             self._send(5, 1, b"\x05\x00\x00")
             return
         bid = p[1] if len(p) > 1 else 0
@@ -460,6 +490,9 @@ class SimCrazyflie:
                 due = [b.next_t for b in self.blocks.values() if b.started]
                 if self.delayed:
                     due.append(self.delayed[0][0])
+                wd_due = self.fw.watchdog_due(now)
+                if wd_due is not None:
+                    due.append(wd_due)
                 wait = min([now + 0.002, *due]) - now
                 readable, _, _ = select.select([self.sock], [], [], max(0.0, wait))
                 if readable:
@@ -495,11 +528,13 @@ class SimCrazyflie:
 
 
 def read_record(path: str) -> list[tuple[float, tuple[int, int, int, int], str]]:
-    """Parses a ``--record`` file: ``[(t_monotonic, (m1..m4), cause)]`` in time order."""
+    """Parses a ``--record`` file: ``[(t_monotonic, (m1..m4), cause)]`` sorted by time (a fault
+    row carries the instant the fault took effect, noticed up to one server cycle later)."""
     rows = []
     with open(path) as f:
         for line in f:
             parts = line.strip().split(",")
             if len(parts) == 6:
                 rows.append((float(parts[0]), tuple(int(x) for x in parts[1:5]), parts[5]))
+    rows.sort(key=lambda r: r[0])
     return rows
