@@ -193,7 +193,7 @@ def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=
     def call():
         box["s"], res = plan(box["s"], problem, keys[box["i"] % len(keys)])
         box["i"] += 1
-        jax.block_until_ready(res.action)
+        np.asarray(res.action)  # the action on the host, as a control step needs it
         return res
 
     t0 = time.perf_counter()
@@ -203,6 +203,7 @@ def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=
     iters = getattr(cfg, "iterations", 1)
     n_dev = devices or jax.local_device_count()
     extra = {"compile_s": round(compile_s, 2), "backend": backend, "devices": n_dev}
+    extra["timing"] = "action on host"
     if check is not None and case.b == 1 and case.planner == "random_shooter":
         extra.update(precision_check(cfg, planner, problem, check))
     impl = "jax_pallas" if backend == "pallas" else ("jax_1dev" if devices == 1 else "jax")
@@ -232,15 +233,27 @@ def bench_jax_naive(case, reps, device, budget_s=1e9):
     def call():
         out = plan(params, norm, states, past, keys[box["i"] % len(keys)])
         box["i"] += 1
-        jax.block_until_ready(out)
+        np.asarray(out[0])
 
     ms = timeit(call, reps, budget_s=budget_s)
     return record("jax_naive", case, "default", ms, model_flops(case, spec), device)
 
 
-def torch_planner(case, kind, device):
-    import torch
+TORCH_IMPLS = ("torch_eager", "torch_graph", "torch_compile", "mbrl_lib")
+# how far a baseline's costs may sit from the project's fp32 costs of the same candidates, by the
+# baseline's precision (relative, max over candidates; bf16 rounds every activation to 2^-8)
+COST_TOL = {"float32": 1e-4, "tf32": 2e-2, "bfloat16": 5e-2}
+CHOICE_TOL = 1e-3  # the fp32 cost of a baseline's argmin vs the fp32 optimum (as ours)
 
+
+def torch_precisions(kind: str, precisions, gpu: bool) -> list[str]:
+    """The precisions a PyTorch baseline runs at on this device (of the run's list)."""
+    if kind == "mbrl_lib":
+        return ["float32"] if "float32" in precisions else []
+    return [p for p in precisions if gpu or p != "tf32"]
+
+
+def torch_planner(case, kind, device, precision="float32", compile_mode="max-autotune"):
     from benchmarks import torch_baselines as tb
 
     spec = DynamicsSpec(num_members=case.e)
@@ -253,7 +266,10 @@ def torch_planner(case, kind, device):
     cw[:3], cw[3:5] = cost_cfg.rate_weight, cost_cfg.angle_weight
     dev = "cuda" if device.startswith("gpu") else "cpu"
     cls = tb.MbrlLibPlanner if kind == "mbrl_lib" else tb.TorchPlanner
-    kw = {} if kind == "mbrl_lib" else {"compile": kind == "torch_compile"}
+    kw = {}
+    if kind != "mbrl_lib":
+        mode = kind.removeprefix("torch_")
+        kw = {"precision": precision, "mode": mode, "compile_mode": compile_mode}
     planner = cls(
         layers,
         norm_np,
@@ -268,53 +284,80 @@ def torch_planner(case, kind, device):
         device=dev,
         **kw,
     )
-    to = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=dev)
+    import torch
+
+    to = lambda a: torch.as_tensor(np.array(a, np.float32), device=dev)
     return planner, to(states), to(past), dev, (params, norm, states, past, spec)
 
 
-def bench_torch(case, kind, reps, device, budget_s=1e9):
+def bench_torch(case, kind, precision, reps, device, budget_s=1e9, compile_mode="max-autotune"):
+    """One PyTorch baseline at one precision; its returned cost is checked against ours."""
     import torch
 
-    tf32 = kind.endswith("_tf32")
-    kind = kind.removesuffix("_tf32")
-    planner, states, past, dev, _ = torch_planner(case, kind, device)
+    planner, states, past, dev, problem = torch_planner(case, kind, device, precision, compile_mode)
     gen = torch.Generator(device=dev).manual_seed(0)
-    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
-    precision = "float32"
-    if dev == "cuda":
-        torch.backends.cuda.matmul.allow_tf32 = tf32
-        precision = "tf32" if tf32 else "float32"
 
     def call():
-        a, _ = planner.plan(states, past, gen)
-        sync()
+        a, c = planner.plan(states, past, gen)
+        return a.cpu(), c.cpu()  # the action on the host (a sync), as a control step needs
 
     t0 = time.perf_counter()
     call()
     compile_s = time.perf_counter() - t0
-    ms = timeit(call, reps, warmup=1, budget_s=budget_s)
+    ms = timeit(call, reps, warmup=2, budget_s=budget_s)
+    check = plan_cost_check(case, call(), problem, precision)
     spec = DynamicsSpec(num_members=case.e)
-    torch.backends.cuda.matmul.allow_tf32 = False
-    return record(
-        kind, case, precision, ms, model_flops(case, spec), device, compile_s=round(compile_s, 2)
-    )
+    extra = {"compile_s": round(compile_s, 2), "timing": "action on host", **check}
+    if kind == "torch_compile":
+        extra["compile_mode"] = compile_mode
+    return record(kind, case, precision, ms, model_flops(case, spec), device, **extra)
 
 
-def cross_check(case, kinds, device):
-    """Costs of identical candidates under every implementation agree (printed, max rel diff)."""
+def _ref_score(case, problem, cand):
+    """The project's fp32 XLA costs ``[n]`` of raw candidates ``[n, A]`` (the reference)."""
+    params, norm, states, past, spec = problem
+    ro = make_rollout(spec, make_cost(CostConfig()), case.t, backend="xla", chunk=0)
+    prob = ModelProblem(params, norm, jnp.asarray(states), jnp.asarray(past))
+    return np.asarray(jax.jit(ro.score)(prob, jnp.asarray(cand)[:, None], jax.random.key(0)))
+
+
+def plan_cost_check(case, result, problem, precision):
+    """A baseline plan's returned cost against the project's fp32 cost of its returned action;
+    raises ``AssertionError`` beyond :data:`COST_TOL` (so a wrong baseline is never timed)."""
+    action, cost = (np.asarray(x, np.float32) for x in result)
+    ref = float(_ref_score(case, problem, action[None])[0])
+    err = abs(float(cost) - ref) / max(abs(ref), 1e-6)
+    if not err <= COST_TOL[precision]:
+        raise AssertionError(f"plan cost {float(cost):.6g} vs ours {ref:.6g}: rel {err:.3g}")
+    return {"plan_cost_rel_diff": float(f"{err:.3g}")}
+
+
+def cross_check(case, kinds, device, precisions):
+    """Costs of identical candidates (up to 256) under every eager baseline and precision agree
+    with the project's fp32 costs within :data:`COST_TOL`, and each baseline's argmin is within
+    :data:`CHOICE_TOL` of the fp32 optimum. Prints the differences; raises if any is off."""
     spec = DynamicsSpec(num_members=case.e)
-    model, params, norm, states, past = make_problem(spec)
+    _, params, norm, states, past = make_problem(spec)
     cfg = RandomShooterConfig(num_samples=min(case.n, 256), horizon=case.t)
-    cand = sample_candidates(jax.random.key(7), cfg)
-    ro = make_rollout(model, make_cost(CostConfig()), case.t, backend="xla")
-    problem = ModelProblem(params, norm, states, past)
-    ref = np.asarray(jax.jit(ro.score)(problem, cand[:, None], jax.random.key(0)))
-    out = {}
+    cand = np.asarray(sample_candidates(jax.random.key(7), cfg))
+    problem = (params, norm, states, past, spec)
+    ref = _ref_score(case, problem, cand)
+    out, bad = {}, []
     for kind in kinds:
-        planner, st, pa, _, _ = torch_planner(case, kind, device)
-        got = planner.score(np.asarray(cand), np.asarray(states), np.asarray(past))
-        out[kind] = float(np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1e-6)))
-    print(json.dumps({"cross_check_max_rel_diff": out, "device": device}), flush=True)
+        for prec in precisions.get(kind, []):
+            planner, *_ = torch_planner(case, "torch_eager" if kind != "mbrl_lib" else kind,
+                                        device, prec)  # fmt: skip
+            got = planner.score(cand, np.asarray(states), np.asarray(past))
+            rel = float(np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1e-6)))
+            choice = abs(float(ref[np.argmin(got)]) - float(ref.min())) / abs(float(ref.min()))
+            out[f"{kind}:{prec}"] = {"max_rel_diff": float(f"{rel:.3g}"),
+                                     "choice_rel_err": float(f"{choice:.3g}")}  # fmt: skip
+            if not (rel <= COST_TOL[prec] and choice <= CHOICE_TOL):
+                bad.append(f"{kind}:{prec}")
+    print(json.dumps({"cross_check": out, "ok": not bad, "device": device}), flush=True)
+    if bad:
+        raise AssertionError(f"baseline costs differ from ours: {bad} ({out})")
+    return out
 
 
 def floors(device):
@@ -407,21 +450,64 @@ def print_table(lines):
     print("-+-".join("-" * w for w in widths))
     for r in rows:
         print(fmt.format(*r))
+    for h in headlines(lines):
+        print(h["text"])
+
+
+def headlines(lines) -> list[dict]:
+    """Ratios on W of the project's fastest plan at each precision to the fastest PyTorch plan
+    at the same precision (the headline), plus the precision-mismatched ratios (never a
+    headline). Each is printed as a JSON line too."""
     w = [ln for ln in lines if ln.get("is_w")]  # the main workload's lines
-    mine = [ln for ln in w if ln["impl"] in ("jax", "jax_pallas")]
-    if not mine:
-        return
-    best = min(mine, key=lambda ln: ln["p50_ms"])
-    for other in ("torch_eager", "torch_eager_tf32", "torch_compile", "mbrl_lib", "jax_naive"):
-        for ln in (x for x in w if x["impl"] == other):
-            ratio = ln["p50_ms"] / best["p50_ms"]
-            print(f"W: {best['impl']} ({best['precision']}) is {ratio:.2f}x {other} (p50)")
-    fp32 = [ln for ln in mine if ln["precision"] == "float32"]
-    if fp32 and best not in fp32:
-        b32 = min(fp32, key=lambda ln: ln["p50_ms"])
-        for ln in (x for x in w if x["impl"] in ("torch_eager", "mbrl_lib", "jax_naive")):
-            ratio = ln["p50_ms"] / b32["p50_ms"]
-            print(f"W: {b32['impl']} (float32) is {ratio:.2f}x {ln['impl']} (p50)")
+    torch_ = [ln for ln in w if ln["impl"] in TORCH_IMPLS]
+    out = []
+    for prec in dict.fromkeys(ln["precision"] for ln in w):
+        mine = [ln for ln in w if ln["impl"] in ("jax", "jax_pallas") and ln["precision"] == prec]
+        if not mine:
+            continue
+        best = min(mine, key=lambda ln: ln["p50_ms"])
+        same = [ln for ln in torch_ if ln["precision"] == prec]
+        if same:
+            ref = min(same, key=lambda ln: ln["p50_ms"])
+            r = ref["p50_ms"] / best["p50_ms"]
+            text = (
+                f"HEADLINE W {prec}: {best['impl']} {best['p50_ms']:.3f} ms is {r:.2f}x the "
+                f"fastest PyTorch at {prec}, {ref['impl']} {ref['p50_ms']:.3f} ms (p50)"
+            )
+            out.append(
+                {
+                    "headline": True,
+                    "precision": prec,
+                    "ours": best["impl"],
+                    "ours_p50_ms": best["p50_ms"],
+                    "torch": ref["impl"],
+                    "torch_p50_ms": ref["p50_ms"],
+                    "ratio": round(r, 3),
+                    "text": text,
+                }
+            )
+        for ln in torch_ + [x for x in w if x["impl"] == "jax_naive"]:
+            if ln["precision"] == prec:
+                continue
+            r = ln["p50_ms"] / best["p50_ms"]
+            text = (
+                f"(not a headline: precisions differ) W: {best['impl']} ({prec}) is "
+                f"{r:.2f}x {ln['impl']} ({ln['precision']})"
+            )
+            out.append(
+                {
+                    "headline": False,
+                    "precision": prec,
+                    "ours": best["impl"],
+                    "torch": ln["impl"],
+                    "torch_precision": ln["precision"],
+                    "ratio": round(r, 3),
+                    "text": text,
+                }
+            )
+    for h in out:
+        print(json.dumps({k: v for k, v in h.items() if k != "text"}), flush=True)
+    return out
 
 
 def make_naive_plan(spec: DynamicsSpec, cfg: RandomShooterConfig, cost_cfg: CostConfig):
@@ -471,9 +557,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="W only, few reps, no torch.compile")
     ap.add_argument("--matrix", nargs="?", const="oaat", choices=["oaat", "full"], default=None)
-    all_impls = (
-        "jax,jax_1dev,jax_pallas,jax_naive,torch_eager,torch_eager_tf32,torch_compile,mbrl_lib"
-    )
+    all_impls = "jax,jax_1dev,jax_pallas,jax_naive,torch_eager,torch_graph,torch_compile,mbrl_lib"
     ap.add_argument("--impls", default=all_impls)
     ap.add_argument("--precisions", default=None, help="comma list; default by device")
     ap.add_argument("--reps", type=int, default=None)
@@ -485,6 +569,10 @@ def main(argv=None):
     ap.add_argument("--tile", default=None, help="fused kernel shape for this run (fused_tune)")
     ap.add_argument("--deadline-s", type=float, default=1e9, help="skip matrix cases after this")
     ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
+    ap.add_argument("--compile-mode", default="max-autotune", help="torch.compile mode")
+    ap.add_argument(
+        "--torch-precisions", default=None, help="PyTorch baselines' precisions (default: all)"
+    )
     ap.add_argument(
         "--cpu-devices",
         type=int,
@@ -503,15 +591,16 @@ def main(argv=None):
     if args.quick:
         impls = [i for i in impls if i != "torch_compile"]
     if not gpu:
-        impls = [i for i in impls if i != "jax_pallas" and not i.endswith("_tf32")]
+        impls = [i for i in impls if i not in ("jax_pallas", "torch_graph")]
     if gpu or jax.local_device_count() == 1:
         impls = [i for i in impls if i != "jax_1dev"]  # the same as ``jax`` there
     if not have("torch"):
-        impls = [i for i in impls if not i.startswith("torch") and i != "mbrl_lib"]
+        impls = [i for i in impls if i not in TORCH_IMPLS]
     if not have("mbrl.models"):
         impls = [i for i in impls if i != "mbrl_lib"]
     default_prec = "float32,tf32,bfloat16" if gpu else "float32,bfloat16"
     precisions = (args.precisions or default_prec).split(",")
+    torch_precs = (args.torch_precisions or args.precisions or default_prec).split(",")
     reps = args.reps or (4 if args.quick else (200 if gpu else 15))
     budget = args.budget_s or (4.0 if args.quick else (20.0 if gpu else 60.0))
     head = {"device": device, "jax": jax.__version__, "impls": impls}
@@ -546,10 +635,15 @@ def main(argv=None):
         elif impl == "jax_naive":
             add(lines, bench_jax_naive, w, reps, device, budget, is_w=True)
         else:
-            add(lines, bench_torch, w, impl, torch_reps, device, budget, is_w=True)
-    torch_kinds = [i for i in impls if i in ("torch_eager", "mbrl_lib")]
-    if torch_kinds:
-        guarded(cross_check, w, torch_kinds, device)
+            for prec in torch_precisions(impl, torch_precs, gpu):
+                args_ = (w, impl, prec, torch_reps, device, budget, args.compile_mode)
+                add(lines, bench_torch, *args_, is_w=True)
+    # the eager rollout at each precision scores like ours (graph and compile run the same ops;
+    # their plans' costs are checked in bench_torch)
+    kinds = {k: torch_precisions(k, torch_precs, gpu) for k in ("torch_eager", "mbrl_lib")
+             if any(i in impls for i in (TORCH_IMPLS if k == "torch_eager" else (k,)))}  # fmt: skip
+    if kinds and guarded(cross_check, w, kinds, device, kinds) is None:
+        FAILED.append("cross_check")
 
     if args.matrix:
         prec = "bfloat16" if "bfloat16" in precisions else precisions[0]
@@ -561,12 +655,18 @@ def main(argv=None):
             add(lines, bench_jax, case, prec, reps, device, backend, budget)
             simple = case.planner == "random_shooter" and case.propagation == "mean" and case.b == 1
             if simple and "torch_eager" in impls:
-                add(lines, bench_torch, case, "torch_eager", torch_reps, device, budget)
+                add(lines, bench_torch, case, "torch_eager", "float32", torch_reps, device, budget)
     print_table(lines)
+    if FAILED:  # a baseline whose costs disagree with ours, or a step that raised
+        print(json.dumps({"failed_steps": FAILED}), flush=True)
+        sys.exit(1)
+
+
+FAILED: list[str] = []  # steps that raised; the run ends with status 1 if any did
 
 
 def guarded(fn, *args):
-    """Runs one benchmark step; a failure is printed and the run goes on."""
+    """Runs one benchmark step; a failure is printed and the run goes on (exit status 1)."""
     try:
         return fn(*args)
     except Exception as ex:  # noqa: BLE001 - report and continue with the other impls
@@ -574,6 +674,7 @@ def guarded(fn, *args):
 
         traceback.print_exc()
         print(json.dumps({"failed": fn.__name__, "error": repr(ex)[:500]}), flush=True)
+        FAILED.append(fn.__name__)
         return None
 
 

@@ -2,27 +2,51 @@
 
 The same plan as the project's random shooter with propagation ``mean``: sample N constant
 candidates on the 256 grid, roll every candidate through every member for T steps from one
-H-step history, score with the hover cost, return the argmin. Two implementations:
+H-step history, score with the hover cost, return the argmin. One rollout, run four ways:
 
-* :class:`TorchPlanner`: plain PyTorch, batched ``baddbmm`` per layer over ``[E, N]`` rows, the
-  history re-concatenated every step (what one writes without trying hard); ``compile=True`` wraps
-  the rollout in ``torch.compile``;
+* ``eager``: batched ``baddbmm`` per layer over ``[E, N]`` rows, the history re-concatenated every
+  step, one Python call per kernel (what one writes without trying hard);
+* ``graph``: the whole plan (sampling, rollout, argmin) captured once in a
+  ``torch.cuda.CUDAGraph`` and replayed, so a plan is one launch from the host (CUDA only);
+* ``compile``: the whole plan through ``torch.compile(mode=...)`` (``max-autotune`` by default:
+  Inductor's fused kernels, autotuned matmul templates and, on CUDA, its own CUDA graphs);
 * :class:`MbrlLibPlanner`: mbrl-lib's ``GaussianMLP`` (``mbrl==0.2.0``, installed ``--no-deps``)
-  called once per step in a Python horizon loop, as mbrl-lib's own planners do.
+  called once per step in a Python horizon loop, as mbrl-lib's own planners do (eager, fp32).
 
-Both take the JAX model's weights and normaliser (numpy) so costs can be checked across
-implementations on identical candidates (:meth:`score`). Nothing here imports JAX.
+Each at a precision of :data:`PRECISIONS`: ``float32`` (fp32 matmuls, TF32 off), ``tf32``
+(fp32 tensors, TF32 tensor-core matmuls; CUDA), ``bfloat16`` (weights and the MLP's activations
+in bf16, fp32 accumulation inside the matmuls; the state history and the cost stay fp32, as in
+the project's bf16 planner; on a CPU with AMX oneDNN runs these matmuls on it).
+
+All take the JAX model's weights and normaliser (numpy) so costs can be checked against the
+project's on identical candidates (:meth:`TorchPlanner.score`). Nothing here imports JAX.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+PRECISIONS = ("float32", "tf32", "bfloat16")
+MODES = ("eager", "graph", "compile")
+
+
+@contextlib.contextmanager
+def matmul_precision(precision: str):
+    """fp32 matmuls as ``precision`` asks (TF32 on only for ``tf32``) inside the block."""
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("high" if precision == "tf32" else "highest")
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
+
 
 class TorchPlanner:
-    """Plain-PyTorch W planner.
+    """PyTorch W planner.
 
     Args:
       layers: ``[(W [E, in, out], b [E, out]), ...]`` numpy, input to output (the JAX layout).
@@ -32,7 +56,9 @@ class TorchPlanner:
       cost_w: ``[S]`` hover-cost weights on squared raw states.
       history, num_samples, horizon: H, N, T.
       p_eq, sigma, grid_lo, grid_hi: candidate sampling (grid indices ``[grid_lo, grid_hi]``).
-      device: torch device string; compile: wrap the rollout in ``torch.compile``.
+      device: torch device string.
+      precision: one of :data:`PRECISIONS`.
+      mode: one of :data:`MODES`; ``compile_mode`` is ``torch.compile``'s ``mode``.
     """
 
     def __init__(
@@ -49,11 +75,22 @@ class TorchPlanner:
         grid_lo,
         grid_hi,
         device="cpu",
-        compile=False,
+        precision="float32",
+        mode="eager",
+        compile_mode="max-autotune",
     ):
-        t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=device)
-        self.w = [t(w) for w, _ in layers]
-        self.b = [t(b)[:, None, :] for _, b in layers]
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision '{precision}'; known: {list(PRECISIONS)}")
+        if mode not in MODES:
+            raise ValueError(f"unknown mode '{mode}'; known: {list(MODES)}")
+        if mode == "graph" and not str(device).startswith("cuda"):
+            raise ValueError("mode 'graph' (torch.cuda.CUDAGraph) needs a CUDA device")
+        if precision == "tf32" and not str(device).startswith("cuda"):
+            raise ValueError("precision 'tf32' needs a CUDA device")
+        t = lambda a: torch.as_tensor(np.array(a, np.float32), device=device)
+        self.dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+        self.w = [t(w).to(self.dtype) for w, _ in layers]
+        self.b = [t(b)[:, None, :].to(self.dtype) for _, b in layers]
         self.norm = {k: t(v) for k, v in norm.items()}
         self.delta = torch.as_tensor(np.asarray(delta, bool), device=device)
         self.cost_w = t(cost_w)
@@ -63,14 +100,20 @@ class TorchPlanner:
         self.k_lo = torch.as_tensor(np.ceil((p_eq - sigma) / 256), device=device).long()
         self.k_hi = torch.as_tensor(np.floor((p_eq + sigma) / 256), device=device).long()
         self.grid = (grid_lo, grid_hi)
-        self.device = device
-        self._rollout = torch.compile(self.rollout, fullgraph=True) if compile else self.rollout
+        self.device, self.precision, self.mode = device, precision, mode
+        self._compile_mode = compile_mode
+        self._plan = self._plan_body
+        self._graph = None
+        if mode == "compile":
+            with matmul_precision(precision):
+                self._plan = torch.compile(self._plan_body, mode=compile_mode, fullgraph=True)
 
     def forward(self, x):
-        """``[E, M, D] -> [E, M, S]`` member means (normalised targets)."""
+        """``[E, M, D]`` fp32 -> ``[E, M, S]`` fp32 member means (normalised targets)."""
+        x = x.to(self.dtype)
         for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
             x = F.silu(torch.baddbmm(b, x, w))
-        return torch.baddbmm(self.b[-1], x, self.w[-1])[..., : self.s]
+        return torch.baddbmm(self.b[-1], x, self.w[-1])[..., : self.s].float()
 
     def rollout(self, cand, states, past):
         """``cand [N, A]`` raw PWMs, ``states [H, S']``, ``past [H-1, A]`` raw -> ``[N]`` costs."""
@@ -95,30 +138,60 @@ class TorchPlanner:
             a_hist = torch.cat([a_n[:, None], a_hist[:, :-1]], dim=1)
         return cost.mean(0)
 
-    def sample(self, gen):
+    def sample(self, gen=None):
         u = torch.rand(self.n, self.k_lo.shape[0], generator=gen, device=self.device)
         k = self.k_lo + (u * (self.k_hi - self.k_lo + 1)).long()
         return (k.clamp(*self.grid) * 256).float()
 
-    @torch.no_grad()
-    def plan(self, states, past, gen):
-        """One plan: ``(action [A], cost [])`` tensors on the device."""
+    def _plan_body(self, states, past, gen=None):
         cand = self.sample(gen)
-        cost = self._rollout(cand, states, past)
+        cost = self.rollout(cand, states, past)
         i = torch.argmin(cost)
         return cand[i], cost[i]
 
+    def _capture(self, states, past):
+        """Records the whole plan in a CUDA graph over static input buffers (default generator:
+        its Philox offset advances on every replay, so each replay draws new candidates)."""
+        self._st, self._pa = states.clone(), past.clone()
+        side = torch.cuda.Stream()
+        side.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(side):
+            for _ in range(3):  # warm-up on a side stream, as torch.cuda.graph requires
+                self._plan_body(self._st, self._pa)
+        torch.cuda.current_stream().wait_stream(side)
+        self._graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self._graph):
+            self._out = self._plan_body(self._st, self._pa)
+
+    @torch.no_grad()
+    def plan(self, states, past, gen=None):
+        """One plan: ``(action [A], cost [])`` tensors on the device (``gen``: eager only)."""
+        with matmul_precision(self.precision):
+            if self.mode == "graph":
+                if self._graph is None:
+                    self._capture(states, past)
+                self._st.copy_(states)
+                self._pa.copy_(past)
+                self._graph.replay()
+                return self._out
+            if self.mode == "compile":
+                return self._plan(states, past)
+            return self._plan(states, past, gen)
+
     @torch.no_grad()
     def score(self, cand, states, past) -> np.ndarray:
-        t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=self.device)
-        return self._rollout(t(cand), t(states), t(past)).cpu().numpy()
+        """``[N]`` costs of given candidates (numpy in and out) by this precision's rollout."""
+        t = lambda a: torch.as_tensor(np.array(a, np.float32), device=self.device)
+        with matmul_precision(self.precision):
+            return self.rollout(t(cand), t(states), t(past)).cpu().numpy()
 
 
 class MbrlLibPlanner(TorchPlanner):
     """The same plan with mbrl-lib's ``GaussianMLP`` as the model (one call per horizon step)."""
 
     def __init__(self, layers, *args, device="cpu", **kw):
-        super().__init__(layers, *args, device=device, compile=False, **kw)
+        kw = {**kw, "precision": "float32", "mode": "eager"}
+        super().__init__(layers, *args, device=device, **kw)
         from mbrl.models import GaussianMLP
 
         e, d, hid = layers[0][0].shape

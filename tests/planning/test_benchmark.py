@@ -30,6 +30,53 @@ def test_benchmark_emits_json_lines(capsys):
     assert bf16 and "rel_cost_err" in bf16[0]
 
 
+def test_torch_baselines_match_our_costs_and_headline_is_same_precision(capsys):
+    """PyTorch eager at fp32 and bf16 on the CPU: costs checked against ours (cross-check and each
+    plan's returned cost), and a headline per precision against PyTorch at that precision."""
+    pytest.importorskip("torch")
+    sys.path.insert(0, ROOT)
+    from benchmarks import mpc_throughput
+
+    args = ["--quick", "--workload", "40,3,2", "--impls", "jax,torch_eager", "--reps", "2"]
+    args += ["--cpu-devices", "1", "--precisions", "float32,bfloat16"]
+    mpc_throughput.main(args)
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
+    torch_rows = {r["precision"]: r for r in lines if r.get("impl") == "torch_eager"}
+    assert set(torch_rows) == {"float32", "bfloat16"}
+    for prec, r in torch_rows.items():
+        assert r["plan_cost_rel_diff"] <= mpc_throughput.COST_TOL[prec]
+    [check] = [ln for ln in lines if "cross_check" in ln]
+    assert check["ok"] and set(check["cross_check"]) == {
+        "torch_eager:float32",
+        "torch_eager:bfloat16",
+    }
+    heads = [ln for ln in lines if ln.get("headline") is True]
+    assert {h["precision"] for h in heads} == {"float32", "bfloat16"}
+    for h in heads:  # against the PyTorch line of the same precision, nothing else
+        assert h["torch_p50_ms"] == torch_rows[h["precision"]]["p50_ms"]
+    others = [ln for ln in lines if ln.get("headline") is False]
+    assert others and all(o["torch_precision"] != o["precision"] for o in others)
+
+
+def test_a_baseline_with_other_costs_fails_the_check():
+    """The plan check raises when a baseline's returned cost is not ours for its action."""
+    pytest.importorskip("torch")
+    sys.path.insert(0, ROOT)
+    import numpy as np
+
+    from benchmarks import mpc_throughput as M
+
+    case = M.Case(n=32, t=2, e=2)
+    planner, states, past, _, problem = M.torch_planner(case, "torch_eager", "cpu", "float32")
+    action, cost = planner.plan(states, past)
+    assert M.plan_cost_check(case, (action, cost), problem, "float32")["plan_cost_rel_diff"] < 1e-4
+    with pytest.raises(AssertionError, match="plan cost"):
+        M.plan_cost_check(case, (action, cost * 1.01), problem, "float32")
+    with pytest.raises(ValueError, match="needs a CUDA device"):
+        M.torch_planner(case, "torch_graph", "cpu", "bfloat16")
+    assert np.isfinite(float(cost))
+
+
 def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
     """The CLI (fresh process) makes 2 CPU devices: ``jax`` splits each plan, ``jax_1dev`` not."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
