@@ -26,6 +26,8 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES  # noqa: E402
+
 COMPILE = r"""
 import json, sys, triton
 from triton.backends.compiler import GPUTarget
@@ -60,8 +62,9 @@ print(json.dumps(line))
 """
 
 
-def dump_ttir(precision: str, shape: str, path: str) -> None:
-    """Writes the Triton IR of W's fused rollout at ``shape`` to ``path`` (CUDA cross-lowering)."""
+def dump_ttir(precision: str, shape: str, path: str, batch: int = 0) -> None:
+    """Writes the Triton IR of W's fused rollout at ``shape`` to ``path`` (CUDA cross-lowering);
+    ``batch`` > 0: the score ``vmap``-ed over that many states, as the batched flights call it."""
     import jax
     from jax._src.pallas.triton import pallas_call_registration as reg
 
@@ -80,14 +83,37 @@ def dump_ttir(precision: str, shape: str, path: str) -> None:
         spec, cost, problem, cand, t = workload()
         score = fused.make_fused_score(spec, cost, t, precision, **parse_shape(shape))
         key = jax.random.key(0)  # eager arrays outside the abstract-device context
+        if batch:
+            problem, cand, key = batched_workload(problem, cand, batch)
+            score = jax.vmap(score, in_axes=(BATCHED_PROBLEM_AXES, 0, 0))
         with fused.cuda_target():  # an H100's compute capability, with no GPU here
-            jax.jit(score).trace(problem, cand, key).lower(lowering_platforms=("cuda",))
+            lowered = jax.jit(score).trace(problem, cand, key).lower(lowering_platforms=("cuda",))
     finally:
         reg.lowering.lower_jaxpr_to_triton_module = orig
     if not captured:
         raise RuntimeError("no Triton module was lowered (is this jax's Pallas Triton path?)")
     with open(path, "w") as f:
         f.write(captured[-1])
+    return lowered
+
+
+def batched_workload(problem, cand, batch: int):
+    """W's problem, candidates and keys for ``batch`` states (distinct histories, shared model)."""
+    import jax
+    import jax.numpy as jnp
+
+    shift = jnp.arange(batch, dtype=jnp.float32)[:, None, None]
+    problem = problem._replace(
+        states=problem.states[None] * (1 + 0.01 * shift),
+        past_actions=problem.past_actions[None] + 256.0 * shift,
+    )
+    cand = jnp.broadcast_to(cand, (batch, *cand.shape))
+    return problem, cand, jax.random.split(jax.random.key(0), batch)
+
+
+def triton_calls(lowered) -> int:
+    """Triton kernel launches in a lowered (CUDA) computation's StableHLO."""
+    return lowered.as_text().count("__gpu$xla.gpu.triton")
 
 
 def main(argv=None):
@@ -96,17 +122,23 @@ def main(argv=None):
     ap.add_argument("--triton-python", default="/tmp/tvenv/bin/python")
     ap.add_argument("--out-dir", default="/tmp/fused_ttir")
     ap.add_argument("--timeout-s", type=float, default=600.0)
+    ap.add_argument("--batch", type=int, default=0, help="vmap the score over B states")
+    ap.add_argument("--lower-only", action="store_true", help="Triton IR only, no compile")
     a = ap.parse_args(argv)
-    if not os.path.exists(a.triton_python):
+    if not a.lower_only and not os.path.exists(a.triton_python):
         sys.exit(f"no interpreter at {a.triton_python}: create it (see the module docstring)")
     os.makedirs(a.out_dir, exist_ok=True)
     env = dict(os.environ, TRITON_DEFAULT_FP_FUSION="1")
     for item in a.shapes.split(","):
         precision, shape = item.split(":")
-        path = os.path.join(a.out_dir, f"{precision}_{shape}.ttir")
-        dump_ttir(precision, shape, path)
+        path = os.path.join(a.out_dir, f"{precision}_{shape}_b{a.batch}.ttir")
+        lowered = dump_ttir(precision, shape, path, a.batch)
         _, warps, stages, *_ = shape.split("x")
-        line = {"precision": precision, "shape": shape, "ttir": path}
+        line = {"precision": precision, "shape": shape, "batch": a.batch, "ttir": path}
+        line["triton_calls"] = triton_calls(lowered)
+        if a.lower_only:
+            print(json.dumps(line), flush=True)
+            continue
         try:
             out = subprocess.run(
                 [a.triton_python, "-c", COMPILE, path, warps, stages],

@@ -58,10 +58,15 @@ class PolicyState(NamedTuple):
 
 
 class Policy(NamedTuple):
-    """Pure batched MPC policy (see the module docstring)."""
+    """Pure batched MPC policy (see the module docstring).
+
+    ``prepare(params, norm)`` is the rollout's :attr:`~mbrl_jax.planning.rollout.Rollout.prepare`:
+    a state whose ``params`` are its result skips the model-only work in every step.
+    """
 
     init: Callable[..., PolicyState]
     step: Callable[[PolicyState, jax.Array, jax.Array], tuple[PolicyState, jax.Array]]
+    prepare: Callable | None = None
 
 
 def _push(hist, new, count, pad):
@@ -111,7 +116,7 @@ def make_policy(
       :class:`Policy` ``(init, step)``.
     """
     spec = model.spec
-    planner, _ = make_model_planner(model, planner_cfg, cost_cfg)
+    planner, rollout = make_model_planner(model, planner_cfg, cost_cfg)
     bplanner = batch_planner(planner)
     p_eq = p_eq_array(planner_cfg, spec.action_dim)
     h, t_len, a_dim = spec.history, planner_cfg.horizon, spec.action_dim
@@ -140,7 +145,13 @@ def make_policy(
         ps = _act(ps._replace(planner=planner_state, last=result), result.action)
         return ps, result.action
 
-    return Policy(init=init, step=step)
+    return Policy(init=init, step=step, prepare=rollout.prepare)
+
+
+def _own(tree):
+    """Copies of a pytree's arrays: the controller's state is donated to every step, and must
+    not take the caller's buffers with it."""
+    return jax.tree.map(lambda x: jnp.array(x, copy=True), tree)
 
 
 class MPCController:
@@ -152,8 +163,13 @@ class MPCController:
         ctrl.reset()
         pwm = ctrl.act(obs)  # np.ndarray [4], float32 PWMs on the 256 grid
 
-    Every call runs one compiled function (traced once, on the first ``act``; see
-    :attr:`trace_count`); params can be swapped with :meth:`set_params` without recompiling.
+    Every call is one device dispatch (traced once, on the first ``act``; see
+    :attr:`trace_count`): the observation goes in as a host array, the history update, candidate
+    sampling, rollout, cost, argmin and warm start run in one jitted function on the donated
+    state, and the PWMs come back to the host. The model-only work (folding the normaliser into
+    the weights, padding, casting) is done once per model, not per step (``state.params`` holds
+    the rollout's :class:`~mbrl_jax.planning.rollout.PreparedModel`). Params can be swapped with
+    :meth:`set_params` without recompiling.
     """
 
     def __init__(
@@ -177,9 +193,10 @@ class MPCController:
             ps, action = self._policy.step(ps, obs[None], sub)
             return ps, key, action[0]
 
-        self._act = jax.jit(act_fn)
-        self._record = jax.jit(record_step)
-        self._state = self._policy.init(1, params, norm)
+        self._act = jax.jit(act_fn, donate_argnums=(0,))
+        self._record = jax.jit(record_step, donate_argnums=(0,))
+        self._prepare = jax.jit(self._policy.prepare)
+        self._state = self._policy.init(1, self._prepare(params, norm), _own(norm))
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -190,13 +207,13 @@ class MPCController:
 
     def set_params(self, params, norm: Normalizer) -> None:
         """Swaps in a retrained model of the same shapes (no recompilation)."""
-        self._state = self._state._replace(params=params, norm=norm)
+        self._state = self._state._replace(params=self._prepare(params, norm), norm=_own(norm))
 
-    def _obs(self, obs) -> jax.Array:
+    def _obs(self, obs) -> np.ndarray:
         obs = np.asarray(obs, np.float32).reshape(-1)
         if obs.shape[0] != self._obs_dim:
             raise ValueError(f"obs must have {self._obs_dim} entries, got {obs.shape[0]}")
-        return jnp.asarray(obs)
+        return obs  # a host array: it travels with the one dispatch of ``act``
 
     def act(self, obs, key: jax.Array | None = None) -> np.ndarray:
         """Observes ``obs [S']`` (raw units), plans, and returns the PWMs ``[A]`` to apply."""
@@ -209,7 +226,7 @@ class MPCController:
     def record(self, obs, action) -> None:
         """Feeds a step flown open loop (``obs`` observed, then ``action`` applied)."""
         a = np.asarray(action, np.float32).reshape(1, -1)
-        self._state = self._record(self._state, self._obs(obs)[None], jnp.asarray(a))
+        self._state = self._record(self._state, self._obs(obs)[None], a)
 
     @property
     def state(self) -> PolicyState:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -132,6 +133,35 @@ def cuda_target(device_kind: str = "NVIDIA H100"):
     return jax.sharding.use_abstract_mesh(
         jax.sharding.AbstractMesh((1,), ("x",), abstract_device=device)
     )
+
+
+class KernelModel(NamedTuple):
+    """The kernel's model operands, computed once per model by ``score.prepare_model(params,
+    norm)`` of :func:`make_fused_score` (a pytree; a problem may carry it instead of params).
+
+    Attributes:
+      state_mean, state_std: ``[S']``; action_low, action_high: ``[A]`` (the normaliser).
+      w_a: ``[E, H, A, F]`` fp32 first-layer action weights per lag (for the warm-up bias).
+      b_in: ``[E, F]`` fp32 first-layer bias.
+      wa_cum, wa_lag: blocked action weights, cumulative over lags (constant candidates) and
+        per lag (time-varying ones), in the matmul dtype.
+      ws: blocked state-lag weights; hid: ``(W, b, ...)`` blocked hidden layers;
+      wmu, bmu: the folded mean head; vec: ``[4, SP]`` delta mask, state mean/std, cost weights.
+    """
+
+    state_mean: jax.Array
+    state_std: jax.Array
+    action_low: jax.Array
+    action_high: jax.Array
+    w_a: jax.Array
+    b_in: jax.Array
+    wa_cum: jax.Array
+    wa_lag: jax.Array
+    ws: jax.Array
+    hid: tuple
+    wmu: jax.Array
+    bmu: jax.Array
+    vec: jax.Array
 
 
 def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:
@@ -365,9 +395,10 @@ def make_fused_score(
             w = jnp.swapaxes(w, -4, -3)
         return w
 
-    def prepare(problem, actions):
-        """Padded, folded kernel operands (cheap XLA ops on weights; runs inside the jit)."""
-        fm = fuse(spec, problem.params, problem.norm)
+    def prepare_model(params, norm) -> KernelModel:
+        """The model-only kernel operands (padded, folded, blocked, cast): cheap XLA ops on the
+        weights, computed inside each plan's jit unless the problem carries them already."""
+        fm = fuse(spec, params, norm)
         c1 = chunks[0]
         ws = fm.w_s.reshape(e, h, sx, -1)
         if cat:  # rows in the joined lags' column order: [E, split, HP·SP, F/split]
@@ -376,30 +407,15 @@ def make_fused_score(
         else:
             ws = blocked(_pad(ws, (e, hp, sx, ws.shape[-1])), sp, c1, False).astype(cd)
         wa = fm.w_a.reshape(e, h, a, -1)
-        past = normalize_actions(fm, problem.past_actions)  # [H-1, A]
-        # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]; one
-        # matmul over a static [H, H, A] selection (one kernel, not one per (j, k) pair)
-        bias = jnp.broadcast_to(fm.b_in[:, None], (e, h, fm.b_in.shape[-1]))
-        if h > 1:
-            sel = jnp.stack(
-                [
-                    jnp.stack([past[k - j - 1] if k > j else jnp.zeros(a) for k in range(h)])
-                    for j in range(h)
-                ]
-            )
-            bias = bias + jnp.einsum("jka,ekaf->ejf", sel, wa)  # [E, H, F]
-        ab = _pad(bias, (e, hp, widths[0])).reshape(e, hp, split, c1).astype(jnp.float32)
-        const = actions.shape[1] == 1
-        if const:  # running sum over lags, elementwise (one fusion; ``cumsum`` is a scan)
-            run = [wa[:, 0]]
-            for k in range(1, h):
-                run.append(run[-1] + wa[:, k])
-            wa = jnp.stack(run, 1)
-        if cat and not const:  # joined action lags: [E, split, HP·AP, F/split]
-            wa = _pad(wa, (e, hp, ap, wa.shape[-1])).reshape(e, hp * ap, -1)
-            wa = blocked(wa[:, _join_perm(hp, ap)], hp * ap, c1, False).astype(cd)
+        run = [wa[:, 0]]  # constant candidates: running sum over lags, elementwise (one fusion)
+        for k in range(1, h):
+            run.append(run[-1] + wa[:, k])
+        wa_cum = blocked(_pad(jnp.stack(run, 1), (e, hp, a, wa.shape[-1])), ap, c1, False)
+        if cat:  # joined action lags: [E, split, HP·AP, F/split]
+            wl = _pad(wa, (e, hp, ap, wa.shape[-1])).reshape(e, hp * ap, -1)
+            wa_lag = blocked(wl[:, _join_perm(hp, ap)], hp * ap, c1, False)
         else:
-            wa = blocked(_pad(wa, (e, hp, a, wa.shape[-1])), ap, c1, False).astype(cd)
+            wa_lag = blocked(_pad(wa, (e, hp, a, wa.shape[-1])), ap, c1, False)
         hid = []
         for i in range(1, n_hidden):
             w, b = fm.hidden[i - 1]
@@ -410,7 +426,6 @@ def make_fused_score(
                 _pad(b, (e, widths[i])).reshape(e, split, chunks[i]).astype(jnp.float32),
             ]
         wmu = _pad(fm.w_mu, (e, widths[-1], sp)).reshape(e, split, chunks[-1], sp).astype(cd)
-        bmu = _pad(fm.b_mu, (e, sp))
         delta = jnp.concatenate([fm.delta, jnp.ones(sx - s)])  # extra channels: carried
         vec = jnp.stack(
             [
@@ -420,8 +435,46 @@ def make_fused_score(
                 _pad(jnp.asarray(cost.state_weights, jnp.float32), (sp,)),
             ]
         )
-        s0 = _pad(normalize_states(fm, problem.states), (hp, sp))
-        return fm, const, wa, ab, s0, ws, hid, wmu, bmu, vec
+        return KernelModel(
+            state_mean=fm.state_mean,
+            state_std=fm.state_std,
+            action_low=fm.action_low,
+            action_high=fm.action_high,
+            w_a=wa,
+            b_in=fm.b_in,
+            wa_cum=wa_cum.astype(cd),
+            wa_lag=wa_lag.astype(cd),
+            ws=ws,
+            hid=tuple(hid),
+            wmu=wmu,
+            bmu=_pad(fm.b_mu, (e, sp)),
+            vec=vec,
+        )
+
+    def prepare(problem, actions):
+        """Kernel operands of one plan: the model's (``prepare_model``, unless the problem
+        carries a :class:`KernelModel`) and the history's (warm-up bias, first states)."""
+        km = problem.params
+        if not isinstance(km, KernelModel):
+            km = prepare_model(problem.params, problem.norm)
+        c1 = chunks[0]
+        past = normalize_actions(km, problem.past_actions)  # [H-1, A]
+        # the known past actions at warm-up step j: lag k > j holds a_{j-k} = past[k-j-1]; one
+        # matmul over a static [H, H, A] selection (one kernel, not one per (j, k) pair)
+        bias = jnp.broadcast_to(km.b_in[:, None], (e, h, km.b_in.shape[-1]))
+        if h > 1:
+            sel = jnp.stack(
+                [
+                    jnp.stack([past[k - j - 1] if k > j else jnp.zeros(a) for k in range(h)])
+                    for j in range(h)
+                ]
+            )
+            bias = bias + jnp.einsum("jka,ekaf->ejf", sel, km.w_a)  # [E, H, F]
+        ab = _pad(bias, (e, hp, widths[0])).reshape(e, hp, split, c1).astype(jnp.float32)
+        const = actions.shape[1] == 1
+        wa = km.wa_cum if const else km.wa_lag
+        s0 = _pad(normalize_states(km, problem.states), (hp, sp))
+        return km, const, wa, ab, s0, km.ws, list(km.hid), km.wmu, km.bmu, km.vec
 
     def score(problem, actions, key):
         del key  # propagation ``mean`` is deterministic
@@ -458,4 +511,5 @@ def make_fused_score(
         return costs
 
     score.prepare = prepare  # the XLA part alone, for benchmarks/fused_tune.py --breakdown
+    score.prepare_model = prepare_model
     return score

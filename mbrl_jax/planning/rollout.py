@@ -30,6 +30,7 @@ from jax.sharding import Mesh, PartitionSpec
 
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer
 from mbrl_jax.models.propagation import (
+    FusedModel,
     Propagator,
     denormalize_states,
     fuse,
@@ -50,7 +51,9 @@ class ModelProblem(NamedTuple):
     """What a plan needs besides the candidates (a pytree; batch it over B states with vmap).
 
     Attributes:
-      params: ensemble parameters (leaves ``[E, ...]``).
+      params: ensemble parameters (leaves ``[E, ...]``), or the :class:`PreparedModel` that the
+        rollout's ``prepare(params, norm)`` made of them (the model-only work done once, not in
+        every plan; ``norm`` is then unused).
       norm: the model's :class:`~mbrl_jax.models.dynamics.Normalizer`.
       states: ``[H, S']`` raw state history, newest (``s_t``) first.
       past_actions: ``[H-1, A]`` raw PWMs ``a_{t-1} .. a_{t-H+1}``, newest first.
@@ -66,6 +69,19 @@ class ModelProblem(NamedTuple):
 BATCHED_PROBLEM_AXES = ModelProblem(params=None, norm=None, states=0, past_actions=0)
 
 
+class PreparedModel(NamedTuple):
+    """A model rewritten for one rollout's plans (a pytree; from :attr:`Rollout.prepare`).
+
+    Attributes:
+      xla: the folded, padded :class:`~mbrl_jax.models.propagation.FusedModel` of the scan.
+      kernel: the fused kernel's :class:`~mbrl_jax.planning.fused.KernelModel`, or ``None``
+        where the rollout does not use the kernel.
+    """
+
+    xla: FusedModel
+    kernel: Any = None
+
+
 class Rollout(NamedTuple):
     """Pure rollout functions; build with :func:`make_rollout`.
 
@@ -74,12 +90,17 @@ class Rollout(NamedTuple):
       trajectories: same arguments ``-> [P, N, T, S]`` predicted raw states ``s_1..s_T``.
       propagator: the model step.
       horizon: T.
+      prepare: ``(params, norm) -> PreparedModel``, the model-only part of every plan (folding
+        the normaliser, padding, blocking and casting the weights); a problem carrying its result
+        as ``params`` skips that work in each plan: fewer kernels a control step. Call it again
+        after retraining.
     """
 
     score: Callable
     trajectories: Callable
     propagator: Propagator
     horizon: int
+    prepare: Callable | None = None
 
 
 def make_rollout(
@@ -127,9 +148,12 @@ def make_rollout(
     if t_len < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
 
+    def xla_model(params, norm) -> FusedModel:
+        return pad_hidden(fuse(spec, params, norm), HIDDEN_MULTIPLE)
+
     def run(problem: ModelProblem, actions, key, collect: bool):
-        fm = fuse(spec, problem.params, problem.norm)
-        fm = pad_hidden(fm, HIDDEN_MULTIPLE)
+        given = problem.params
+        fm = given.xla if isinstance(given, PreparedModel) else xla_model(given, problem.norm)
         n, t_in, _ = actions.shape
         if t_in not in (1, t_len):
             raise ValueError(f"actions must be [N, {t_len}, A] or [N, 1, A], got {actions.shape}")
@@ -195,11 +219,22 @@ def make_rollout(
         return out.reshape(-1)[:n]
 
     score = score_local
+    kernel = None
     use_kernel = backend == "pallas" or (backend == "auto" and jax.default_backend() == "gpu")
     if use_kernel and fused.supports(spec, cost, prop.mode):
-        score = fused.make_fused_score(
+        kernel = fused.make_fused_score(
             spec, cost, t_len, precision=precision, interpret=jax.default_backend() != "gpu"
         )
+
+        def score(problem: ModelProblem, actions, key):
+            given = problem.params
+            if isinstance(given, PreparedModel):
+                if given.kernel is None:
+                    raise ValueError("this PreparedModel has no kernel operands: make it with the"
+                                     " prepare of the rollout that scores it")  # fmt: skip
+                problem = problem._replace(params=given.kernel)
+            return kernel(problem, actions, key)
+
     elif backend == "pallas":
         raise ValueError("backend 'pallas' needs propagation 'mean' and a quadratic state cost")
     if n_dev > 1:
@@ -209,7 +244,13 @@ def make_rollout(
         ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
         return jnp.transpose(ys, (1, 2, 0, 3))
 
-    return Rollout(score=score, trajectories=trajectories, propagator=prop, horizon=t_len)
+    def prepare(params, norm) -> PreparedModel:
+        if isinstance(params, PreparedModel):
+            return params
+        km = kernel.prepare_model(params, norm) if kernel is not None else None
+        return PreparedModel(xla=xla_model(params, norm), kernel=km)
+
+    return Rollout(score, trajectories, prop, t_len, prepare)
 
 
 AXIS = "candidates"

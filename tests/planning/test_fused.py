@@ -11,7 +11,7 @@ from mbrl_jax.planning.base import batch_planner
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
 from mbrl_jax.planning.costs import make_cost
 from mbrl_jax.planning.fused import cuda_target, make_fused_score, supports
-from mbrl_jax.planning.registry import make_model_planner
+from mbrl_jax.planning.registry import make_model_planner, make_planner
 from mbrl_jax.planning.rollout import ModelProblem, make_rollout
 
 from .conftest import build, history
@@ -124,3 +124,54 @@ def test_kernel_lowers_to_triton():
             except RuntimeError as err:  # a jaxlib without CUDA lowering support
                 pytest.skip(f"no CUDA cross-lowering here: {err}")
             assert "fused_rollout" in lowered.as_text()
+
+
+@pytest.mark.parametrize("backend", ["xla", "pallas"])
+def test_prepared_model_scores_like_raw_params(backend):
+    """A problem carrying ``rollout.prepare(params, norm)`` scores exactly like raw params, for
+    constant and time-varying candidates and the trajectories, and its plans choose the same."""
+    model, params, norm = build()
+    ro = make_rollout(model, make_cost(CostConfig()), T, backend=backend)
+    raw = ModelProblem(params, norm, *history(model.spec))
+    prep = raw._replace(params=jax.jit(ro.prepare)(params, norm))
+    assert (prep.params.kernel is not None) == (backend == "pallas")
+    for shape in [(24, 1, 4), (24, T, 4)]:
+        acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(1), shape)
+        want = jax.jit(ro.score)(raw, acts, jax.random.key(0))
+        np.testing.assert_allclose(
+            jax.jit(ro.score)(prep, acts, jax.random.key(0)), want, rtol=1e-6
+        )
+    acts = jnp.full((5, T, 4), 36000.0)
+    np.testing.assert_allclose(
+        ro.trajectories(prep, acts, jax.random.key(0)),
+        ro.trajectories(raw, acts, jax.random.key(0)),
+        rtol=1e-6,
+    )
+    xla_prep = make_rollout(model, make_cost(CostConfig()), T, backend="xla").prepare(params, norm)
+    if backend == "pallas":  # another rollout's operands are refused, not misread
+        with pytest.raises(ValueError, match="no kernel operands"):
+            ro.score(raw._replace(params=xla_prep), acts[:, :1], jax.random.key(0))
+
+
+@pytest.mark.parametrize("b", [1, 10, 64])
+def test_batched_plan_is_one_kernel_launch(b):
+    """The batched flights' plan (``batch_planner``: vmap over B states, shared model) lowers to
+    one fused-kernel launch for the whole batch at B = 1, 10, 64 (CUDA cross-lowering)."""
+    model, params, norm = build()
+    cfg = RandomShooterConfig(num_samples=128, horizon=T, backend="pallas", precision="bfloat16")
+    score = make_fused_score(model.spec, make_cost(CostConfig()), T, "bfloat16")  # not interpret
+    bp = batch_planner(make_planner(cfg, score))
+    states, past = history(model.spec)
+    problem = ModelProblem(
+        params,
+        norm,
+        jnp.broadcast_to(states, (b, *states.shape)),
+        jnp.broadcast_to(past, (b, 3, 4)),
+    )
+    args = (bp.init(b), problem, jax.random.split(jax.random.key(0), b))  # eager: outside
+    try:
+        with cuda_target():
+            lowered = jax.jit(bp.plan).trace(*args).lower(lowering_platforms=("cuda",))
+    except RuntimeError as err:  # a jaxlib without CUDA lowering support
+        pytest.skip(f"no CUDA cross-lowering here: {err}")
+    assert lowered.as_text().count("__gpu$xla.gpu.triton") == 1
