@@ -156,6 +156,7 @@ def record(impl, case, precision, ms, flops, device, **extra):
 
 
 OUT_FILE = [None]  # --out: JSON lines are appended as they are measured
+PREPARED = [True]  # --raw-params: fold the model inside every plan instead
 T_START = time.perf_counter()
 
 
@@ -178,6 +179,9 @@ def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=
     cfg = planner_cfg(case, precision, backend, devices)
     planner, rollout = make_model_planner(model, cfg, CostConfig())
     problem = ModelProblem(params, norm, states, past)
+    if PREPARED[0]:  # the model-only work once, as MPCController does (not in every plan)
+        params = jax.jit(rollout.prepare)(params, norm)
+        problem = problem._replace(params=params)
     if case.b > 1:
         planner = batch_planner(planner)
         bs = lambda x: jnp.broadcast_to(x, (case.b, *x.shape))
@@ -204,6 +208,7 @@ def bench_jax(case, precision, reps, device, backend="xla", budget_s=1e9, check=
     n_dev = devices or jax.local_device_count()
     extra = {"compile_s": round(compile_s, 2), "backend": backend, "devices": n_dev}
     extra["timing"] = "action on host"
+    extra["model_prepared"] = PREPARED[0]
     if check is not None and case.b == 1 and case.planner == "random_shooter":
         extra.update(precision_check(cfg, planner, problem, check))
     impl = "jax_pallas" if backend == "pallas" else ("jax_1dev" if devices == 1 else "jax")
@@ -571,6 +576,9 @@ def main(argv=None):
     ap.add_argument("--workload", default="5000,12,5", help="N,T,E of the main workload (W)")
     ap.add_argument("--compile-mode", default="max-autotune", help="torch.compile mode")
     ap.add_argument(
+        "--raw-params", action="store_true", help="plan on raw params (model folded every plan)"
+    )
+    ap.add_argument(
         "--torch-precisions", default=None, help="PyTorch baselines' precisions (default: all)"
     )
     ap.add_argument(
@@ -608,6 +616,7 @@ def main(argv=None):
     print(json.dumps(head), flush=True)
 
     OUT_FILE[0] = args.out
+    PREPARED[0] = not args.raw_params
     if args.tile:  # e.g. the best of ``fused_tune.py --breakdown`` earlier in the same session
         from benchmarks.fused_tune import use_tile
 

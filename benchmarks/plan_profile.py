@@ -17,6 +17,11 @@ Usage::
     python benchmarks/plan_profile.py                                    # W, bf16, xla
     python benchmarks/plan_profile.py --backend pallas --precision bfloat16   # on a GPU
     python benchmarks/plan_profile.py --quick                            # tiny, seconds
+    python benchmarks/plan_profile.py --backend pallas --mode step      # MPCController.act
+
+``--mode step`` times the controller's control step (one dispatch: host observation in, PWMs
+back on the host); ``--prepared`` plans on the rollout's prepared model (no model folding in
+the plan). ``idle_ms_split`` says where the idle time sits (launch / between kernels / tail).
 
 Numbers are printed, never asserted.
 """
@@ -68,6 +73,31 @@ def union_us(intervals: list[tuple[float, float]]) -> float:
     return total
 
 
+def host_gaps(events: list[dict], dev: list[dict]) -> dict | None:
+    """Where a plan's idle time sits, from the ``plan`` annotations around each call: ``launch``
+    (call start to its first kernel), ``between`` (gaps between its kernels) and ``tail`` (its
+    last kernel's end to the call's return: the sync and the copy to the host); ms per plan."""
+    calls = sorted((e for e in events if e["name"] == ANNOTATION), key=lambda e: e["ts"])
+    if not calls or not dev:
+        return None
+    ks = sorted((e["ts"], e["ts"] + e["dur"]) for e in dev)
+    out = collections.defaultdict(float)
+    for c in calls:
+        a, b = c["ts"], c["ts"] + c["dur"]
+        mine = [k for k in ks if a <= k[0] < b]
+        if not mine:
+            continue
+        busy = union_us(mine)
+        out["launch"] += mine[0][0] - a
+        out["between"] += max(k[1] for k in mine) - mine[0][0] - busy
+        out["tail"] += b - max(k[1] for k in mine)
+        out["annotated"] += b - a
+    return {k: round(v / 1e3 / len(calls), 4) for k, v in out.items()}
+
+
+ANNOTATION = "plan"  # jax.profiler.TraceAnnotation around each timed call
+
+
 def summarise(events: list[dict], names: dict, plans: int, wall_ms: list[float]) -> dict:
     """Per-plan wall/busy/idle times and the per-op table (see the module docstring)."""
     device_pids = {p for p, n in names.items() if str(n).startswith("/device:")}
@@ -99,16 +129,23 @@ def summarise(events: list[dict], names: dict, plans: int, wall_ms: list[float])
         "idle_ms_per_plan": None if busy is None else round(wall - busy, 4),
         "kernels_per_plan": round(sum(r["per_plan"] for r in rows), 1) if dev else None,
         "ops": len(rows),
+        "idle_ms_split": host_gaps(events, dev),
     }
     return {"summary": summary, "rows": rows}
 
 
 def build(args):
-    """The jitted plan, its state and problem (the benchmark's W with ``args``' overrides)."""
+    """``call(i)``: one blocking plan of the benchmark's W (with ``args``' overrides), the
+    action on the host. ``--mode plan``: the planner's jitted ``plan`` on raw params (the model
+    folded in every plan) or, with ``--prepared``, on the rollout's prepared model; ``--mode
+    step``: :class:`~mbrl_jax.planning.controller.MPCController`'s ``act``, one dispatch a
+    control step (host observation in, history update, plan, PWMs back on the host)."""
     import mpc_throughput as M
+    import numpy as np
 
     from mbrl_jax.models.dynamics import DynamicsSpec
     from mbrl_jax.planning.config import CostConfig
+    from mbrl_jax.planning.controller import MPCController
     from mbrl_jax.planning.registry import make_model_planner
     from mbrl_jax.planning.rollout import ModelProblem
 
@@ -116,8 +153,25 @@ def build(args):
     case = M.Case(n=n, t=t, e=e)
     model, params, norm, states, past = M.make_problem(DynamicsSpec(num_members=e))
     cfg = M.planner_cfg(case, args.precision, args.backend, args.devices)
-    planner, _ = make_model_planner(model, cfg, CostConfig())
-    return jax.jit(planner.plan), planner.init(), ModelProblem(params, norm, states, past)
+    if args.mode == "step":
+        ctrl = MPCController(model, params, norm, cfg, CostConfig())
+        obs = np.asarray(states[0])
+        for k in range(1, len(states)):  # a full history before the timed steps
+            ctrl.record(np.asarray(states[-k]), np.asarray(past[-k]))
+        return lambda i: ctrl.act(obs)
+    planner, rollout = make_model_planner(model, cfg, CostConfig())
+    problem = ModelProblem(params, norm, states, past)
+    if args.prepared:
+        problem = problem._replace(params=jax.jit(rollout.prepare)(params, norm))
+    plan = jax.jit(planner.plan)
+    box = {"s": planner.init()}
+    keys = [jax.random.key(100 + i) for i in range(64)]  # made before: not a plan's cost
+
+    def call(i):
+        box["s"], res = plan(box["s"], problem, keys[i % len(keys)])
+        return np.asarray(res.action)
+
+    return call
 
 
 def main(argv=None):
@@ -132,6 +186,8 @@ def main(argv=None):
     ap.add_argument("--trace-dir", default=None, help="keep the trace here (default: temp)")
     ap.add_argument("--quick", action="store_true", help="tiny workload, 3 plans")
     ap.add_argument("--tile", default=None, help="fused kernel shape (see fused_tune)")
+    ap.add_argument("--mode", default="plan", choices=["plan", "step"], help="see build()")
+    ap.add_argument("--prepared", action="store_true", help="plan on the prepared model")
     a = ap.parse_args(argv)
     # --quick picks a tiny workload; a value given on the command line still wins
     a.workload = a.workload or ("64,3,2" if a.quick else "5000,12,5")
@@ -146,24 +202,23 @@ def main(argv=None):
         use_cpu_devices(a.cpu_devices)
     except RuntimeError:
         pass  # JAX already running in this process (a test): keep its devices
-    plan, state, problem = build(a)
+    call = build(a)
     for i in range(3):  # compile and warm
-        state, res = plan(state, problem, jax.random.key(i))
-    jax.block_until_ready(res.action)
+        call(i)
     d = a.trace_dir or tempfile.mkdtemp(prefix="plan_profile_")
     wall = []
-    keys = [jax.random.key(100 + i) for i in range(a.plans)]  # made before: not a plan's cost
     with jax.profiler.trace(d, create_perfetto_trace=True):
         for i in range(a.plans):
             t0 = time.perf_counter()
-            state, res = plan(state, problem, keys[i])
-            jax.block_until_ready(res.action)
+            with jax.profiler.TraceAnnotation(ANNOTATION):
+                call(i)
             wall.append((time.perf_counter() - t0) * 1e3)
     events, names = load_trace(d)
     out = summarise(events, names, a.plans, wall)
     dev = jax.devices()[0]
     head = {"device": f"{dev.platform}: {dev.device_kind}", "workload": a.workload,
             "precision": a.precision, "backend": a.backend, "plans": a.plans,
+            "mode": a.mode, "prepared": a.prepared or a.mode == "step",
             "devices": a.devices or jax.local_device_count()}  # fmt: skip
     print(json.dumps({**head, "summary": out["summary"]}), flush=True)
     for r in out["rows"]:
