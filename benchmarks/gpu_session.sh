@@ -1,17 +1,15 @@
 #!/usr/bin/env bash
-# One device call with the GPU measurements issues 3 and 6 still need, most important first
-# (a call cut short still returns the logs of the steps before).
+# One device call with the GPU measurements issue 16 needs, most important first (a call cut
+# short still returns the logs of the steps before).
 #
-# Each step has its own time cap (the caps add up to about 8 minutes, inside one device
-# command) and logs to $OUT/<step>.log, so a step that hangs or fails costs only its cap.
-# Needs the carried wheel folders (both git-ignored):
-#   ../shared/gpu/fetch_wheels.sh              -> .whl     (mujoco, mjx, hydra, orbax, ...)
-#   benchmarks/fetch_crazyflow_wheels.sh       -> .whl_cf  (crazyflow, mbrl-lib, ...)
-# Device command (run tool, carry [".whl", ".whl_cf"]):
-#   bash benchmarks/gpu_session.sh
-# Steps can be picked: bash benchmarks/gpu_session.sh profile mpc
-# With little device time left: bash benchmarks/gpu_session.sh quick (breakdown + mpc, ~3 min)
-# or short (quick + sim, ~5.5 min)
+# Each step has its own time cap and logs to $OUT/<step>.log, so a step that hangs or fails
+# costs only its cap. Default steps (caps add up to about 8.5 minutes): mpc, step, raw,
+# compile, flights. `extra` (about 4 minutes): cmdbuf, compile_tf32, flights_xla; `sim` needs
+# .whl_cf too (benchmarks/fetch_crazyflow_wheels.sh).
+# Needs the carried wheel folder (git-ignored): ../shared/gpu/fetch_wheels.sh -> .whl
+# (mujoco, mjx, hydra, orbax, ...). Device command (run tool, carry [".whl"]):
+#   bash benchmarks/gpu_session.sh            # or: bash benchmarks/gpu_session.sh extra
+# Steps can be picked: bash benchmarks/gpu_session.sh step flights
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu_session}
@@ -30,48 +28,49 @@ step() {  # name, cap in seconds, command...
   local t0=$SECONDS
   timeout "$cap" "$@" >"$OUT/$name.log" 2>&1
   echo "-- rc $? after $((SECONDS - t0)) s"
-  grep -v '^{"op"' "$OUT/$name.log" | tail -n 30
+  grep -v '^{"op"' "$OUT/$name.log" | grep -v '^{"impl"' | tail -n 22
+  grep '^{"impl"' "$OUT/$name.log" | cut -c1-330
 }
 
 STEPS="$*"
-BD_CAP=150 MPC_CAP=80 MPC_IMPLS=jax_pallas,jax,torch_eager
-if [ "$STEPS" = quick ] || [ "$STEPS" = short ]; then
-  # quick, ~3 min: the kernel's swish forms and the issue-6 plan numbers; short adds sim (~5.5 min)
-  [ "$STEPS" = quick ] && STEPS="breakdown mpc" || STEPS="breakdown mpc sim"
-  BD_CAP=100 MPC_CAP=70 MPC_IMPLS=jax_pallas,torch_eager
-  SHAPES=${SHAPES:-64x4x1x2xbloopxtanh2,64x4x1x2xbloop,64x4x1x2xbloopxtanh}
-fi
-want() { [ -z "$STEPS" ] || [[ " $STEPS " == *" $1 "* ]]; }
-# the session-3 best, then the one-MUFU-op swish forms (act tanh / tanh2: fused._swish)
-SHAPES=${SHAPES:-64x4x1x2xbloop,64x4x1x2xbloopxtanh,64x4x1x2xbloopxtanh2,64x4x1x2xcatxtanh2}
+[ -z "$STEPS" ] && STEPS="mpc step raw compile flights"
+[ "$STEPS" = extra ] && STEPS="cmdbuf compile_tf32 flights_xla"
+want() { [[ " $STEPS " == *" $1 "* ]]; }
+# the fastest device time of the last sweep (H200, 0.695 ms plans): swish on one MUFU op
+TILE=${TILE:-64x4x1x2xbloopxtanh}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
+MPC="python3 benchmarks/mpc_throughput.py --tile $TILE --reps 300 --budget-s 3"
+PROF="python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 --tile $TILE"
 
-if want breakdown; then  # cat has never run on a GPU
-  step breakdown $BD_CAP python3 benchmarks/fused_tune.py --breakdown --shapes "$SHAPES"
+if want mpc; then  # W: ours vs PyTorch eager and CUDA-graph at every precision, same process
+  step mpc 150 $MPC --impls jax_pallas,jax,torch_eager,torch_graph \
+    --precisions bfloat16,tf32,float32
 fi
-# the lowest device time of the breakdown (if it ran) is the kernel shape of the mpc step
-TILE=$(python3 - "$OUT/breakdown.log" <<'PY' 2>/dev/null
-import json, sys
-rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
-rows = [r for r in rows if "score_dev_ms" in r]
-print(min(rows, key=lambda r: r["score_dev_ms"])["shape"] if rows else "")
-PY
-)
-TILE_ARG=${TILE:+--tile $TILE}
-echo "mpc tile: ${TILE:-default}"
-if want mpc; then  # the issue-6 targets: p50 <= 0.5 ms, p99 < 1 ms, >= 10x torch eager
-  step mpc $MPC_CAP python3 benchmarks/mpc_throughput.py $TILE_ARG --impls $MPC_IMPLS \
-    --precisions bfloat16 --reps 300 --budget-s 5
+if want step; then  # one dispatch a control step (MPCController.act): wall vs busy, idle split
+  step step 50 $PROF --mode step
 fi
-if want sim; then  # issue 3: ours vs crazyflow in the same run, and the substep unroll knob
-  step sim 130 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
-    --batches 1024,131072 --unroll 1,5 --profile 131072 --crazyflow-python python3
+if want raw; then  # the same plan folding the model in every plan (before the prepared model)
+  step raw 45 $PROF --mode plan
 fi
-if want cmdbuf; then  # the same plans with XLA's command buffers (CUDA graphs) for every op kind
-  step mpc_cmdbuf 40 env XLA_FLAGS="$CMDBUF" python3 benchmarks/mpc_throughput.py $TILE_ARG \
-    --impls jax_pallas,torch_eager --precisions bfloat16 --reps 300 --budget-s 5
+if want compile; then  # torch.compile max-autotune at bf16, with our bf16 plan rerun beside it
+  step compile 140 $MPC --impls jax_pallas,torch_compile --precisions bfloat16
 fi
-if want profile; then  # where the ~0.3 ms of host-side time per fused plan goes
-  step profile 70 python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 $TILE_ARG
+if want flights; then  # the fused kernel in batched flights, one launch a step for the batch
+  step flights 90 python3 benchmarks/batched_flights.py --backend pallas --precision bfloat16 \
+    --flights 1 10 64 --steps 50
+fi
+if want cmdbuf; then  # the control step with XLA command buffers (CUDA graphs) for every op kind
+  step cmdbuf 50 env XLA_FLAGS="$CMDBUF" $PROF --mode step
+fi
+if want compile_tf32; then
+  step compile_tf32 120 $MPC --impls jax_pallas,torch_compile --precisions tf32
+fi
+if want flights_xla; then  # the XLA rollout in the same flights (the paper run's path today)
+  step flights_xla 60 python3 benchmarks/batched_flights.py --backend xla --precision bfloat16 \
+    --flights 1 10 --steps 50
+fi
+if want sim; then  # issue 3's comparison (worlds forced airborne; see RESULTS.md)
+  step sim 100 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
+    --batches 1024,131072 --crazyflow-python python3
 fi
 echo "logs in $OUT"

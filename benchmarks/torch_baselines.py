@@ -146,8 +146,8 @@ class TorchPlanner:
     def _plan_body(self, states, past, gen=None):
         cand = self.sample(gen)
         cost = self.rollout(cand, states, past)
-        i = torch.argmin(cost)
-        return cand[i], cost[i]
+        i = torch.argmin(cost).reshape(1)  # index_select: no host sync (capturable)
+        return cand.index_select(0, i)[0], cost.index_select(0, i)[0]
 
     def _capture(self, states, past):
         """Records the whole plan in a CUDA graph over static input buffers (default generator:

@@ -125,7 +125,8 @@ def make_rollout(
         :func:`mbrl_jax.models.propagation.make_propagator`.
       backend: ``xla`` (this module's scan), ``pallas`` (the fused kernel of
         :mod:`mbrl_jax.planning.fused`, propagation ``mean`` with a quadratic state cost), or
-        ``auto`` (``pallas`` where it applies and the default device is a GPU).
+        ``auto`` (``pallas`` where it applies, the default device is a GPU and the precision is
+        ``bfloat16`` or ``tf32``).
       chunk: candidates per chunk of the XLA rollout (``lax.map`` over chunks, so a chunk's
         activations stay in cache; 10-20% faster on a 2-core CPU); ``0``: all at once; ``-1``:
         ``5000 / (P·devices)`` on a CPU (W on one device: 1000 candidates, 14% faster than 500 in
@@ -220,7 +221,10 @@ def make_rollout(
 
     score = score_local
     kernel = None
-    use_kernel = backend == "pallas" or (backend == "auto" and jax.default_backend() == "gpu")
+    # ``auto`` leaves fp32 to the scan: fp32 dots at HIGHEST are three TF32 products in Triton
+    # (the fp32 kernel of W did not compile in 600 s offline, nor fit the H100's shared memory)
+    auto = backend == "auto" and jax.default_backend() == "gpu" and precision != "float32"
+    use_kernel = backend == "pallas" or auto
     if use_kernel and fused.supports(spec, cost, prop.mode):
         kernel = fused.make_fused_score(
             spec, cost, t_len, precision=precision, interpret=jax.default_backend() != "gpu"
