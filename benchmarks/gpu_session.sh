@@ -14,7 +14,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu_session}
 mkdir -p "$OUT"
-if ls .whl/*.whl >/dev/null 2>&1; then
+if ls .whl/*.whl >/dev/null 2>&1 && [ ! -d /tmp/site/mujoco ]; then  # not yet installed
   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
     $(ls .whl_cf/*.whl 2>/dev/null) >"$OUT/pip.log" 2>&1 || tail -5 "$OUT/pip.log"
 fi
