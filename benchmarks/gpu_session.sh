@@ -4,7 +4,7 @@
 #
 # Each step has its own time cap and logs to $OUT/<step>.log, so a step that hangs or fails
 # costs only its cap. Default steps (caps add up to about 8.5 minutes): mpc, step, raw,
-# compile, flights. `extra` (about 4 minutes): cmdbuf, compile_tf32, flights_xla; `sim` needs
+# compile, flights, mpc32. `extra` (about 4 minutes): cmdbuf, compile_tf32, flights_xla; `sim` needs
 # .whl_cf too (benchmarks/fetch_crazyflow_wheels.sh).
 # Needs the carried wheel folder (git-ignored): ../shared/gpu/fetch_wheels.sh -> .whl
 # (mujoco, mjx, hydra, orbax, ...). Device command (run tool, carry [".whl"]):
@@ -33,7 +33,7 @@ step() {  # name, cap in seconds, command...
 }
 
 STEPS="$*"
-[ -z "$STEPS" ] && STEPS="mpc step raw compile flights"
+[ -z "$STEPS" ] && STEPS="mpc step raw compile flights mpc32"
 [ "$STEPS" = extra ] && STEPS="cmdbuf compile_tf32 flights_xla"
 want() { [[ " $STEPS " == *" $1 "* ]]; }
 # the fastest device time of the last sweep (H200, 0.695 ms plans): swish on one MUFU op
@@ -42,9 +42,8 @@ CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
 MPC="python3 benchmarks/mpc_throughput.py --tile $TILE --reps 300 --budget-s 3"
 PROF="python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 --tile $TILE"
 
-if want mpc; then  # W: ours vs PyTorch eager and CUDA-graph at every precision, same process
-  step mpc 150 $MPC --impls jax_pallas,jax,torch_eager,torch_graph \
-    --precisions bfloat16,tf32,float32
+if want mpc; then  # W in bf16: ours vs PyTorch eager and CUDA-graph, same process
+  step mpc 90 $MPC --impls jax_pallas,jax,torch_eager,torch_graph --precisions bfloat16
 fi
 if want step; then  # one dispatch a control step (MPCController.act): wall vs busy, idle split
   step step 50 $PROF --mode step
@@ -58,6 +57,9 @@ fi
 if want flights; then  # the fused kernel in batched flights, one launch a step for the batch
   step flights 90 python3 benchmarks/batched_flights.py --backend pallas --precision bfloat16 \
     --flights 1 10 64 --steps 50
+fi
+if want mpc32; then  # tf32 and fp32 (the tf32 kernel last: its compile is the unknown)
+  step mpc32 100 $MPC --impls jax,torch_eager,torch_graph,jax_pallas --precisions tf32,float32
 fi
 if want cmdbuf; then  # the control step with XLA command buffers (CUDA graphs) for every op kind
   step cmdbuf 50 env XLA_FLAGS="$CMDBUF" $PROF --mode step
