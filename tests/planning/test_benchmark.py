@@ -136,3 +136,17 @@ def test_fused_tune_shape_grammar():
         )
     finally:
         fused.TILE.update(saved)
+
+
+def test_idle_split_from_annotations():
+    """``host_gaps``: per call, launch = call start to first kernel, between = gaps between its
+    kernels, tail = last kernel's end to the call's end (ms per call)."""
+    sys.path.insert(0, ROOT)
+    from benchmarks.plan_profile import ANNOTATION, host_gaps
+
+    calls = [{"name": ANNOTATION, "ts": 0, "dur": 100}, {"name": ANNOTATION, "ts": 200, "dur": 50}]
+    dev = [{"name": "k", "ts": a, "dur": d} for a, d in ((10, 20), (40, 30), (220, 10))]
+    got = host_gaps(calls + dev, dev)
+    # call 1: launch 10, between 10 (30..40), tail 30; call 2: launch 20, between 0, tail 20
+    assert got == {"launch": 0.015, "between": 0.005, "tail": 0.025, "annotated": 0.075}
+    assert host_gaps(calls, []) is None
