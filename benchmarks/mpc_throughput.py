@@ -17,8 +17,18 @@ p50), and a closing table. Baselines run in the same process on the same device:
 * ``jax_pallas``: the project's planner with the fused Pallas rollout (GPU only);
 * ``jax_naive``: a straightforward JAX version (einsum per layer, ``lax.scan``, concatenated
   history), the reference point the project must beat;
-* ``torch_eager`` / ``torch_compile``: plain PyTorch (:mod:`benchmarks.torch_baselines`);
-* ``mbrl_lib``: mbrl-lib's ``GaussianMLP`` in a horizon loop, where ``mbrl`` is installed.
+* ``torch_eager`` / ``torch_graph`` (CUDA graph of the whole plan, CUDA only) /
+  ``torch_compile`` (``--compile-mode``, ``max-autotune`` by default): PyTorch
+  (:mod:`benchmarks.torch_baselines`), each at every precision of the run
+  (``--torch-precisions``; tf32 on CUDA only). Their costs are asserted against ours (each
+  plan's returned cost, and the eager rollout on 256 shared candidates); a failed check ends the
+  run with status 1;
+* ``mbrl_lib``: mbrl-lib's ``GaussianMLP`` in a horizon loop, where ``mbrl`` is installed (fp32).
+
+Every plan is timed with its action on the host. ``jax`` and ``jax_pallas`` plan on the rollout's
+prepared model, as :class:`~mbrl_jax.planning.controller.MPCController` does (``--raw-params``:
+fold the model in every plan). The closing ``HEADLINE`` lines compare our fastest plan with the
+fastest PyTorch plan at the same precision only.
 
 Usage::
 
