@@ -71,8 +71,8 @@ if want flights_xla; then  # the XLA rollout in the same flights (the paper run'
   step flights_xla 60 python3 benchmarks/batched_flights.py --backend xla --precision bfloat16 \
     --flights 1 10 --steps 50
 fi
-if want sim; then  # issue 3's comparison (worlds forced airborne; see RESULTS.md)
-  step sim 100 python3 benchmarks/sim_throughput.py --backends fast,crazyflow \
+if want sim; then  # as flights fly: from the floor, takeoff ramp, floor model on (both sims)
+  step sim 150 python3 benchmarks/sim_throughput.py --backends fast,crazyflow --start floor \
     --batches 1024,131072 --crazyflow-python python3
 fi
 echo "logs in $OUT"

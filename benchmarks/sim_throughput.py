@@ -42,7 +42,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # Runs in crazyflow's interpreter: argv = batches (comma-separated), steps per call, reps, calls,
-# min seconds of timed calls (small batches get more calls, as ours do in _time_calls).
+# min seconds of timed calls (small batches get more calls, as ours do in _time_calls), start
+# (air | floor), then the floor start's takeoff: ramp control steps, start and end fractions of
+# the hover rotor speed, physics steps per control step.
 CRAZYFLOW_SNIPPET = r"""
 import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
@@ -53,6 +55,8 @@ from crazyflow.control.transform import motor_force2rotor_vel
 batches = [int(b) for b in sys.argv[1].split(",")]
 steps, reps, calls = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 min_s = float(sys.argv[5])
+start, k_ramp, sub = sys.argv[6], int(sys.argv[7]), int(sys.argv[10])
+f0, f1 = float(sys.argv[8]), float(sys.argv[9])
 drone, platform = "cf2x_L250", jax.default_backend()
 prm = load_params("first_principles", drone)
 hover = float(motor_force2rotor_vel(np.asarray(prm["mass"] * 9.81 / 4), prm["rpm2thrust"]))
@@ -60,26 +64,48 @@ for b in batches:
     sim = Sim(n_worlds=b, n_drones=1, drone=drone, dynamics="first_principles",
               control="rotor_vel", freq=500, device=platform)
     sim.reset()
-    st = sim.data.states
-    sim.data = sim.data.replace(states=st.replace(pos=st.pos.at[..., 2].set(1.5),
-                                                  rotor_vel=jnp.full_like(st.rotor_vel, hover)))
     cmd = jnp.full((b, 1, 4), hover)
-    sim.rotor_vel_control(cmd)
+    if start == "air":
+        st = sim.data.states
+        sim.data = sim.data.replace(states=st.replace(pos=st.pos.at[..., 2].set(1.5),
+                                                      rotor_vel=jnp.full_like(st.rotor_vel, hover)))
+        sim.rotor_vel_control(cmd)
+
+        def call():
+            sim.step(steps)
+    else:  # from the floor: the takeoff ramp (rotor speed fractions of hover), then hover
+        ramp = [jnp.full((b, 1, 4), hover * (f0 + (f1 - f0) * (k + 1) / k_ramp))
+                for k in range(k_ramp)]
+
+        def call():
+            for c in ramp:
+                sim.rotor_vel_control(c)
+                sim.step(sub)
+            sim.rotor_vel_control(cmd)
+            sim.step(steps - k_ramp * sub)
     for _ in range(2):  # compile; recompile once the data is committed to the device
-        sim.step(steps)
+        if start == "floor":
+            sim.reset()
+        call()
         jax.block_until_ready(sim.data)
     ts = []
     while len(ts) < reps or (sum(ts) < min_s and len(ts) < 200):
+        if start == "floor":
+            sim.reset()
+            jax.block_until_ready(sim.data)
         t0 = time.perf_counter()
-        sim.step(steps)
+        call()
         jax.block_until_ready(sim.data)
         ts.append(time.perf_counter() - t0)
-    z = float(sim.data.states.pos[0, 0, 2])
+    z = float(jnp.mean(sim.data.states.pos[:, 0, 2]))
     dev = jax.devices()[0].device_kind
-    print(json.dumps({"backend": "crazyflow", "B": b, "physics_steps_per_s": b * steps / min(ts),
+    name = "crazyflow" if start == "air" else "crazyflow_floor"
+    print(json.dumps({"backend": name, "B": b, "physics_steps_per_s": b * steps / min(ts),
                       "median_physics_steps_per_s": b * steps / float(np.median(ts)),
                       "device": dev, "jax": jax.__version__, "steps_per_call": steps,
-                      "z_after": z}), flush=True)
+                      "z_after": z, "start": start}), flush=True)
+    if start == "floor":
+        continue
     sim.rotor_vel_control(cmd)
     sim.step(1)
     jax.block_until_ready(sim.data)
@@ -128,15 +154,19 @@ def bench_jax_env(
     rows,
     unroll=1,
     profile=(),
+    start="air",
 ):
     """``steps`` control steps of ``B`` hovering worlds in one jitted scan, per batch size;
     ``unroll``: the fast env's substep-loop unroll (``True`` = all), row ``fast_unroll<u>``;
-    ``profile``: batch sizes whose timed call is also traced (``_profile_call``)."""
+    ``profile``: batch sizes whose timed call is also traced (``_profile_call``);
+    ``start``: ``air`` (every world forced airborne at 1.5 m, hover PWMs) or ``floor`` (worlds
+    as reset, on the floor with the floor model on, the paper's takeoff ramp then hover PWMs:
+    the work of flights as they fly), rows ``<backend>_floor``."""
     import jax
     import jax.numpy as jnp
 
     from sim.config import SimConfig
-    from sim.fast_env import hover_pwm, make_env
+    from sim.fast_env import hover_pwm, make_env, takeoff_pwm
 
     cfg = SimConfig(max_time_s=1e6, cmd_drop_prob=0.02, gyro_noise_growth=0.01)
     if backend == "fast":
@@ -148,27 +178,38 @@ def bench_jax_env(
 
         env = make_mjx_env(cfg, control_hz)
     u = jnp.asarray(hover_pwm(cfg))
+    ramp = takeoff_pwm(cfg, control_hz) if start == "floor" else u[None]
+    k_ramp = int(ramp.shape[0]) if start == "floor" else 0
+    if start == "floor":
+        backend = f"{backend}_floor"
     device = jax.devices()[0].device_kind
     for b in batches:
         s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), b))
-        s0 = s0.replace(pos=s0.pos.at[:, 2].set(1.5), airborne=jnp.ones(b, bool))
+        if start == "air":
+            s0 = s0.replace(pos=s0.pos.at[:, 2].set(1.5), airborne=jnp.ones(b, bool))
 
         @jax.jit
         def run(s, b=b):
-            def body(s, _):
-                return jax.vmap(env.step)(s, jnp.broadcast_to(u, (b, 4))), None
+            def body(carry, _):
+                s, t = carry
+                u_t = jnp.where(t < k_ramp, ramp[jnp.minimum(t, ramp.shape[0] - 1)], u)
+                return (jax.vmap(env.step)(s, jnp.broadcast_to(u_t, (b, 4))), t + 1), None
 
-            return jax.lax.scan(body, s, None, length=steps)[0]
+            return jax.lax.scan(body, (s, jnp.int32(0)), None, length=steps)[0][0]
 
         best, median = _time_calls(run, s0, reps, min_s)
         n = b * steps * env.n_substeps
         if b in profile:
             _profile_call(run, s0, f"{backend} B={b}", steps * env.n_substeps)
+        end = run(s0)
         _emit(rows, {"backend": backend, "B": b, "physics_steps_per_s": n / best,
                      "median_physics_steps_per_s": n / median,
                      "control_steps_per_s": b * steps / best, "device": device,
                      "physics_hz": cfg.physics_hz, "control_hz": control_hz,
-                     "steps_per_call": steps * env.n_substeps})  # fmt: skip
+                     "steps_per_call": steps * env.n_substeps, "start": start,
+                     "airborne_frac": float(jnp.mean(end.airborne)),
+                     "done_frac": float(jnp.mean(end.done)),
+                     "z_after": float(jnp.mean(end.pos[:, 2]))})  # fmt: skip
 
 
 def _profile_call(fn, arg, label: str, physics_steps: int, top: int = 15):
@@ -243,8 +284,13 @@ def bench_c(control_hz: int, seconds: float, rows):
                  "physics_hz": cfg.physics_hz, "control_hz": None})  # fmt: skip
 
 
-def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min_s, rows):
+def bench_crazyflow(
+    python: str, batches, steps: int, reps: int, calls: int, min_s, rows, floor=None
+):
     """The peer in its own interpreter, all batch sizes in one subprocess (one import).
+
+    ``floor``: ``(ramp control steps, start fraction, end fraction, physics steps per control
+    step)`` of the takeoff from the floor (rows ``crazyflow_floor``); ``None``: forced airborne.
 
     A failed subprocess is retried once for the batch sizes it did not report (on the H100 it
     once failed building its MuJoCo spec and ran cleanly minutes later; the issue wants both
@@ -253,7 +299,8 @@ def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min
     todo = list(batches)
     for attempt in (1, 2):
         cmd = [python, "-c", CRAZYFLOW_SNIPPET, ",".join(map(str, todo)), str(steps), str(reps),
-               str(calls), str(min_s)]  # fmt: skip
+               str(calls), str(min_s), "floor" if floor else "air",
+               *map(str, floor or (0, 1.0, 1.0, 1))]  # fmt: skip
         try:
             out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         except FileNotFoundError:
@@ -270,7 +317,7 @@ def bench_crazyflow(python: str, batches, steps: int, reps: int, calls: int, min
             )
             row["attempt"] = attempt
             _emit(rows, row)
-            if row["backend"] == "crazyflow" and row["B"] in todo:
+            if row["backend"].startswith("crazyflow") and "start" in row and row["B"] in todo:
                 todo.remove(row["B"])
         if not out.returncode:
             return
@@ -302,6 +349,12 @@ def main(argv=None):
         help="comma list of the fast env's substep-loop unrolls to time (1, 5, all)",
     )
     ap.add_argument(
+        "--start",
+        default="air",
+        choices=["air", "floor", "both"],
+        help="air: worlds forced airborne; floor: from the floor with the takeoff ramp (as flown)",
+    )
+    ap.add_argument(
         "--profile",
         default="",
         help="comma list of batch sizes whose fast (unroll 1st) call is traced: kernels per step",
@@ -318,15 +371,27 @@ def main(argv=None):
     rows: list[dict] = []
     backends = a.backends.split(",")
     t_start = time.time()
-    if "fast" in backends:
-        for i, u in enumerate(a.unroll.split(",")):
-            u = True if u == "all" else int(u)
-            prof = profile if i == 0 else ()
-            bench_jax_env("fast", batches, a.control_hz, steps, reps, min_s, rows, u, prof)
-    if "crazyflow" in backends:  # right after fast: the closest in time, same load
-        cf_steps = steps * 500 // a.control_hz
-        calls = 100 if a.quick else 500
-        bench_crazyflow(a.crazyflow_python, batches, cf_steps, reps, calls, min_s, rows)
+    starts = ["air", "floor"] if a.start == "both" else [a.start]
+    for start in starts:
+        if "fast" in backends:
+            for i, u in enumerate(a.unroll.split(",")):
+                u = True if u == "all" else int(u)
+                prof = profile if i == 0 else ()
+                args_ = (a.control_hz, steps, reps, min_s, rows, u, prof, start)
+                bench_jax_env("fast", batches, *args_)
+        if "crazyflow" in backends:  # right after fast: the closest in time, same load
+            cf_steps = steps * 500 // a.control_hz
+            calls = 100 if a.quick else 500
+            floor = None
+            if start == "floor":
+                from sim.config import SimConfig
+                from sim.fast_env import takeoff_pwm
+
+                c = SimConfig()
+                k = int(takeoff_pwm(c, a.control_hz).shape[0])
+                floor = (k, c.takeoff_start_frac, c.takeoff_end_frac, 500 // a.control_hz)
+            args_ = (cf_steps, reps, calls, min_s, rows, floor)
+            bench_crazyflow(a.crazyflow_python, batches, *args_)
     if "mjx" in backends:
         bench_jax_env("mjx", mjx_batches, a.control_hz, max(steps // 10, 2), reps, 0.0, rows)
     if "c" in backends:
