@@ -30,6 +30,53 @@ def test_benchmark_emits_json_lines(capsys):
     assert bf16 and "rel_cost_err" in bf16[0]
 
 
+def test_torch_baselines_match_our_costs_and_headline_is_same_precision(capsys):
+    """PyTorch eager at fp32 and bf16 on the CPU: costs checked against ours (cross-check and each
+    plan's returned cost), and a headline per precision against PyTorch at that precision."""
+    pytest.importorskip("torch")
+    sys.path.insert(0, ROOT)
+    from benchmarks import mpc_throughput
+
+    args = ["--quick", "--workload", "40,3,2", "--impls", "jax,torch_eager", "--reps", "2"]
+    args += ["--cpu-devices", "1", "--precisions", "float32,bfloat16"]
+    mpc_throughput.main(args)
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
+    torch_rows = {r["precision"]: r for r in lines if r.get("impl") == "torch_eager"}
+    assert set(torch_rows) == {"float32", "bfloat16"}
+    for prec, r in torch_rows.items():
+        assert r["plan_cost_rel_diff"] <= mpc_throughput.COST_TOL[prec]
+    [check] = [ln for ln in lines if "cross_check" in ln]
+    assert check["ok"] and set(check["cross_check"]) == {
+        "torch_eager:float32",
+        "torch_eager:bfloat16",
+    }
+    heads = [ln for ln in lines if ln.get("headline") is True]
+    assert {h["precision"] for h in heads} == {"float32", "bfloat16"}
+    for h in heads:  # against the PyTorch line of the same precision, nothing else
+        assert h["torch_p50_ms"] == torch_rows[h["precision"]]["p50_ms"]
+    others = [ln for ln in lines if ln.get("headline") is False]
+    assert others and all(o["torch_precision"] != o["precision"] for o in others)
+
+
+def test_a_baseline_with_other_costs_fails_the_check():
+    """The plan check raises when a baseline's returned cost is not ours for its action."""
+    pytest.importorskip("torch")
+    sys.path.insert(0, ROOT)
+    import numpy as np
+
+    from benchmarks import mpc_throughput as M
+
+    case = M.Case(n=32, t=2, e=2)
+    planner, states, past, _, problem = M.torch_planner(case, "torch_eager", "cpu", "float32")
+    action, cost = planner.plan(states, past)
+    assert M.plan_cost_check(case, (action, cost), problem, "float32")["plan_cost_rel_diff"] < 1e-4
+    with pytest.raises(AssertionError, match="plan cost"):
+        M.plan_cost_check(case, (action, cost * 1.01), problem, "float32")
+    with pytest.raises(ValueError, match="needs a CUDA device"):
+        M.torch_planner(case, "torch_graph", "cpu", "bfloat16")
+    assert np.isfinite(float(cost))
+
+
 def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
     """The CLI (fresh process) makes 2 CPU devices: ``jax`` splits each plan, ``jax_1dev`` not."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -89,3 +136,17 @@ def test_fused_tune_shape_grammar():
         )
     finally:
         fused.TILE.update(saved)
+
+
+def test_idle_split_from_annotations():
+    """``host_gaps``: per call, launch = call start to first kernel, between = gaps between its
+    kernels, tail = last kernel's end to the call's end (ms per call)."""
+    sys.path.insert(0, ROOT)
+    from benchmarks.plan_profile import ANNOTATION, host_gaps
+
+    calls = [{"name": ANNOTATION, "ts": 0, "dur": 100}, {"name": ANNOTATION, "ts": 200, "dur": 50}]
+    dev = [{"name": "k", "ts": a, "dur": d} for a, d in ((10, 20), (40, 30), (220, 10))]
+    got = host_gaps(calls + dev, dev)
+    # call 1: launch 10, between 10 (30..40), tail 30; call 2: launch 20, between 0, tail 20
+    assert got == {"launch": 0.015, "between": 0.005, "tail": 0.025, "annotated": 0.075}
+    assert host_gaps(calls, []) is None
