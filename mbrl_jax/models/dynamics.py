@@ -133,14 +133,26 @@ def next_from_target(spec: DynamicsSpec, state, target):
     return jnp.where(mask, nxt, target)
 
 
-def fit_normalizer(spec: DynamicsSpec, data: Stacked, min_std: float = 1e-3) -> Normalizer:
-    """Computes the statistics from stacked training data (host side, float64 accumulations)."""
+def fit_normalizer(
+    spec: DynamicsSpec, data: Stacked, min_std: float = 1e-3, action_scaling: str = "minmax"
+) -> Normalizer:
+    """Computes the statistics from stacked training data (host side, float64 accumulations).
+
+    ``action_scaling``: ``minmax`` maps each PWM channel's training range to [-1, 1] (the
+    authors'); ``standard`` gives each channel mean 0 and std 1 (stored as the interval
+    ``[mean - std, mean + std]``, so :func:`normalize_input` is the same for both).
+    """
     s = np.asarray(data.states, np.float64).reshape(-1, spec.in_state_dim)
     a = np.asarray(data.actions, np.float64).reshape(-1, spec.action_dim)
     s0 = np.asarray(data.states, np.float64)[:, 0, : spec.state_dim]
     nxt = np.asarray(data.next_states, np.float64)
     t = np.where(spec.delta_mask, nxt - s0, nxt)  # raw_targets on the host: no per-shape compile
-    lo, hi = a.min(0), a.max(0)
+    if action_scaling == "minmax":
+        lo, hi = a.min(0), a.max(0)
+    elif action_scaling == "standard":
+        lo, hi = a.mean(0) - a.std(0), a.mean(0) + a.std(0)
+    else:
+        raise ValueError(f"action_scaling '{action_scaling}': expected 'minmax' or 'standard'")
     hi = np.where(hi - lo < 1.0, lo + 1.0, hi)  # a motor held constant: avoid a zero range
     f32 = lambda v: jnp.asarray(v, jnp.float32)
     return Normalizer(

@@ -21,6 +21,8 @@ from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
 
 NORMALIZER_MODES = ("recompute", "keep")
+VAL_SPLITS = ("flights", "rows")
+ACTION_SCALINGS = ("minmax", "standard")
 
 
 @dataclasses.dataclass
@@ -65,11 +67,16 @@ class TrainConfig:
       lr: Adam learning rate (paper: 5e-4).
       weight_decay: L2 coefficient on the network weights (not on the log-variance bounds),
         added to the gradient before Adam; 0 as in the paper.
+      input_noise: standard deviation of Gaussian noise added to the normalised inputs of each
+        training minibatch (a smoothness regulariser; 0 = off, the paper).
       bound_penalty: coefficient on ``sum(max_logvar) - sum(min_logvar)`` (PETS: 0.01).
       bootstrap: each member trains on its own resample (with replacement) of the training rows;
         ``False`` gives every member all rows (members still differ by init and shuffling).
-      val_fraction: share of the stacked (s, a, s') tuples held out at random for validation
-        (the paper's split); 0 disables validation and early stopping.
+      val_fraction: share held out for validation; 0 disables validation and early stopping.
+      val_split: ``flights``: whole flights are held out (about ``val_fraction`` of the
+        stacked rows; neighbouring steps of one flight are nearly the same sample, so a random
+        row split measures interpolation, not prediction on a new flight); ``rows``: random
+        (s, a, s') tuples, the paper's split. Stacked data without flight ids split by rows.
       early_stopping: stop when the validation NLL has not improved by ``min_delta`` for
         ``patience`` epochs and return the best epoch's parameters (off: all ``epochs`` run and
         the last parameters are returned, as in the paper).
@@ -82,10 +89,15 @@ class TrainConfig:
         changes from random to on-policy actions; the warm start is re-fitted within a few
         epochs); ``keep``: reuse the normaliser passed to ``fit`` (computed when none is given).
       min_std: floor on normaliser standard deviations (constant channels).
+      action_scaling: ``minmax``: each PWM channel to [-1, 1] over its training range (the
+        authors'); ``standard``: mean 0, std 1 per channel (a few takeoff or stop PWMs then do
+        not squeeze every other command into a small interval).
       prune: names of the pruning rules of :mod:`mbrl_jax.data.prune` applied by ``fit``, in
         order (all four by default, as the authors' code); ``[]`` prunes nothing.
       prune_params: keyword arguments per rule name (thresholds); rules not listed use the
-        function defaults.
+        function defaults. ``conf/train/paper.yaml`` holds the authors' per-step thresholds.
+      control_hz: the rate for rate-dependent pruning thresholds; ``None`` (default) reads it
+        from the dataset's timestamps.
       progress: show a tqdm bar over epochs.
     """
 
@@ -93,19 +105,23 @@ class TrainConfig:
     batch_size: int = 32
     lr: float = 5e-4
     weight_decay: float = 0.0
+    input_noise: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
     val_fraction: float = 0.1
+    val_split: str = "flights"
     early_stopping: bool = False
     patience: int = 5
     min_delta: float = 0.0
     bucket_rows: int = 1024
     normalizer: str = "recompute"
     min_std: float = 1e-3
+    action_scaling: str = "minmax"
     prune: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_RULES))
     prune_params: dict[str, dict[str, Any]] = dataclasses.field(
         default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()}
     )
+    control_hz: float | None = None
     progress: bool = True
 
 
@@ -116,6 +132,7 @@ class TrainHyper:
     lr: float = 5e-4
     batch_size: int = 32
     weight_decay: float = 0.0
+    input_noise: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
 
@@ -176,7 +193,15 @@ def validate_train_config(cfg: TrainConfig) -> None:
         ("batch_size", cfg.batch_size >= 1, ">= 1"),
         ("lr", cfg.lr > 0, "> 0"),
         ("weight_decay", cfg.weight_decay >= 0, ">= 0"),
+        ("input_noise", cfg.input_noise >= 0, ">= 0"),
         ("val_fraction", 0.0 <= cfg.val_fraction < 1.0, "in [0, 1)"),
+        ("val_split", cfg.val_split in VAL_SPLITS, f"one of {list(VAL_SPLITS)}"),
+        (
+            "action_scaling",
+            cfg.action_scaling in ACTION_SCALINGS,
+            f"one of {list(ACTION_SCALINGS)}",
+        ),
+        ("control_hz", cfg.control_hz is None or cfg.control_hz > 0, "None or > 0"),
         ("patience", cfg.patience >= 1, ">= 1"),
         ("min_std", cfg.min_std > 0, "> 0"),
         (
@@ -201,6 +226,7 @@ def train_hyper(cfg: Any) -> TrainHyper:
         lr=float(cfg.lr),
         batch_size=int(cfg.batch_size),
         weight_decay=float(cfg.weight_decay),
+        input_noise=float(cfg.input_noise),
         bound_penalty=float(cfg.bound_penalty),
         bootstrap=bool(cfg.bootstrap),
     )

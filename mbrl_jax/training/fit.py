@@ -5,7 +5,8 @@
 1. prune the logged rows with the rules named in ``cfg.prune`` (:mod:`mbrl_jax.data.prune`);
 2. stack each surviving row with its ``H-1`` predecessors of the same flight into ξ_t
    (``model.spec.history``, ``model.spec.extra_channels``), never across flights or pruned gaps;
-3. hold out a random subset of the stacked (s, a, s') tuples for validation;
+3. hold out whole flights (``cfg.val_split='flights'``, default) or random stacked (s, a, s')
+   tuples (``'rows'``, the paper's) for validation;
 4. compute the normaliser once, from the training split (or keep the one passed in, see
    ``TrainConfig.normalizer``);
 5. train with :mod:`mbrl_jax.training.trainer` (jitted epochs in a plain Python loop with a tqdm
@@ -81,14 +82,39 @@ def select_rows(data: Stacked, index: np.ndarray) -> Stacked:
     return Stacked(*(np.asarray(f)[index] for f in data))
 
 
-def split_validation(data: Stacked, fraction: float, key: jax.Array) -> tuple[Stacked, Stacked]:
-    """Random (s, a, s') tuples held out for validation (the paper's split).
+def split_validation(
+    data: Stacked, fraction: float, key: jax.Array, groups: np.ndarray | None = None
+) -> tuple[Stacked, Stacked]:
+    """Held-out rows for validation: random (s, a, s') tuples, or whole groups (flights).
+
+    Args:
+      data: ``m`` stacked rows.
+      fraction: share of the rows to hold out.
+      key: PRNG key of the draw.
+      groups: ``[m]`` group (flight) of each row; when given and there are at least 2 groups,
+        whole groups in random order are held out until they hold ``>= fraction * m`` rows (at
+        least one group is held out and one kept).
 
     Returns:
-      ``(train, val)``; ``val`` has ``round(fraction * m)`` rows (at least 1 when ``fraction``
-      > 0 and ``m >= 2``) and ``train`` keeps at least one row.
+      ``(train, val)``; without groups ``val`` has ``round(fraction * m)`` rows (at least 1 when
+      ``fraction`` > 0 and ``m >= 2``) and ``train`` keeps at least one row.
     """
     m = len(data.rows)
+    if groups is not None and fraction > 0:
+        groups = np.asarray(groups)
+        if groups.shape != (m,):
+            raise ValueError(f"groups: shape {groups.shape}, expected ({m},)")
+        ids, counts = np.unique(groups, return_counts=True)
+        if ids.size >= 2:
+            u = np.asarray(jax.random.uniform(key, (bucket_size(ids.size, 1024),)))[: ids.size]
+            order = np.argsort(u, kind="stable")
+            need = fraction * m
+            k = int(np.searchsorted(np.cumsum(counts[order]), need) + 1)
+            held = ids[order[: min(max(k, 1), ids.size - 1)]]
+            is_val = np.isin(groups, held)
+            return select_rows(data, np.flatnonzero(~is_val)), select_rows(
+                data, np.flatnonzero(is_val)
+            )
     n_val = int(round(fraction * m))
     if fraction > 0 and m >= 2:
         n_val = min(max(n_val, 1), m - 1)
@@ -118,6 +144,7 @@ def fit_stacked(
     init_normalizer: Normalizer | None = None,
     init_opt_state: Any | None = None,
     val_data: Stacked | None = None,
+    groups: np.ndarray | None = None,
 ) -> TrainResult:
     """Trains ``model`` on stacked rows (steps 3-5 of the module doc).
 
@@ -130,6 +157,8 @@ def fit_stacked(
       init_normalizer: with ``cfg.normalizer == 'keep'``, reuse it instead of recomputing.
       init_opt_state: resume Adam's moments (default: fresh; only meaningful with init_params).
       val_data: an explicit validation set; then ``cfg.val_fraction`` is ignored.
+      groups: ``[m]`` flight of each row, for ``cfg.val_split == 'flights'`` (without it the
+        split is by rows).
 
     Returns:
       a :class:`TrainResult`.
@@ -139,7 +168,8 @@ def fit_stacked(
     trainer = get_trainer(model, cfg)
     k_split, k_init, k_boot, k_epoch = jax.random.split(key, 4)
     if val_data is None:
-        train, val = split_validation(data, cfg.val_fraction, k_split)
+        by_flight = groups if cfg.val_split == "flights" else None
+        train, val = split_validation(data, cfg.val_fraction, k_split, by_flight)
     else:
         train, val = data, val_data
     n, n_val = len(train.rows), len(val.rows)
@@ -149,7 +179,7 @@ def fit_stacked(
     if cfg.normalizer == "keep" and init_normalizer is not None:
         norm = init_normalizer
     else:
-        norm = fit_normalizer(spec, train, min_std=cfg.min_std)
+        norm = fit_normalizer(spec, train, min_std=cfg.min_std, action_scaling=cfg.action_scaling)
 
     rows = bucket_size(n, cfg.bucket_rows)
     x, y = trainer.encode(norm, *pad_rows((train.states, train.actions, train.next_states), rows))
@@ -216,9 +246,16 @@ def prepare_dataset(
     dataset: TransitionDataset, spec: DynamicsSpec, cfg: TrainConfig | Any
 ) -> tuple[Stacked, dict[str, int]]:
     """Steps 1-2 of the module doc: pruned, history-stacked rows and ``{rule: rows removed}``."""
+    stacked, removed, _ = _prepare(dataset, spec, cfg)
+    return stacked, removed
+
+
+def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
+    """:func:`prepare_dataset` plus the ``[m]`` flight id of each stacked row."""
     cfg = as_train_config(cfg)
-    pruned, removed = prune(dataset, prune_rules(cfg))
-    return stack_history(pruned, spec.history, tuple(spec.extra_channels)), removed
+    pruned, removed = prune(dataset, prune_rules(cfg), control_hz=cfg.control_hz)
+    stacked = stack_history(pruned, spec.history, tuple(spec.extra_channels))
+    return stacked, removed, pruned.flight_ids[stacked.rows]
 
 
 def fit(
@@ -246,7 +283,7 @@ def fit(
       a :class:`TrainResult` with ``prune_removed`` and the dataset's ``fingerprint`` filled in.
     """
     cfg = as_train_config(cfg)
-    stacked, removed = prepare_dataset(dataset, model.spec, cfg)
+    stacked, removed, flights = _prepare(dataset, model.spec, cfg)
     if len(stacked.rows) == 0:
         raise ValueError(
             f"no row of {len(dataset)} has a full history of {model.spec.history} steps after "
@@ -260,6 +297,7 @@ def fit(
         init_params,
         init_normalizer=init_normalizer,
         init_opt_state=init_opt_state,
+        groups=flights,
     )
     return result._replace(prune_removed=removed, fingerprint=dataset.fingerprint())
 

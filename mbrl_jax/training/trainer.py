@@ -171,12 +171,15 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
     def loss_fn(params, x, y, w):
         return ensemble_loss(ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty)
 
-    def sgd_step(carry, rows, w, data: TrainData):
-        """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``."""
+    def sgd_step(carry, rows, w, key, data: TrainData):
+        """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``
+        (``key`` draws the input noise, when ``hyper.input_noise > 0``)."""
 
         def update(c):
             p, o = c
             x, y = data.x[rows], data.y[rows]  # [E, B, D], [E, B, S]
+            if hyper.input_noise > 0:
+                x = x + hyper.input_noise * jax.random.normal(key, x.shape, x.dtype)
             (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w)
             updates, o = tx.update(grads, o, p)
             return (optax.apply_updates(p, updates), o), jnp.stack([loss, aux["nll"], aux["mse"]])
@@ -207,11 +210,13 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         rows = rows.reshape(num_members, nb, bsz).transpose(1, 0, 2)  # [nb, E, B]
         w = w.reshape(num_members, nb, bsz).transpose(1, 0, 2)
 
+        keys = jax.random.split(jax.random.fold_in(key, state.epoch + (1 << 20)), nb)
+
         def body(carry, batch):
             return sgd_step(carry, *batch, data)
 
         (params, opt_state), (m, counts) = jax.lax.scan(
-            body, (state.params, state.opt_state), (rows, w)
+            body, (state.params, state.opt_state), (rows, w, keys)
         )
         total = jnp.maximum(counts.sum(), 1.0)
         mean = (m * counts[:, None]).sum(0) / total
