@@ -46,14 +46,15 @@ def pendulum_data(flights, steps, seed):
 
 
 def synthetic_flights(num_flights, steps, seed=0):
-    """9-dim flights of a stable linear system driven by PWMs on the 256 grid (no pruning hits)."""
+    """9-dim flights of a stable linear system driven by PWMs on the 256 grid (no pruning hits),
+    logged at 50 Hz (the timestamps give the rate-dependent pruning rules their rate)."""
     rng = np.random.default_rng(seed)
     a_mat = 0.9 * np.eye(9) + 0.01 * rng.normal(size=(9, 9))
     b_mat = 0.5 * rng.normal(size=(4, 9))
-    rows = {k: [] for k in ("s", "a", "ns", "f")}
+    rows = {k: [] for k in ("s", "a", "ns", "f", "t")}
     for fl in range(num_flights):
         s = rng.normal(size=9)
-        for _ in range(steps):
+        for k in range(steps):
             pwm = 256.0 * rng.integers(120, 170, size=4)
             u = (pwm - 36000.0) / 3000.0
             ns = s @ a_mat + u @ b_mat + 0.01 * rng.normal(size=9)
@@ -61,8 +62,9 @@ def synthetic_flights(num_flights, steps, seed=0):
             rows["a"].append(pwm)
             rows["ns"].append(ns)
             rows["f"].append(fl)
+            rows["t"].append(k / 50.0)
             s = ns
-    return D.make_dataset(rows["s"], rows["a"], rows["ns"], rows["f"])
+    return D.make_dataset(rows["s"], rows["a"], rows["ns"], rows["f"], timestamps=rows["t"])
 
 
 @pytest.fixture(scope="session")
