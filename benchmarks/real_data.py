@@ -204,7 +204,15 @@ def evaluate(name: str, predict, test_ds: TransitionDataset, spec: DynamicsSpec,
 
 
 def _parse_value(v: str):
-    return yaml.safe_load(v)
+    """A ``--set`` value: a number when it reads as one (``1e-4`` too), else YAML."""
+    try:
+        return int(v)
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return yaml.safe_load(v)
 
 
 def variant_configs(
