@@ -22,6 +22,7 @@ from mbrl_jax.models.dynamics import DynamicsSpec
 
 NORMALIZER_MODES = ("recompute", "keep")
 VAL_SPLITS = ("flights", "rows")
+STOP_METRICS = ("nll", "mse")
 ACTION_SCALINGS = ("minmax", "standard")
 
 
@@ -77,10 +78,13 @@ class TrainConfig:
         stacked rows; neighbouring steps of one flight are nearly the same sample, so a random
         row split measures interpolation, not prediction on a new flight); ``rows``: random
         (s, a, s') tuples, the paper's split. Stacked data without flight ids split by rows.
-      early_stopping: stop when the validation NLL has not improved by ``min_delta`` for
-        ``patience`` epochs and return the best epoch's parameters (off: all ``epochs`` run and
-        the last parameters are returned, as in the paper).
+      early_stopping: stop when the validation ``stop_metric`` has not improved by
+        ``min_delta`` for ``patience`` epochs and return the best epoch's parameters (off: all
+        ``epochs`` run and the last parameters are returned, as in the paper).
       patience / min_delta: see ``early_stopping``.
+      stop_metric: what early stopping (and the best epoch) watches: ``nll`` (the training
+        objective) or ``mse`` (the ensemble mean's squared error in normalised target units,
+        mean over dims: what one-step prediction and planning use).
       bucket_rows: the training and validation rows are padded to a multiple of this (with a
         zero weight), so a dataset that grows between rollouts reuses the compiled epoch until it
         crosses a bucket boundary. Must be a multiple of ``batch_size``.
@@ -113,6 +117,7 @@ class TrainConfig:
     early_stopping: bool = False
     patience: int = 5
     min_delta: float = 0.0
+    stop_metric: str = "nll"
     bucket_rows: int = 1024
     normalizer: str = "recompute"
     min_std: float = 1e-3
@@ -203,6 +208,7 @@ def validate_train_config(cfg: TrainConfig) -> None:
         ),
         ("control_hz", cfg.control_hz is None or cfg.control_hz > 0, "None or > 0"),
         ("patience", cfg.patience >= 1, ">= 1"),
+        ("stop_metric", cfg.stop_metric in STOP_METRICS, f"one of {list(STOP_METRICS)}"),
         ("min_std", cfg.min_std > 0, "> 0"),
         (
             "bucket_rows",

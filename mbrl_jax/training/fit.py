@@ -50,7 +50,7 @@ class TrainResult(NamedTuple):
       normalizer: the statistics the parameters expect (store them together).
       opt_state: Adam's state at the returned parameters (for checkpoints and resumption).
       history: per-epoch metrics as numpy arrays: ``train_loss``, ``train_nll``, ``train_mse``
-        ``[epochs]``; with validation also ``val_nll`` ``[epochs]``, ``val_rmse``,
+        ``[epochs]``; with validation also ``val_nll``, ``val_mse`` ``[epochs]``, ``val_rmse``,
         ``val_nll_dim`` ``[epochs, S]`` (see :func:`~mbrl_jax.training.trainer.make_trainer`'s
         ``evaluate`` for the units).
       val_metrics: validation metrics of the returned parameters (empty without validation).
@@ -193,8 +193,8 @@ def fit_stacked(
 
     history: dict[str, list] = {"train_loss": [], "train_nll": [], "train_mse": []}
     if vdata is not None:
-        history.update(val_nll=[], val_rmse=[], val_nll_dim=[])
-    best = (np.inf, 0, state, {})  # (val nll, epoch, state, val metrics)
+        history.update(val_nll=[], val_mse=[], val_rmse=[], val_nll_dim=[])
+    best = (np.inf, 0, state, {})  # (val score, epoch, state, val metrics)
     stale, last_vm = 0, {}
     bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False)
     epochs_run = 0
@@ -209,11 +209,13 @@ def fit_stacked(
         if vdata is not None:
             vm = last_vm = jax.device_get(trainer.evaluate(state.params, norm, vdata))
             history["val_nll"].append(vm["nll"])
+            history["val_mse"].append(vm["mse"])
             history["val_rmse"].append(vm["rmse"])
             history["val_nll_dim"].append(vm["nll_dim"])
             postfix["val_nll"] = f"{float(vm['nll']):.3f}"
-            if float(vm["nll"]) < best[0] - cfg.min_delta:
-                best, stale = (float(vm["nll"]), epochs_run, state, vm), 0
+            score = float(vm[cfg.stop_metric])
+            if score < best[0] - cfg.min_delta:
+                best, stale = (score, epochs_run, state, vm), 0
             else:
                 stale += 1
         bar.set_postfix(postfix)

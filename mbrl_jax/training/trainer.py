@@ -233,7 +233,8 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
           stopping watches it); ``nll_member`` [E]: the same per member; ``nll_dim`` [S]: full
           Gaussian NLL per dim in raw units (nats, with ``log 2π / 2``), averaged over members;
           ``rmse`` [S]: RMSE of the ensemble-mean prediction of ``s_{t+1}`` in raw units;
-          ``rmse_member`` [E, S]: each member's RMSE in raw units.
+          ``rmse_member`` [E, S]: each member's RMSE in raw units; ``mse`` []: the ensemble
+          mean's squared error in normalised target units, mean over rows and dims.
         """
         traces["evaluate"] += 1
         mean, logvar = ensemble.apply(params, data.x)  # [E, V, S]
@@ -246,6 +247,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         rmse_member = jnp.sqrt((raw_err**2 * w).sum(1) / count)
         ens_err = raw_err.mean(0)
         rmse = jnp.sqrt((ens_err**2 * w[0]).sum(0) / count)
+        mse = ((ens_err / norm.target_std) ** 2 * w[0]).sum() / (count * ens_err.shape[-1])
         nll_dim = nll_dim_member.mean(0) + jnp.log(norm.target_std) + HALF_LOG_2PI
         return {
             "nll": nll_member.mean(),
@@ -253,6 +255,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
             "nll_dim": nll_dim,
             "rmse": rmse,
             "rmse_member": rmse_member,
+            "mse": mse,
         }
 
     return Trainer(
