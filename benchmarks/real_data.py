@@ -309,6 +309,8 @@ def main(argv=None) -> list[dict]:
 
     for name, (mcfg, tcfg) in variant_configs(args.variants, args.set, args.quick).items():
         spec = dynamics_spec(mcfg)
+        if spec.extra_channels:
+            raise SystemExit("model.extra_channels: this benchmark feeds states only (no vbat)")
         cfg = as_train_config(TrainConfig(**tcfg))
         model = make_dynamics(spec)
         t0 = time.perf_counter()

@@ -10,6 +10,9 @@ input_noise: 0.0
 val_fraction: 0.1
 val_split: rows
 early_stopping: false
+stop_metric: nll
+patience: 5
+bootstrap: true
 action_scaling: minmax
 prune: [dropped_packets, euler_jumps, accel_jumps, pwm_range]
 prune_params:

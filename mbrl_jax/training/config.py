@@ -67,7 +67,7 @@ class TrainConfig:
       batch_size: rows per member per Adam step (paper: 32).
       lr: Adam learning rate (paper: 5e-4).
       weight_decay: L2 coefficient on the network weights (not on the log-variance bounds),
-        added to the gradient before Adam; 0 as in the paper.
+        added to the gradient before Adam (default 1e-4; the paper: 0).
       input_noise: standard deviation of Gaussian noise added to the normalised inputs of each
         training minibatch (a smoothness regulariser; 0 = off, the paper).
       bound_penalty: coefficient on ``sum(max_logvar) - sum(min_logvar)`` (PETS: 0.01).
@@ -80,7 +80,9 @@ class TrainConfig:
         (s, a, s') tuples, the paper's split. Stacked data without flight ids split by rows.
       early_stopping: stop when the validation ``stop_metric`` has not improved by
         ``min_delta`` for ``patience`` epochs and return the best epoch's parameters (off: all
-        ``epochs`` run and the last parameters are returned, as in the paper).
+        ``epochs`` run and the last parameters are returned, as in the paper). On by default:
+        on the real flights of ``benchmarks/real_data.py`` it improves the 12-step open-loop
+        error most (RESULTS.md).
       patience / min_delta: see ``early_stopping``.
       stop_metric: what early stopping (and the best epoch) watches: ``nll`` (the training
         objective) or ``mse`` (the ensemble mean's squared error in normalised target units,
@@ -108,16 +110,16 @@ class TrainConfig:
     epochs: int = 60
     batch_size: int = 32
     lr: float = 5e-4
-    weight_decay: float = 0.0
+    weight_decay: float = 1e-4
     input_noise: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
     val_fraction: float = 0.1
     val_split: str = "flights"
-    early_stopping: bool = False
-    patience: int = 5
+    early_stopping: bool = True
+    patience: int = 10
     min_delta: float = 0.0
-    stop_metric: str = "nll"
+    stop_metric: str = "mse"
     bucket_rows: int = 1024
     normalizer: str = "recompute"
     min_std: float = 1e-3

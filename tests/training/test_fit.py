@@ -22,7 +22,7 @@ PEND_SPEC = DynamicsSpec(
 @pytest.fixture(scope="module")
 def pendulum_fit(pendulum_train):
     model = make_dynamics(PEND_SPEC)
-    cfg = TrainConfig(epochs=30, lr=2e-3, progress=False, prune=[])
+    cfg = TrainConfig(epochs=30, lr=2e-3, progress=False, prune=[], early_stopping=False)
     return model, fit_stacked(model, pendulum_train, cfg, jax.random.key(0))
 
 

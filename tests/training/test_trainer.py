@@ -97,8 +97,10 @@ def test_early_stopping_returns_the_best_validation_params():
         batch_size=8,
         bucket_rows=64,
         early_stopping=True,
+        stop_metric="nll",
         patience=10,
         bootstrap=False,
+        weight_decay=0.0,
         progress=False,
     )
     model = make_dynamics(
