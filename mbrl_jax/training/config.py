@@ -70,6 +70,9 @@ class TrainConfig:
         added to the gradient before Adam (default 1e-4; the paper: 0).
       input_noise: standard deviation of Gaussian noise added to the normalised inputs of each
         training minibatch (a smoothness regulariser; 0 = off, the paper).
+      mse_weight: coefficient of the ensemble members' mean squared error (normalised units,
+        mean over dims) added to the NLL; the NLL alone (0, the paper) lets a member explain a
+        hard row by a larger variance instead of a better mean.
       bound_penalty: coefficient on ``sum(max_logvar) - sum(min_logvar)`` (PETS: 0.01).
       bootstrap: each member trains on its own resample (with replacement) of the training rows;
         ``False`` gives every member all rows (members still differ by init and shuffling).
@@ -112,6 +115,7 @@ class TrainConfig:
     lr: float = 5e-4
     weight_decay: float = 1e-4
     input_noise: float = 0.0
+    mse_weight: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
     val_fraction: float = 0.1
@@ -140,6 +144,7 @@ class TrainHyper:
     batch_size: int = 32
     weight_decay: float = 0.0
     input_noise: float = 0.0
+    mse_weight: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
 
@@ -201,6 +206,7 @@ def validate_train_config(cfg: TrainConfig) -> None:
         ("lr", cfg.lr > 0, "> 0"),
         ("weight_decay", cfg.weight_decay >= 0, ">= 0"),
         ("input_noise", cfg.input_noise >= 0, ">= 0"),
+        ("mse_weight", cfg.mse_weight >= 0, ">= 0"),
         ("val_fraction", 0.0 <= cfg.val_fraction < 1.0, "in [0, 1)"),
         ("val_split", cfg.val_split in VAL_SPLITS, f"one of {list(VAL_SPLITS)}"),
         (
@@ -235,6 +241,7 @@ def train_hyper(cfg: Any) -> TrainHyper:
         batch_size=int(cfg.batch_size),
         weight_decay=float(cfg.weight_decay),
         input_noise=float(cfg.input_noise),
+        mse_weight=float(cfg.mse_weight),
         bound_penalty=float(cfg.bound_penalty),
         bootstrap=bool(cfg.bootstrap),
     )

@@ -169,7 +169,12 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         return TrainData(x=x, y=y, n=n, boot=boot)
 
     def loss_fn(params, x, y, w):
-        return ensemble_loss(ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty)
+        loss, aux = ensemble_loss(
+            ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty
+        )
+        if hyper.mse_weight > 0:  # the mean's squared error beside the NLL (mean over dims)
+            loss = loss + hyper.mse_weight * aux["mse"]
+        return loss, aux
 
     def sgd_step(carry, rows, w, key, data: TrainData):
         """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``
