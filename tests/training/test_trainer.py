@@ -157,7 +157,7 @@ def test_weight_decay_reaches_network_weights_only():
     updates, _ = tx.update(zeros, tx.init(params), params)
     assert float(jnp.abs(updates["net"]["params"]["out"]["kernel"]).max()) > 0
     assert float(jnp.abs(updates["max_logvar"]).max()) == 0.0
-    plain = make_trainer(MODEL, TrainConfig()).optimizer
+    plain = make_trainer(MODEL, TrainConfig(weight_decay=0.0)).optimizer
     u0, _ = plain.update(zeros, plain.init(params), params)
     assert all(float(jnp.abs(u).max()) == 0.0 for u in jax.tree.leaves(u0))
     assert jax.tree.structure(plain.init(params)) == jax.tree.structure(tx.init(params))
