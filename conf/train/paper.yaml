@@ -1,10 +1,8 @@
 # Paper-faithful training (Lambert et al. 2019 sec. IV and the authors' dynamicslearn code):
 # a random row split for validation, no early stopping, PWMs min-max scaled, and the authors'
 # pruning thresholds per control step (tuned at one rate: at 25 Hz they drop 29% of real rows).
-# Select with `python scripts/learn.py +train=paper`. Schema: mbrl_jax.training.config.TrainConfig.
-epochs: 60
-batch_size: 32
-lr: 5.0e-4
+# Select with `python scripts/learn.py +train=paper` (epochs, lr and batch stay the paper's defaults
+# or what experiment/ sets). Schema: mbrl_jax.training.config.TrainConfig.
 weight_decay: 0.0
 input_noise: 0.0
 val_fraction: 0.1
