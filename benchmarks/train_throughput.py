@@ -231,7 +231,9 @@ def main(argv=None):
     if args.epochs is None:
         args.epochs = 4 if args.quick else 60
     spec = DynamicsSpec(num_members=args.members, hidden=tuple(args.hidden), history=4)
-    cfg = TrainConfig(batch_size=args.batch, bucket_rows=1024, progress=False, val_fraction=0.0)
+    cfg = TrainConfig(
+        batch_size=args.batch, bucket_rows=1024, progress=False, val_fraction=0.0, weight_decay=0.0
+    )
     data = make_data(spec, args.rows)
     steps = -(-args.rows // args.batch)
     device = device_name()
