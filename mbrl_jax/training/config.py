@@ -21,6 +21,9 @@ from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
 
 NORMALIZER_MODES = ("recompute", "keep")
+VAL_SPLITS = ("flights", "rows")
+STOP_METRICS = ("nll", "mse")
+ACTION_SCALINGS = ("minmax", "standard")
 
 
 @dataclasses.dataclass
@@ -64,16 +67,29 @@ class TrainConfig:
       batch_size: rows per member per Adam step (paper: 32).
       lr: Adam learning rate (paper: 5e-4).
       weight_decay: L2 coefficient on the network weights (not on the log-variance bounds),
-        added to the gradient before Adam; 0 as in the paper.
+        added to the gradient before Adam (default 1e-4; the paper: 0).
+      input_noise: standard deviation of Gaussian noise added to the normalised inputs of each
+        training minibatch (a smoothness regulariser; 0 = off, the paper).
+      mse_weight: coefficient of the ensemble members' mean squared error (normalised units,
+        mean over dims) added to the NLL; the NLL alone (0, the paper) lets a member explain a
+        hard row by a larger variance instead of a better mean.
       bound_penalty: coefficient on ``sum(max_logvar) - sum(min_logvar)`` (PETS: 0.01).
       bootstrap: each member trains on its own resample (with replacement) of the training rows;
         ``False`` gives every member all rows (members still differ by init and shuffling).
-      val_fraction: share of the stacked (s, a, s') tuples held out at random for validation
-        (the paper's split); 0 disables validation and early stopping.
-      early_stopping: stop when the validation NLL has not improved by ``min_delta`` for
-        ``patience`` epochs and return the best epoch's parameters (off: all ``epochs`` run and
-        the last parameters are returned, as in the paper).
+      val_fraction: share held out for validation; 0 disables validation and early stopping.
+      val_split: ``flights``: whole flights are held out (about ``val_fraction`` of the
+        stacked rows; neighbouring steps of one flight are nearly the same sample, so a random
+        row split measures interpolation, not prediction on a new flight); ``rows``: random
+        (s, a, s') tuples, the paper's split. Stacked data without flight ids split by rows.
+      early_stopping: stop when the validation ``stop_metric`` has not improved by
+        ``min_delta`` for ``patience`` epochs and return the best epoch's parameters (off: all
+        ``epochs`` run and the last parameters are returned, as in the paper). On by default:
+        on the real flights of ``benchmarks/real_data.py`` it improves the 12-step open-loop
+        error most (RESULTS.md).
       patience / min_delta: see ``early_stopping``.
+      stop_metric: what early stopping (and the best epoch) watches: ``nll`` (the training
+        objective) or ``mse`` (the ensemble mean's squared error in normalised target units,
+        mean over dims: what one-step prediction and planning use).
       bucket_rows: the training and validation rows are padded to a multiple of this (with a
         zero weight), so a dataset that grows between rollouts reuses the compiled epoch until it
         crosses a bucket boundary. Must be a multiple of ``batch_size``.
@@ -82,30 +98,41 @@ class TrainConfig:
         changes from random to on-policy actions; the warm start is re-fitted within a few
         epochs); ``keep``: reuse the normaliser passed to ``fit`` (computed when none is given).
       min_std: floor on normaliser standard deviations (constant channels).
+      action_scaling: ``minmax``: each PWM channel to [-1, 1] over its training range (the
+        authors'); ``standard``: mean 0, std 1 per channel (a few takeoff or stop PWMs then do
+        not squeeze every other command into a small interval).
       prune: names of the pruning rules of :mod:`mbrl_jax.data.prune` applied by ``fit``, in
         order (all four by default, as the authors' code); ``[]`` prunes nothing.
       prune_params: keyword arguments per rule name (thresholds); rules not listed use the
-        function defaults.
+        function defaults. ``conf/train/paper.yaml`` holds the authors' per-step thresholds.
+      control_hz: the rate for rate-dependent pruning thresholds; ``None`` (default) reads it
+        from the dataset's timestamps.
       progress: show a tqdm bar over epochs.
     """
 
     epochs: int = 60
     batch_size: int = 32
     lr: float = 5e-4
-    weight_decay: float = 0.0
+    weight_decay: float = 1e-4
+    input_noise: float = 0.0
+    mse_weight: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
     val_fraction: float = 0.1
-    early_stopping: bool = False
-    patience: int = 5
+    val_split: str = "flights"
+    early_stopping: bool = True
+    patience: int = 10
     min_delta: float = 0.0
+    stop_metric: str = "mse"
     bucket_rows: int = 1024
     normalizer: str = "recompute"
     min_std: float = 1e-3
+    action_scaling: str = "minmax"
     prune: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_RULES))
     prune_params: dict[str, dict[str, Any]] = dataclasses.field(
         default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()}
     )
+    control_hz: float | None = None
     progress: bool = True
 
 
@@ -116,6 +143,8 @@ class TrainHyper:
     lr: float = 5e-4
     batch_size: int = 32
     weight_decay: float = 0.0
+    input_noise: float = 0.0
+    mse_weight: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
 
@@ -176,8 +205,18 @@ def validate_train_config(cfg: TrainConfig) -> None:
         ("batch_size", cfg.batch_size >= 1, ">= 1"),
         ("lr", cfg.lr > 0, "> 0"),
         ("weight_decay", cfg.weight_decay >= 0, ">= 0"),
+        ("input_noise", cfg.input_noise >= 0, ">= 0"),
+        ("mse_weight", cfg.mse_weight >= 0, ">= 0"),
         ("val_fraction", 0.0 <= cfg.val_fraction < 1.0, "in [0, 1)"),
+        ("val_split", cfg.val_split in VAL_SPLITS, f"one of {list(VAL_SPLITS)}"),
+        (
+            "action_scaling",
+            cfg.action_scaling in ACTION_SCALINGS,
+            f"one of {list(ACTION_SCALINGS)}",
+        ),
+        ("control_hz", cfg.control_hz is None or cfg.control_hz > 0, "None or > 0"),
         ("patience", cfg.patience >= 1, ">= 1"),
+        ("stop_metric", cfg.stop_metric in STOP_METRICS, f"one of {list(STOP_METRICS)}"),
         ("min_std", cfg.min_std > 0, "> 0"),
         (
             "bucket_rows",
@@ -201,6 +240,8 @@ def train_hyper(cfg: Any) -> TrainHyper:
         lr=float(cfg.lr),
         batch_size=int(cfg.batch_size),
         weight_decay=float(cfg.weight_decay),
+        input_noise=float(cfg.input_noise),
+        mse_weight=float(cfg.mse_weight),
         bound_penalty=float(cfg.bound_penalty),
         bootstrap=bool(cfg.bootstrap),
     )

@@ -169,14 +169,22 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         return TrainData(x=x, y=y, n=n, boot=boot)
 
     def loss_fn(params, x, y, w):
-        return ensemble_loss(ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty)
+        loss, aux = ensemble_loss(
+            ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty
+        )
+        if hyper.mse_weight > 0:  # the mean's squared error beside the NLL (mean over dims)
+            loss = loss + hyper.mse_weight * aux["mse"]
+        return loss, aux
 
-    def sgd_step(carry, rows, w, data: TrainData):
-        """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``."""
+    def sgd_step(carry, rows, w, key, data: TrainData):
+        """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``
+        (``key`` draws the input noise, when ``hyper.input_noise > 0``)."""
 
         def update(c):
             p, o = c
             x, y = data.x[rows], data.y[rows]  # [E, B, D], [E, B, S]
+            if hyper.input_noise > 0:
+                x = x + hyper.input_noise * jax.random.normal(key, x.shape, x.dtype)
             (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w)
             updates, o = tx.update(grads, o, p)
             return (optax.apply_updates(p, updates), o), jnp.stack([loss, aux["nll"], aux["mse"]])
@@ -207,11 +215,13 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         rows = rows.reshape(num_members, nb, bsz).transpose(1, 0, 2)  # [nb, E, B]
         w = w.reshape(num_members, nb, bsz).transpose(1, 0, 2)
 
+        keys = jax.random.split(jax.random.fold_in(key, state.epoch + (1 << 20)), nb)
+
         def body(carry, batch):
             return sgd_step(carry, *batch, data)
 
         (params, opt_state), (m, counts) = jax.lax.scan(
-            body, (state.params, state.opt_state), (rows, w)
+            body, (state.params, state.opt_state), (rows, w, keys)
         )
         total = jnp.maximum(counts.sum(), 1.0)
         mean = (m * counts[:, None]).sum(0) / total
@@ -228,7 +238,8 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
           stopping watches it); ``nll_member`` [E]: the same per member; ``nll_dim`` [S]: full
           Gaussian NLL per dim in raw units (nats, with ``log 2π / 2``), averaged over members;
           ``rmse`` [S]: RMSE of the ensemble-mean prediction of ``s_{t+1}`` in raw units;
-          ``rmse_member`` [E, S]: each member's RMSE in raw units.
+          ``rmse_member`` [E, S]: each member's RMSE in raw units; ``mse`` []: the ensemble
+          mean's squared error in normalised target units, mean over rows and dims.
         """
         traces["evaluate"] += 1
         mean, logvar = ensemble.apply(params, data.x)  # [E, V, S]
@@ -241,6 +252,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         rmse_member = jnp.sqrt((raw_err**2 * w).sum(1) / count)
         ens_err = raw_err.mean(0)
         rmse = jnp.sqrt((ens_err**2 * w[0]).sum(0) / count)
+        mse = ((ens_err / norm.target_std) ** 2 * w[0]).sum() / (count * ens_err.shape[-1])
         nll_dim = nll_dim_member.mean(0) + jnp.log(norm.target_std) + HALF_LOG_2PI
         return {
             "nll": nll_member.mean(),
@@ -248,6 +260,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
             "nll_dim": nll_dim,
             "rmse": rmse,
             "rmse_member": rmse_member,
+            "mse": mse,
         }
 
     return Trainer(
