@@ -27,7 +27,8 @@ from sim.fast_env import make_env
 
 def build(samples, members, hidden, horizon, hz=50.0, backend="xla", precision="float32"):
     """An endless flight (no termination), an untrained ensemble and its batched MPC policy."""
-    cfg = SimConfig(max_time_s=1e6, max_angle_deg=1e6, room_size=[1e6, 1e6, 1e6])
+    cfg = SimConfig(max_time_s=1e6, liftoff_window_s=1e6, max_angle_deg=1e6,
+                    room_size=[1e6, 1e6, 1e6])  # fmt: skip
     env = make_env(cfg, hz)
     model = make_dynamics(DynamicsSpec(num_members=members, hidden=(hidden, hidden)))
     params = model.init(jax.random.key(0))

@@ -166,9 +166,12 @@ def bench_jax_env(
     import jax.numpy as jnp
 
     from sim.config import SimConfig
-    from sim.fast_env import hover_pwm, make_env, takeoff_pwm
+    from sim.episode import TakeoffProfile, takeoff_schedule
+    from sim.fast_env import hover_pwm, make_env
 
-    cfg = SimConfig(max_time_s=1e6, cmd_drop_prob=0.02, gyro_noise_growth=0.01)
+    # endless flights: no cap, and a world that has not lifted off keeps flying
+    cfg = SimConfig(max_time_s=1e6, liftoff_window_s=1e6, cmd_drop_prob=0.02,
+                    gyro_noise_growth=0.01)  # fmt: skip
     if backend == "fast":
         env = make_env(cfg, control_hz, unroll=unroll)
         if unroll is True or unroll > 1:
@@ -178,7 +181,8 @@ def bench_jax_env(
 
         env = make_mjx_env(cfg, control_hz)
     u = jnp.asarray(hover_pwm(cfg))
-    ramp = takeoff_pwm(cfg, control_hz) if start == "floor" else u[None]
+    ramp = (jnp.asarray(takeoff_schedule(TakeoffProfile(), hover_pwm(cfg), control_hz))
+            if start == "floor" else u[None])  # fmt: skip
     k_ramp = int(ramp.shape[0]) if start == "floor" else 0
     if start == "floor":
         backend = f"{backend}_floor"
@@ -384,12 +388,13 @@ def main(argv=None):
             calls = 100 if a.quick else 500
             floor = None
             if start == "floor":
-                from sim.config import SimConfig
-                from sim.fast_env import takeoff_pwm
+                from sim.episode import TakeoffProfile
 
-                c = SimConfig()
-                k = int(takeoff_pwm(c, a.control_hz).shape[0])
-                floor = (k, c.takeoff_start_frac, c.takeoff_end_frac, 500 // a.control_hz)
+                # crazyflow flies a linear ramp of rotor speed over the same steps, from the
+                # profile's start to its peak fraction (the work, not the shape, is compared)
+                tp = TakeoffProfile()
+                k = int(round(tp.duration_s * a.control_hz))
+                floor = (k, tp.start_frac, tp.peak_frac, 500 // a.control_hz)
             args_ = (cf_steps, reps, calls, min_s, rows, floor)
             bench_crazyflow(a.crazyflow_python, batches, *args_)
     if "mjx" in backends:
