@@ -13,6 +13,7 @@ A config may arrive as the dataclass, as a hydra ``DictConfig`` or as one frozen
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -21,6 +22,7 @@ from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
 
 NORMALIZER_MODES = ("recompute", "keep")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclasses.dataclass
@@ -87,6 +89,10 @@ class TrainConfig:
       prune_params: keyword arguments per rule name (thresholds); rules not listed use the
         function defaults.
       progress: show a tqdm bar over epochs.
+      lr_schedule: ``constant`` (the paper's Adam) or ``cosine``: epoch ``k`` of ``epochs`` steps
+        at ``lr * (1 + cos(pi k / epochs)) / 2`` (Loshchilov & Hutter 2017, one value an epoch),
+        so the last epochs take small steps and the returned parameters sit near a minimum
+        instead of wherever constant-step Adam's noise left them (see :func:`lr_scale`).
     """
 
     epochs: int = 60
@@ -107,6 +113,7 @@ class TrainConfig:
         default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()}
     )
     progress: bool = True
+    lr_schedule: str = "constant"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,6 +192,7 @@ def validate_train_config(cfg: TrainConfig) -> None:
             f"a positive multiple of batch_size ({cfg.batch_size})",
         ),
         ("normalizer", cfg.normalizer in NORMALIZER_MODES, f"one of {list(NORMALIZER_MODES)}"),
+        ("lr_schedule", cfg.lr_schedule in LR_SCHEDULES, f"one of {list(LR_SCHEDULES)}"),
     ]
     for name, ok, what in checks:
         if not ok:
@@ -204,6 +212,13 @@ def train_hyper(cfg: Any) -> TrainHyper:
         bound_penalty=float(cfg.bound_penalty),
         bootstrap=bool(cfg.bootstrap),
     )
+
+
+def lr_scale(cfg: TrainConfig, epoch: int) -> float:
+    """The factor on ``cfg.lr`` in epoch ``epoch`` (0-based) of a fit of ``cfg.epochs``."""
+    if cfg.lr_schedule == "cosine":
+        return 0.5 * (1.0 + math.cos(math.pi * epoch / cfg.epochs))
+    return 1.0
 
 
 def prune_rules(cfg: Any) -> dict[str, dict[str, Any]]:

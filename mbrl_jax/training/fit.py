@@ -29,7 +29,7 @@ from mbrl_jax.data.history import Stacked, stack_history
 from mbrl_jax.data.prune import prune
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
 from mbrl_jax.models.ensemble import Params
-from mbrl_jax.training.config import TrainConfig, as_train_config, prune_rules
+from mbrl_jax.training.config import TrainConfig, as_train_config, lr_scale, prune_rules
 from mbrl_jax.training.trainer import (
     EvalData,
     Trainer,
@@ -169,7 +169,7 @@ def fit_stacked(
     bar = tqdm(range(cfg.epochs), desc="train", disable=not cfg.progress, leave=False)
     epochs_run = 0
     for ep in bar:
-        state, m = trainer.epoch(state, tdata, k_epoch)
+        state, m = trainer.epoch(state, tdata, k_epoch, lr_scale(cfg, ep))
         m = jax.device_get(m)
         epochs_run = ep + 1
         history["train_loss"].append(m["loss"])

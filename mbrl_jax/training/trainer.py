@@ -9,9 +9,10 @@
   resample, with replacement, of the ``n`` valid rows);
 * ``init(params) -> TrainState``: Adam's state for some parameters; ``init_params(key)``: the
   model's jitted init;
-* ``epoch(state, data, key) -> (state, metrics)``: one pass of every member over its bootstrap
-  sample, a ``lax.scan`` over minibatches, all members at once through the ensemble's vmapped
-  parameter axis; the key shuffles each member's sample;
+* ``epoch(state, data, key, lr_scale=1.0) -> (state, metrics)``: one pass of every member over
+  its bootstrap sample, a ``lax.scan`` over minibatches, all members at once through the
+  ensemble's vmapped parameter axis; the key shuffles each member's sample; ``lr_scale`` (traced,
+  so a schedule compiles once) multiplies the learning rate for this epoch;
 * ``evaluate(params, norm, data) -> metrics``: validation NLL and per-dim RMSE in raw units.
 
 Row counts are padded to a bucket (``TrainConfig.bucket_rows``) and carried as a traced ``n``
@@ -99,7 +100,7 @@ class Trainer(NamedTuple):
     init_params: Callable[[jax.Array], Params]
     encode: Callable[..., tuple[jax.Array, jax.Array]]
     make_train_data: Callable[..., TrainData]
-    epoch: Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict]]
+    epoch: Callable[..., tuple[TrainState, dict]]
     evaluate: Callable[[Params, Normalizer, EvalData], dict]
     traces: collections.Counter
 
@@ -171,7 +172,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
     def loss_fn(params, x, y, w):
         return ensemble_loss(ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty)
 
-    def sgd_step(carry, rows, w, data: TrainData):
+    def sgd_step(carry, rows, w, data: TrainData, lr_scale):
         """One Adam step of every member on its minibatch ``rows [E, B]`` with weights ``w``."""
 
         def update(c):
@@ -179,6 +180,8 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
             x, y = data.x[rows], data.y[rows]  # [E, B, D], [E, B, S]
             (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w)
             updates, o = tx.update(grads, o, p)
+            # Adam's step is linear in lr: scaling the update is the schedule, moments untouched
+            updates = jax.tree.map(lambda u: u * lr_scale, updates)
             return (optax.apply_updates(p, updates), o), jnp.stack([loss, aux["nll"], aux["mse"]])
 
         def skip(c):
@@ -189,8 +192,9 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         return carry, (metrics, count)
 
     @jax.jit
-    def epoch(state: TrainState, data: TrainData, key: jax.Array):
-        """One pass of each member over its bootstrap sample in random order.
+    def epoch(state: TrainState, data: TrainData, key: jax.Array, lr_scale=1.0):
+        """One pass of each member over its bootstrap sample in random order, at ``lr_scale``
+        times the learning rate.
 
         Returns:
           the new state and ``{'loss', 'nll', 'mse'}``: row-weighted means over the epoch's
@@ -208,7 +212,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         w = w.reshape(num_members, nb, bsz).transpose(1, 0, 2)
 
         def body(carry, batch):
-            return sgd_step(carry, *batch, data)
+            return sgd_step(carry, *batch, data, lr_scale)
 
         (params, opt_state), (m, counts) = jax.lax.scan(
             body, (state.params, state.opt_state), (rows, w)

@@ -5,8 +5,17 @@ import numpy as np
 import pytest
 
 from mbrl_jax.data.history import stack_history
-from mbrl_jax.models.dynamics import DynamicsSpec, make_dynamics
-from mbrl_jax.training import TrainConfig, fit, fit_stacked, format_metrics, split_validation
+from mbrl_jax.models.dynamics import DynamicsSpec, fit_normalizer, make_dynamics
+from mbrl_jax.training import (
+    TrainConfig,
+    as_train_config,
+    fit,
+    fit_stacked,
+    format_metrics,
+    get_trainer,
+    split_validation,
+)
+from mbrl_jax.training.config import lr_scale
 
 from .conftest import synthetic_flights
 
@@ -22,7 +31,7 @@ PEND_SPEC = DynamicsSpec(
 @pytest.fixture(scope="module")
 def pendulum_fit(pendulum_train):
     model = make_dynamics(PEND_SPEC)
-    cfg = TrainConfig(epochs=30, lr=2e-3, progress=False, prune=[])
+    cfg = TrainConfig(epochs=30, lr=2e-3, progress=False, prune=[], lr_schedule="cosine")
     return model, fit_stacked(model, pendulum_train, cfg, jax.random.key(0))
 
 
@@ -31,7 +40,12 @@ def test_learns_damped_pendulum_to_stated_one_step_error(pendulum_fit, pendulum_
 
     Stated bound, on fresh trajectories: one-step RMSE of the ensemble mean below 0.002 rad in θ
     and 0.03 rad/s in θ', and below 5% of the error of predicting "no change" (0.093 rad,
-    0.29 rad/s). Measured when written: about 0.0003 rad and 0.004 rad/s.
+    0.29 rad/s). The fit anneals the learning rate (``lr_schedule="cosine"``), so the bound
+    tests the model near a minimum: with constant-lr Adam at 2e-3 the last iterate wanders
+    (validation θ' RMSE 5-59 mrad/s from one epoch to the next), its θ' error over 40 seeds had
+    median 11 and max 27 mrad/s with 10 of 40 above 5% (14.6 mrad/s), and a change of float
+    rounding (another CPU, another XLA) drew another value. Cosine, 40 seeds: θ' median 3.8, max
+    5.2 mrad/s; θ max 0.24 mrad; spread/error 4.4-8.0; key 0 gives 0.13 mrad and 3.7 mrad/s.
     """
     model, result = pendulum_fit
     te = pendulum_test
@@ -58,6 +72,30 @@ def test_history_records_every_epoch(pendulum_fit):
     np.testing.assert_allclose(r.val_metrics["nll"], r.history["val_nll"][-1])
     text = format_metrics(r.val_metrics, ("theta", "omega"))
     assert "theta" in text and "omega" in text
+
+
+def test_cosine_schedule_scales_each_epochs_step():
+    """``lr_scale`` is the cosine factor per epoch, and the trainer's step is linear in it."""
+    cos = TrainConfig(epochs=4, lr_schedule="cosine")
+    assert [lr_scale(cos, k) for k in range(4)] == pytest.approx([1.0, 0.8535534, 0.5, 0.1464466])
+    assert lr_scale(TrainConfig(epochs=4), 3) == 1.0
+    with pytest.raises(ValueError, match="lr_schedule = 'linear': must be one of"):
+        as_train_config({"lr_schedule": "linear"})
+    trainer = get_trainer(MODEL9, TrainConfig(lr=LR9))
+    st = stack_history(synthetic_flights(num_flights=2, steps=20, seed=4), MODEL9.spec.history)
+    x, y = trainer.encode(fit_normalizer(MODEL9.spec, st), st.states, st.actions, st.next_states)
+    rows = TrainConfig().batch_size  # one minibatch: the epoch is one Adam step
+    data = trainer.make_train_data(x[:rows], y[:rows], rows, jax.random.key(1))
+    s0 = trainer.init(trainer.init_params(jax.random.key(0)))
+    moved = {}
+    for scale in (1.0, 0.5, 0.0):
+        s1, _ = trainer.epoch(s0, data, jax.random.key(2), scale)
+        delta = jax.tree.map(lambda a, b: np.ravel(a - b), s1.params, s0.params)
+        moved[scale] = np.concatenate(jax.tree.leaves(delta))
+    assert np.abs(moved[1.0]).max() > 0.5 * LR9  # Adam's first step is about lr per weight
+    np.testing.assert_array_equal(moved[0.0], 0.0)
+    # (p + u) - p rounds to float32 spacing at p (min_logvar is near -10): < 1e-6, 0.1% of a step
+    np.testing.assert_allclose(moved[0.5], 0.5 * moved[1.0], rtol=0, atol=1e-6)
 
 
 def test_split_is_a_random_partition(pendulum_train):
