@@ -4,6 +4,11 @@ The hydra tree lives in ``conf/``; ``conf/config.yaml`` extends ``base_config`` 
 :class:`Config` schema below), and each group yaml extends its own schema (``base_<name>``), so
 a wrong type or an unknown key fails with hydra's message before any work starts.
 
+Values of the right type but out of range (a negative horizon, a drop probability of 2, a control
+rate that does not divide the physics rate) are refused by :func:`validate`, which
+:func:`freeze` runs first: every group is checked, and the first bad field raises
+:class:`ConfigError` with a one-line message naming it, before any work starts.
+
 At run time :func:`freeze` turns the composed ``DictConfig`` into the schema's dataclass objects
 (lists become tuples) whose attributes can no longer be set: nothing writes into a config at run
 time, and a frozen config hashes, so it can be closed over or passed as a static jit argument.
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import collections.abc
 import dataclasses
+import math
 import os
 import types
 import typing
@@ -24,9 +30,23 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from mbrl_jax.hardware.config import HardwareConfig
-from mbrl_jax.planning.config import CEMConfig, CostConfig, MPPIConfig, RandomShooterConfig
-from mbrl_jax.training.config import ModelConfig, TrainConfig
-from sim.config import SimConfig
+from mbrl_jax.hardware.config import validate as validate_hardware
+from mbrl_jax.models.propagation import PRECISIONS
+from mbrl_jax.planning.config import (
+    PROPAGATIONS,
+    CEMConfig,
+    CostConfig,
+    MPPIConfig,
+    RandomShooterConfig,
+)
+from mbrl_jax.training.config import (
+    ModelConfig,
+    TrainConfig,
+    dynamics_spec,
+    validate_train_config,
+)
+from sim.config import SimConfig, substeps
+from sim.config import validate as validate_sim
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 
@@ -110,6 +130,151 @@ def register() -> ConfigStore:
 register()
 
 # ---------------------------------------------------------------------------------------------
+# validation
+
+
+class ConfigError(ValueError):
+    """A config value out of range; the one-line message names the group and field."""
+
+
+def _need(ok: bool, where: str, value: Any, what: str) -> None:
+    if not ok:
+        raise ConfigError(f"{where}={value!r}: must be {what}")
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive(group: str, cfg: Any, names: tuple[str, ...]) -> None:
+    for n in names:
+        v = getattr(cfg, n)
+        _need(_finite(v) and v > 0, f"{group}.{n}", v, "a finite number > 0")
+
+
+def _non_negative(group: str, cfg: Any, names: tuple[str, ...]) -> None:
+    for n in names:
+        v = getattr(cfg, n)
+        _need(_finite(v) and v >= 0, f"{group}.{n}", v, "a finite number >= 0")
+
+
+def _at_least_one(group: str, cfg: Any, names: tuple[str, ...]) -> None:
+    for n in names:
+        v = getattr(cfg, n)
+        _need(v >= 1, f"{group}.{n}", v, ">= 1")
+
+
+def validate_planner(p: Any, group: str = "planner") -> None:
+    """The planner group (random shooter, CEM or MPPI)."""
+    _at_least_one(group, p, ("num_samples", "horizon", "num_particles"))
+    _positive(group, p, ("sigma",))
+    _need(len(p.p_eq) == 4, f"{group}.p_eq", list(p.p_eq), "4 PWMs")
+    _need(
+        0 <= p.pwm_min < p.pwm_max <= 65535,
+        f"{group}.pwm_min/pwm_max",
+        (p.pwm_min, p.pwm_max),
+        "0 <= pwm_min < pwm_max <= 65535",
+    )
+    _need(
+        p.propagation in PROPAGATIONS, f"{group}.propagation", p.propagation, f"in {PROPAGATIONS}"
+    )
+    _need(p.precision in PRECISIONS, f"{group}.precision", p.precision, f"in {PRECISIONS}")
+    backends = ("auto", "xla", "pallas")
+    _need(p.backend in backends, f"{group}.backend", p.backend, f"in {backends}")
+    _need(p.chunk == -1 or p.chunk >= 1, f"{group}.chunk", p.chunk, "-1 (no chunking) or >= 1")
+    _need(p.devices >= 0, f"{group}.devices", p.devices, ">= 0 (0: every device)")
+    if hasattr(p, "num_elites"):  # CEM
+        _at_least_one(group, p, ("iterations",))
+        _need(
+            1 <= p.num_elites <= p.num_samples,
+            f"{group}.num_elites",
+            p.num_elites,
+            f"in 1..num_samples ({p.num_samples})",
+        )
+        _need(0 <= p.alpha < 1, f"{group}.alpha", p.alpha, "in [0, 1)")
+        _non_negative(group, p, ("min_sigma",))
+    if hasattr(p, "temperature"):  # MPPI
+        _at_least_one(group, p, ("iterations",))
+        _positive(group, p, ("temperature",))
+        _need(0 < p.beta <= 1, f"{group}.beta", p.beta, "in (0, 1]")
+
+
+def validate_cost(c: Any, group: str = "cost") -> None:
+    weights = ("angle_weight", "rate_weight", "yaw_weight", "action_weight", "terminal_weight")
+    _non_negative(group, c, weights)
+    _positive(group, c, ("action_scale",))
+    _need(len(c.p_eq) == 4, f"{group}.p_eq", list(c.p_eq), "4 PWMs")
+
+
+def validate_experiment(e: Any, group: str = "experiment") -> None:
+    _need(e.num_rollouts >= 0, f"{group}.num_rollouts", e.num_rollouts, ">= 0")
+    _at_least_one(group, e, ("flights_per_rollout", "initial_points", "eval_multistep"))
+    _at_least_one(group, e, ("chunk_steps",))
+    k = e.keep_checkpoints
+    _need(k is None or k >= 1, f"{group}.keep_checkpoints", k, "null (keep all) or >= 1")
+
+
+def _sim_ranges(s: Any, group: str = "sim") -> None:
+    _positive(group, s, ("physics_hz", "estimator_hz", "mass", "gravity", "max_time_s"))
+    _positive(group, s, ("battery_capacity_ah", "thrust_ref_voltage", "max_angle_deg"))
+    _positive(group, s, ("gyro_lpf_hz", "accel_lpf_hz", "gyro_range_dps", "accel_range_g"))
+    _non_negative(group, s, ("obs_latency_s", "cmd_delay_s", "thrust_scale_std", "battery_r_int"))
+    _non_negative(group, s, ("gyro_noise_density_dps", "accel_noise_density_g"))
+    _non_negative(group, s, ("gyro_vibration_dps", "accel_vibration", "gyro_noise_growth"))
+    _need(1 <= s.pwm_bits <= 16, f"{group}.pwm_bits", s.pwm_bits, "in 1..16")
+    for n in ("gyro_lpf_hz", "accel_lpf_hz"):  # a 2-pole filter needs a cutoff below Nyquist
+        v = getattr(s, n)
+        _need(v < s.physics_hz / 2, f"{group}.{n}", v, f"below physics_hz/2 ({s.physics_hz / 2})")
+    _need(
+        0 < s.battery_v_empty < s.battery_v_full,
+        f"{group}.battery_v_empty/battery_v_full",
+        (s.battery_v_empty, s.battery_v_full),
+        "0 < empty < full",
+    )
+    _need(
+        all(_finite(x) and x > 0 for x in s.thrust_scale),
+        f"{group}.thrust_scale",
+        list(s.thrust_scale),
+        "4 finite factors > 0",
+    )
+    try:
+        validate_sim(s)
+    except ValueError as e:
+        raise ConfigError(f"{group}: {e}") from None
+
+
+def validate(cfg: Any) -> Any:
+    """Checks every group of a composed :class:`Config` (dataclasses, frozen or not).
+
+    Returns ``cfg``; raises :class:`ConfigError` naming the first out-of-range field. Types and
+    unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
+    fit together (``control.hz`` divides ``sim.physics_hz``; the hardware's 25..100 Hz).
+    """
+    try:
+        dynamics_spec(cfg.model)
+        validate_train_config(cfg.train)
+    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
+        raise ConfigError(
+            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
+        ) from None
+    validate_planner(cfg.planner)
+    validate_cost(cfg.cost)
+    _positive("control", cfg.control, ("hz",))
+    _sim_ranges(cfg.sim)
+    try:
+        substeps(cfg.sim, cfg.control.hz)
+    except ValueError as e:
+        raise ConfigError(f"control.hz / sim.physics_hz: {e}") from None
+    try:
+        validate_hardware(cfg.hardware)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    validate_experiment(cfg.experiment)
+    _need(cfg.seed >= 0, "seed", cfg.seed, ">= 0")
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------
 # freezing
 
 _FROZEN_CLASSES: dict[type, type] = {}
@@ -157,8 +322,14 @@ def _freeze_value(v):
 
 
 def freeze(cfg: DictConfig | Any) -> Any:
-    """Composed ``DictConfig`` (or schema dataclass) -> frozen, hashable schema objects."""
+    """Composed ``DictConfig`` (or schema dataclass) -> validated, frozen, hashable schema objects.
+
+    Raises:
+      ConfigError: a value out of range (see :func:`validate`).
+    """
     obj = OmegaConf.to_object(cfg) if isinstance(cfg, DictConfig) else cfg
+    if isinstance(obj, Config):
+        validate(obj)
     return _freeze_value(obj)
 
 

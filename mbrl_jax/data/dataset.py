@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import struct
 import tempfile
 import zipfile
+import zlib
 from typing import NamedTuple
 
 import numpy as np
@@ -47,6 +49,23 @@ FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "timestamps": (np.dtype(np.float64), ()),
     "vbat": (np.dtype(np.float32), ()),
 }
+
+# what numpy and zipfile raise on a damaged archive or member: a flipped bit can turn the zip
+# headers into a claim of another compression method (NotImplementedError, zlib.error), an
+# encrypted member (RuntimeError), or a bad .npy header (ValueError, struct.error)
+_READ_ERRORS = (
+    OSError,
+    ValueError,
+    EOFError,
+    KeyError,
+    zipfile.BadZipFile,
+    NotImplementedError,
+    RuntimeError,
+    OverflowError,
+    MemoryError,
+    struct.error,
+    zlib.error,
+)
 
 
 class DatasetFormatError(ValueError):
@@ -223,6 +242,11 @@ def save(path: str | os.PathLike, ds: TransitionDataset) -> None:
         raise
 
 
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text[:200]}" if text else type(e).__name__
+
+
 def load(path: str | os.PathLike) -> TransitionDataset:
     """Reads a file written by :func:`save` (or by the hardware logger's export).
 
@@ -233,8 +257,10 @@ def load(path: str | os.PathLike) -> TransitionDataset:
     path = os.fspath(path)
     try:
         npz = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:  # not a zip, truncated, pickle
-        raise DatasetFormatError(f"{path}: not a readable .npz transition dataset ({e})") from e
+    except _READ_ERRORS as e:  # not a zip, truncated, a pickle, a damaged directory
+        raise DatasetFormatError(
+            f"{path}: not a readable .npz transition dataset ({_one_line(e)})"
+        ) from e
     with npz:
         keys = set(npz.files)
 
@@ -242,8 +268,10 @@ def load(path: str | os.PathLike) -> TransitionDataset:
             # members are read lazily: a damaged or pickled member only fails here
             try:
                 return npz[name]
-            except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
-                raise DatasetFormatError(f"{path}: field '{name}' unreadable ({e})") from e
+            except _READ_ERRORS as e:
+                raise DatasetFormatError(
+                    f"{path}: field '{name}' unreadable ({_one_line(e)})"
+                ) from e
 
         if "schema" not in keys:
             raise DatasetFormatError(f"{path}: field 'schema' missing: not a {SCHEMA} file")

@@ -3,8 +3,9 @@
 A flight is appended to ``flight_XXXX.mbrlog`` while it flies: every control step is one frame
 written with a single ``os.write`` (so it is in the kernel, and survives a ``kill -9`` of this
 process, as soon as the step's command has left), and the file is ``fsync``-ed at least every
-``fsync_interval_s`` (<= 0.1 s) against a machine crash. A reader stops at the first incomplete
-or corrupt frame, so a journal cut anywhere is still readable up to its last whole step.
+``fsync_interval_s`` (<= 0.1 s) against a machine crash. A reader keeps every whole frame: a
+journal cut anywhere is readable up to its last whole step, and a damaged stretch inside it is
+skipped up to the next whole frame.
 
 File layout (little endian)::
 
@@ -148,51 +149,94 @@ class FlightLogWriter:
 
 class Flight(NamedTuple):
     """A read journal: header dict, steps as arrays (fields of :class:`StepRecord`, leading axis
-    = steps), events (dicts), and whether the file ended in a partial or corrupt frame."""
+    = steps), events (dicts), whether the file ended in a partial or corrupt frame, and how many
+    damaged stretches inside the file were skipped to reach the whole frames after them."""
 
     header: dict
     steps: dict[str, np.ndarray]
     events: list[dict]
     truncated: bool
+    damaged: int = 0
 
     @property
     def stop(self) -> dict | None:
         return next((e for e in self.events if e.get("event") == "stop"), None)
 
 
+def _frame_at(data: bytes, pos: int) -> tuple[int, object, int] | None:
+    """``(kind, decoded payload, end)`` of a whole, valid frame at ``pos``, else ``None``.
+
+    Valid: a known kind, the length that kind has (a STEP is exactly ``STEP_SIZE``), inside the
+    file, a matching CRC, and (an EVENT) a JSON object."""
+    if pos + _FRAME_HEAD.size > len(data):
+        return None
+    kind, length = _FRAME_HEAD.unpack_from(data, pos)
+    if kind == KIND_STEP and length != STEP_SIZE or kind not in (KIND_STEP, KIND_EVENT):
+        return None
+    body_end = pos + _FRAME_HEAD.size + length
+    end = body_end + _CRC.size
+    if end > len(data) or _CRC.unpack_from(data, body_end)[0] != zlib.crc32(data[pos:body_end]):
+        return None
+    payload = data[pos + _FRAME_HEAD.size : body_end]
+    if kind == KIND_STEP:
+        return kind, _decode_step(payload), end
+    try:
+        event = json.loads(payload)
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError
+        return None
+    return (kind, event, end) if isinstance(event, dict) else None
+
+
+def _read_header(path: str, data: bytes) -> tuple[dict, int]:
+    if len(data) < len(MAGIC) + 4 or data[: len(MAGIC)] != MAGIC:
+        what = "bad magic" if data[: len(MAGIC)] != MAGIC[: len(data)] else "cut in its header"
+        raise ds_lib.DatasetFormatError(f"{path}: not a flight journal ({what}, {len(data)} B)")
+    (n,) = struct.unpack_from("<I", data, len(MAGIC))
+    start = len(MAGIC) + 4
+    if start + n > len(data):
+        raise ds_lib.DatasetFormatError(
+            f"{path}: flight journal cut in its header ({len(data)} B, header needs {start + n})"
+        )
+    try:
+        header = json.loads(data[start : start + n])
+    except ValueError as e:
+        raise ds_lib.DatasetFormatError(f"{path}: flight journal header is not JSON ({e})") from e
+    if not isinstance(header, dict) or "flight_id" not in header:
+        raise ds_lib.DatasetFormatError(f"{path}: flight journal header has no 'flight_id'")
+    return header, start + n
+
+
 def read_flight(path: str) -> Flight:
-    """Reads a journal up to its last whole frame (a writer killed mid-frame loses that frame)."""
+    """Reads every whole frame of a journal.
+
+    A writer killed mid-frame loses only that frame (``truncated``). A damaged stretch inside the
+    file (a flipped bit, a torn write) is skipped up to the next whole frame and counted in
+    ``damaged``: frames resynchronise on their fixed layout and CRC, so no whole record after
+    the damage is lost.
+
+    Raises:
+      DatasetFormatError: not a journal, or its header is cut or unreadable (one line, with path).
+    """
     with open(path, "rb") as f:
         data = f.read()
-    if data[:8] != MAGIC:
-        raise ds_lib.DatasetFormatError(f"{path}: not a flight journal (bad magic)")
-    (n,) = struct.unpack_from("<I", data, 8)
-    header = json.loads(data[12 : 12 + n])
-    pos, steps, events, truncated = 12 + n, [], [], False
+    header, pos = _read_header(path, data)
+    steps, events, damaged, truncated = [], [], 0, False
     while pos < len(data):
-        if pos + 3 > len(data):
-            truncated = True
-            break
-        kind, length = _FRAME_HEAD.unpack_from(data, pos)
-        end = pos + 3 + length + 4
-        if end > len(data):
-            truncated = True
-            break
-        (crc,) = _CRC.unpack_from(data, pos + 3 + length)
-        if crc != zlib.crc32(data[pos : pos + 3 + length]):
-            truncated = True
-            break
-        payload = data[pos + 3 : pos + 3 + length]
-        if kind == KIND_STEP:
-            steps.append(_decode_step(payload))
-        elif kind == KIND_EVENT:
-            events.append(json.loads(payload))
-        pos = end
+        frame = _frame_at(data, pos)
+        if frame is None:
+            nxt = next((p for p in range(pos + 1, len(data)) if _frame_at(data, p)), None)
+            if nxt is None:  # nothing whole after this point: a cut or corrupt tail
+                truncated = True
+                break
+            damaged, pos = damaged + 1, nxt
+            continue
+        kind, value, pos = frame
+        (steps if kind == KIND_STEP else events).append(value)
     cols = {
         name: np.array([getattr(r, name) for r in steps]) if steps else np.zeros((0,))
         for name in StepRecord._fields
     }
-    return Flight(header, cols, events, truncated)
+    return Flight(header, cols, events, truncated, damaged)
 
 
 def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.TransitionDataset:

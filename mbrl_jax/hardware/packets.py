@@ -36,6 +36,10 @@ applied PWMs in one block and the battery in a second, slower one::
     battery block, 100 ms: pm.vbat as float (4 bytes)
 
 FP16 carries ~3 significant digits: 0.125 deg at 180 deg, 1 deg/s at 1000 deg/s, 0.004 g at 1 g.
+
+Decoding never trusts the bytes: a command of the wrong length, a log payload of the wrong
+length, a sample missing a variable or carrying a NaN/inf raises :class:`PacketError` (a
+``ValueError``) with a one-line message, and the sample is dropped rather than flown on.
 """
 
 from __future__ import annotations
@@ -125,6 +129,10 @@ for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK):
 assert struct.calcsize(block_format(APP_BLOCK)) == LOG_MAX_PAYLOAD
 
 
+class PacketError(ValueError):
+    """A packet or log sample that cannot be trusted; the message says what is wrong."""
+
+
 # --------------------------------------------------------------------------------------------
 # command packet
 
@@ -181,9 +189,9 @@ def encode_stop(seq: int) -> bytes:
 
 
 def decode_command(payload: bytes) -> Command:
-    """7 payload bytes -> :class:`Command`. Raises ``ValueError`` on a wrong length."""
+    """7 payload bytes -> :class:`Command`. Raises :class:`PacketError` on a wrong length."""
     if len(payload) != COMMAND_SIZE:
-        raise ValueError(f"command packet has {len(payload)} bytes, expected {COMMAND_SIZE}")
+        raise PacketError(f"command packet has {len(payload)} bytes, expected {COMMAND_SIZE}")
     word, seq, flags = struct.unpack(COMMAND_FORMAT, bytes(payload))
     pwm = (0, 0, 0, 0) if flags & FLAG_STOP else unpack_pwm_hi(word)
     return Command(pwm=pwm, seq=seq, flags=flags)
@@ -213,30 +221,68 @@ class StateSample(NamedTuple):
     t_host: float
 
 
-def _state_from_values(values) -> np.ndarray:
-    s = np.asarray(values[:9], np.float32).copy()
+def _number(values: dict, name: str, finite: bool = True) -> float:
+    try:
+        v = values[name]
+    except (KeyError, TypeError):
+        raise PacketError(f"log sample lacks '{name}'") from None
+    if isinstance(v, bool) or not isinstance(v, int | float | np.number):
+        raise PacketError(f"log sample: '{name}' is {type(v).__name__} {v!r}, not a number")
+    if finite and not np.isfinite(v):
+        raise PacketError(f"log sample: '{name}' is {float(v)} (damaged sample, dropped)")
+    return v
+
+
+def _unsigned(values: dict, name: str, bits: int) -> int:
+    v = _number(values, name)
+    if v != int(v) or not 0 <= v < 1 << bits:
+        raise PacketError(f"log sample: '{name}' is {v!r}, not a {bits}-bit unsigned integer")
+    return int(v)
+
+
+def _state_from_values(values: dict) -> np.ndarray:
+    s = np.asarray([_number(values, v.name) for v in STATE_VARS], np.float32)
     s[6:9] *= G
     return s
 
 
 def decode_app_block(values: dict, t_fw_ms: int = 0, t_host: float = 0.0) -> StateSample:
-    """cflib's ``data`` dict of an :data:`APP_BLOCK` sample -> :class:`StateSample`."""
-    vals = [values[v.name] for v in STATE_VARS]
+    """cflib's ``data`` dict of an :data:`APP_BLOCK` sample -> :class:`StateSample`.
+
+    Raises:
+      PacketError: a variable missing, not a number, NaN/inf, or an id/PWM word out of range.
+    """
     return StateSample(
-        state=_state_from_values(vals),
-        vbat=float(values["pm.vbat"]),
-        seq=int(values["mbrl.seq"]),
-        pwm=np.asarray(unpack_pwm_hi(values["mbrl.pwm"]), np.float32),
+        state=_state_from_values(values),
+        vbat=float(_number(values, "pm.vbat")),
+        seq=_unsigned(values, "mbrl.seq", 16),
+        pwm=np.asarray(unpack_pwm_hi(_unsigned(values, "mbrl.pwm", 32)), np.float32),
         t_fw_ms=int(t_fw_ms),
         t_host=float(t_host),
     )
 
 
+def decode_app_payload(data: bytes, t_fw_ms: int = 0, t_host: float = 0.0) -> StateSample:
+    """The value bytes of one :data:`APP_BLOCK` sample -> :class:`StateSample`.
+
+    What cflib's ``LogConfig.unpack_log_data`` and :func:`decode_app_block` do together, for
+    raw bytes. Raises :class:`PacketError` on a wrong length or a damaged sample."""
+    size = struct.calcsize(block_format(APP_BLOCK))
+    if len(data) != size:
+        raise PacketError(f"app log payload has {len(data)} bytes, expected {size}")
+    return decode_app_block(decode_log_values(APP_BLOCK, bytes(data)), t_fw_ms, t_host)
+
+
 def decode_param_block(values: dict, vbat: float, t_fw_ms: int = 0, t_host=0.0) -> StateSample:
-    """cflib's ``data`` dict of a :data:`PARAM_STATE_BLOCK` sample (+ last battery) -> sample."""
-    vals = [values[v.name] for v in STATE_VARS]
-    pwm = np.asarray([values[f"motor.m{i}"] for i in range(1, 5)], np.float32)
-    return StateSample(_state_from_values(vals), float(vbat), -1, pwm, int(t_fw_ms), float(t_host))
+    """cflib's ``data`` dict of a :data:`PARAM_STATE_BLOCK` sample (+ last battery) -> sample.
+
+    Raises:
+      PacketError: as :func:`decode_app_block` (``vbat`` may be NaN: not yet received).
+    """
+    pwm = np.asarray([_unsigned(values, f"motor.m{i}", 16) for i in range(1, 5)], np.float32)
+    return StateSample(
+        _state_from_values(values), float(vbat), -1, pwm, int(t_fw_ms), float(t_host)
+    )
 
 
 def encode_log_values(block: tuple[LogVar, ...], values: dict) -> bytes:

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from etils import epath
 
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, make_dynamics
 from mbrl_jax.models.ensemble import Params
@@ -163,7 +164,9 @@ class CheckpointManager:
         try:
             self._mngr = ocp.CheckpointManager(self.directory, options=options)
         except Exception as e:  # orbax raises many types; surface one
-            raise CheckpointError(f"{self.directory}: cannot open as checkpoints ({e})") from e
+            raise CheckpointError(
+                f"{self.directory}: cannot open as checkpoints ({_one_line(e)})"
+            ) from e
 
     # -- listing -------------------------------------------------------------------------------
 
@@ -265,9 +268,7 @@ class CheckpointManager:
             meta = self._mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             meta = dict(meta["meta"])
         except Exception as e:
-            raise CheckpointError(
-                f"{where}: unreadable 'meta' item ({type(e).__name__}: {e})"
-            ) from e
+            raise CheckpointError(f"{where}: unreadable 'meta' item ({_one_line(e)})") from e
         if meta.get("format") != FORMAT:
             raise CheckpointError(
                 f"{where}: 'meta' format is {meta.get('format')!r}, expected {FORMAT!r}"
@@ -279,17 +280,23 @@ class CheckpointManager:
             )
         return meta
 
-    def restore(self, step: int | None = None) -> Checkpoint:
+    def restore(self, step: int | None = None, *, spec: DynamicsSpec | None = None) -> Checkpoint:
         """Restores ``step`` (default: the latest) into a :class:`Checkpoint`.
 
+        Args:
+          step: the step to restore; ``None``: the latest finalised one.
+          spec: the model the caller will use the parameters with (e.g. the one its config
+            builds); a checkpoint of another model raises before any array is read.
+
         Raises:
-          CheckpointError: no checkpoint, a foreign or damaged step, or another format version.
+          CheckpointError: no checkpoint, a foreign or damaged step, another format version, a
+            model other than ``spec``, or arrays that do not fit the spec saved with them.
         """
         if step is None:
             step = self.latest_step()
             if step is None:
                 raise CheckpointError(f"{self.directory}: no finalised checkpoint in directory")
-        step = int(step)
+        step, expected = int(step), spec
         meta = self.read_meta(step)
         where = os.path.join(self.directory, str(step))
         try:
@@ -297,9 +304,14 @@ class CheckpointManager:
             model = make_dynamics(spec)
             train_cfg = as_train_config(meta["train_config"]) if meta.get("train_config") else None
         except Exception as e:
-            raise CheckpointError(f"{where}: bad spec or train_config in 'meta' ({e})") from e
+            raise CheckpointError(
+                f"{where}: bad spec or train_config in 'meta' ({_one_line(e)})"
+            ) from e
+        if expected is not None and spec != expected:
+            raise CheckpointError(f"{where}: {_spec_difference(spec, expected)}")
         abstract_params = jax.eval_shape(model.init, jax.random.key(0))
         target = {"params": abstract_params, "normalizer": abstract_normalizer(spec)}
+        self._check_shapes(where, target)
         if meta.get("has_opt_state"):
             if train_cfg is None:
                 raise CheckpointError(f"{where}: has an optimiser state but no train_config")
@@ -312,7 +324,7 @@ class CheckpointManager:
             state = restored["state"]
         except Exception as e:
             raise CheckpointError(
-                f"{where}: damaged or incompatible 'state' item ({type(e).__name__}: {e})"
+                f"{where}: damaged or incompatible 'state' item ({_one_line(e)})"
             ) from e
         return Checkpoint(
             step=step,
@@ -327,6 +339,28 @@ class CheckpointManager:
             metrics=dict(meta.get("metrics", {})),
         )
 
+    def _check_shapes(self, where: str, target: dict) -> None:
+        """Raises :class:`CheckpointError` naming the first saved array whose shape is not the
+        one ``target`` needs (a spec edited or copied from another run); reading the arrays
+        would fail inside orbax with pages of TensorStore detail instead."""
+        try:
+            saved = ocp.StandardCheckpointHandler().metadata(epath.Path(where) / "state")
+            saved = getattr(saved, "tree", saved)
+            saved_shapes = {
+                jax.tree_util.keystr(k): tuple(v.shape)
+                for k, v in jax.tree_util.tree_leaves_with_path(saved)
+                if getattr(v, "shape", None) is not None
+            }
+        except Exception:  # noqa: BLE001 - unreadable metadata: the restore below reports it
+            return
+        for k, v in jax.tree_util.tree_leaves_with_path(target):
+            name = jax.tree_util.keystr(k)
+            if name in saved_shapes and saved_shapes[name] != tuple(v.shape):
+                raise CheckpointError(
+                    f"{where}: 'state' array {_dotted(name)} has shape {saved_shapes[name]}, the "
+                    f"model of its 'meta' spec needs {tuple(v.shape)} (arrays and spec disagree)"
+                )
+
     # -- lifetime ------------------------------------------------------------------------------
 
     def close(self) -> None:
@@ -337,6 +371,27 @@ class CheckpointManager:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _one_line(e: BaseException) -> str:
+    """``Type: message`` on one line, cut at 300 characters (orbax messages run to pages)."""
+    text = " ".join(str(e).split())
+    text = text if len(text) <= 300 else text[:297] + "..."
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def _dotted(keystr: str) -> str:
+    """``"['params']['net']"`` -> ``params.net``."""
+    return ".".join(part.strip("'\"") for part in keystr.strip("[]").split("]["))
+
+
+def _spec_difference(saved: DynamicsSpec, expected: DynamicsSpec) -> str:
+    diff = [
+        f"{f.name} {getattr(saved, f.name)!r} (config: {getattr(expected, f.name)!r})"
+        for f in dataclasses.fields(DynamicsSpec)
+        if getattr(saved, f.name) != getattr(expected, f.name)
+    ]
+    return "checkpoint of another model: " + ", ".join(diff)
 
 
 class _quiet_orbax:  # noqa: N801 - a context manager used like a function

@@ -217,5 +217,5 @@ def test_spec_mismatch_is_reported(tmp_path, trained):
     meta = json.loads(meta_file.read_text())
     meta["spec"]["hidden"] = [8]
     meta_file.write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match="damaged or incompatible 'state' item"):
+    with pytest.raises(CheckpointError, match=r"0: 'state' array params\.net\.params\.hidden_0"):
         CheckpointManager(tmp_path).restore(0)
