@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mbrl_jax.config import CONF_DIR, freeze  # noqa: E402
+from mbrl_jax.config import CONF_DIR, ConfigError, freeze  # noqa: E402
 
 
 def latest_run(experiment_name: str, exclude: str) -> str:
@@ -60,7 +60,10 @@ class _StopOnSignal:
 def main(dcfg: DictConfig) -> None:
     for noisy in ("absl", "jax"):  # orbax logs every file at INFO, jax its backend probing
         logging.getLogger(noisy).setLevel(logging.WARNING)
-    cfg = freeze(dcfg)
+    try:
+        cfg = freeze(dcfg)
+    except ConfigError as e:  # a value out of range: one line, before any work
+        raise SystemExit(f"config error: {e}") from None
     from mbrl_jax.experiment.learn_hover import Experiment
 
     stop = _StopOnSignal()

@@ -29,8 +29,18 @@ from mbrl_jax.hardware import packets
 logger = logging.getLogger(__name__)
 
 
+# opening a link fails this soon when nothing answers (the TOC download has connect_timeout_s)
+ANSWER_TIMEOUT_S = 5.0
+
+
 class LinkError(RuntimeError):
     """The link could not be opened or set up; the message says why and what to do."""
+
+
+def _first_lines(msg: str) -> str:
+    """cflib's failure message without its traceback, on one line."""
+    head = msg.split("Traceback (most recent call last)")[0]
+    return " ".join(head.split()) or "connection failed"
 
 
 def _cflib():
@@ -83,14 +93,26 @@ class CrazyflieLink:
         crtp, Crazyflie, LogConfig, _ = _cflib()
         crtp.init_drivers()
         self.cf = cf = Crazyflie(rw_cache=self.toc_cache_dir or None)
-        done = threading.Event()
+        done, answered = threading.Event(), threading.Event()
         failure: list[str] = []
-        cf.fully_connected.add_callback(lambda uri: done.set())
-        cf.connection_failed.add_callback(lambda uri, msg: (failure.append(msg), done.set()))
+        cf.link_established.add_callback(lambda uri: answered.set())
+        cf.fully_connected.add_callback(lambda uri: (answered.set(), done.set()))
+        cf.connection_failed.add_callback(
+            lambda uri, msg: (failure.append(msg), answered.set(), done.set())
+        )
         cf.connection_lost.add_callback(self._on_lost)
+        t0 = time.monotonic()
         cf.open_link(self.uri)
-        if not done.wait(self.connect_timeout_s) or failure:
-            why = failure[0] if failure else f"no answer within {self.connect_timeout_s:.0f} s"
+        # a robot that is off (or a sim server that is not running) never sends a first packet:
+        # say so after ANSWER_TIMEOUT_S, not after the whole connect timeout (TOC download)
+        first = min(self.connect_timeout_s, ANSWER_TIMEOUT_S)
+        if not answered.wait(first):
+            why = f"no answer within {first:g} s (robot off, out of range, or wrong address?)"
+        elif not done.wait(max(0.0, self.connect_timeout_s - (time.monotonic() - t0))):
+            why = f"connected, but TOCs not downloaded within {self.connect_timeout_s:g} s"
+        else:
+            why = _first_lines(failure[0]) if failure else ""
+        if why:
             self._close_cf()
             raise LinkError(f"could not connect to {self.uri}: {why}")
         self._check_firmware()
