@@ -145,10 +145,85 @@ def test_ts1_hands_each_particle_to_one_member_balanced():
 
 
 def test_sampling_spreads_particles():
+    """TSinf with P = 2E: particles 2m and 2m+1 share member m. Without sampling they are
+    identical; with it they part (a test that compares particles of different members would
+    pass with sampling off)."""
     model, params, norm = build(num_members=3)
     acts = actions_for()
+    det = trajectories(model, params, norm, "tsinf", acts, num_particles=6, deterministic=True)
+    np.testing.assert_array_equal(det[0::2], det[1::2])
     out = trajectories(model, params, norm, "tsinf", acts, num_particles=6)
-    assert float(jnp.std(out[:3] - out[3:], axis=0).mean()) > 0  # same members, different noise
+    gap = jnp.abs(out[0::2] - out[1::2]).max(-1)  # [E, N, T]
+    assert float(gap.min()) > 0 and float(gap[..., -1].mean()) > float(gap[..., 0].mean())
+
+
+def member_per_step(model, params, norm, acts, traj):
+    """``[P, N, T]``: which member made each step of deterministic particle trajectories.
+
+    Rebuilds every particle's raw history at step t from the start history and its own
+    trajectory, predicts its next state with every member, and takes the member that matches
+    (asserting one matches to 1e-4: a deterministic step is some member's mean)."""
+    spec = model.spec
+    states, past = history(spec)
+    traj, acts = np.asarray(traj), np.asarray(acts)
+    p, n, t_len, _ = traj.shape
+    out = np.zeros((p, n, t_len), int)
+    for t in range(t_len):
+        s_hist = [traj[:, :, t - 1 - j] if j < t else np.broadcast_to(states[j - t], (p, n, 9))
+                  for j in range(spec.history)]  # fmt: skip
+        a_hist = [np.broadcast_to(acts[:, t - j] if j <= t else past[j - t - 1], (p, n, 4))
+                  for j in range(spec.history)]  # fmt: skip
+        s_b = jnp.broadcast_to(jnp.stack(s_hist, -2), (spec.num_members, p, n, spec.history, 9))
+        a_b = jnp.broadcast_to(jnp.stack(a_hist, -2), (spec.num_members, p, n, spec.history, 4))
+        mean, _ = model.predict(params, norm, s_b, a_b, per_member=True)  # [E, P, N, S]
+        d = np.abs(np.asarray(mean) - traj[None, :, :, t]).max(-1)  # [E, P, N]
+        assert d.min(0).max() < 1e-3 * max(1.0, np.abs(traj[:, :, t]).max()), (t, d.min(0).max())
+        out[:, :, t] = d.argmin(0)
+    return out
+
+
+def test_ts1_redraws_each_particles_member_at_every_step():
+    e, p, t_len = 3, 3, 6
+    model, params, norm = build(num_members=e)
+    acts = actions_for(t=t_len)
+    traj = trajectories(model, params, norm, "ts1", acts, key=5, num_particles=p,
+                        deterministic=True)  # fmt: skip
+    m = member_per_step(model, params, norm, acts, traj)
+    for t in range(t_len):  # balanced at every step: P·N/E rows per member
+        assert np.bincount(m[:, :, t].ravel(), minlength=e).tolist() == [p * N // e] * e
+    changed = (m[:, :, 1:] != m[:, :, :-1]).mean()
+    assert 0.4 < changed < 0.9, changed  # a fresh draw changes the member 2/3 of the time
+
+
+def test_tsinf_keeps_each_particles_member_for_the_horizon():
+    e, p, t_len = 3, 6, 6
+    model, params, norm = build(num_members=e)
+    acts = actions_for(t=t_len)
+    traj = trajectories(model, params, norm, "tsinf", acts, num_particles=p, deterministic=True)
+    m = member_per_step(model, params, norm, acts, traj)
+    want = np.broadcast_to((np.arange(p) // (p // e))[:, None, None], m.shape)
+    np.testing.assert_array_equal(m, want)  # particle p stays with member p // (P/E)
+
+
+@pytest.mark.parametrize("mode", ["ts1", "tsinf"])
+def test_sampled_noise_has_std_exp_half_logvar(mode):
+    """One step of many particles: (sampled - member mean) / sqrt(var) is standard normal per
+    dimension, with ``var = exp(logvar)`` in raw units from ``DynamicsModel.predict``."""
+    e, p = 3, 600
+    model, params, norm = build(num_members=e)
+    acts = actions_for(n=4, t=1)
+    det = trajectories(model, params, norm, mode, acts, key=9, num_particles=p,
+                       deterministic=True)[:, :, 0]  # fmt: skip
+    got = trajectories(model, params, norm, mode, acts, key=9, num_particles=p)[:, :, 0]
+    members = member_per_step(model, params, norm, acts, det[:, :, None])[:, :, 0]
+    states, past = history(model.spec)
+    a_hist = jnp.concatenate([acts[:, 0, None], jnp.broadcast_to(past, (4, *past.shape))], 1)
+    s_hist = jnp.broadcast_to(states, (4, *states.shape))
+    _, var = model.predict(params, norm, s_hist, a_hist)  # [E, N, S]
+    std = np.sqrt(np.asarray(var))[members, np.arange(4)[None]]  # [P, N, S]
+    z = (np.asarray(got) - np.asarray(det)) / std
+    assert np.all(np.abs(z.mean((0, 1))) < 0.1), z.mean((0, 1))
+    np.testing.assert_allclose(z.std((0, 1)), 1.0, atol=0.06)
 
 
 def test_pad_hidden_is_exact():
