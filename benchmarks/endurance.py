@@ -13,9 +13,11 @@ journal, guardian, export), then checks the flight's journal against what the lo
 
 The link settings are the production defaults (``link_timeout_s`` 0.1 s, ``max_missed_deadlines``
 5), not the loosened ones of the CI fixtures, so a stall of five periods ends the run early and
-shows as a stop reason other than ``COMPLETED``. The simulated 250 mAh cell runs flat after about
-7 minutes of hover, so ``low_battery_v`` is lowered to 2.5 V: this measures the host loop and the
-link, not the battery. Prints one JSON line and a Markdown table row for ``benchmarks/RESULTS.md``::
+shows as a stop reason other than ``COMPLETED``; ``--loose`` uses ``benchmarks/hardware_link.py``'s
+settings (0.3 s, 50) to measure the missed fraction over the whole length on a loaded machine.
+The simulated 250 mAh cell runs flat after about 7 minutes of hover, so ``low_battery_v`` is
+lowered to 2.5 V: this measures the host loop and the link, not the battery. Prints one JSON line
+and a Markdown table row for ``benchmarks/RESULTS.md``::
 
     python benchmarks/endurance.py                 # 10 minutes at 100 Hz
     python benchmarks/endurance.py --seconds 120   # the 2-minute version
@@ -95,7 +97,7 @@ def cpu_model() -> str:
     return platform.processor()
 
 
-def run(seconds: float, hz: float, workdir: str) -> dict:
+def run(seconds: float, hz: float, workdir: str, loose: bool = False) -> dict:
     """Flies one flight of ``seconds`` at ``hz`` and returns the figures (a JSON-able dict)."""
     server = SimServer(os.path.join(workdir, "sim"), max_seconds=seconds + 300)
     try:
@@ -104,8 +106,8 @@ def run(seconds: float, hz: float, workdir: str) -> dict:
             workdir,
             control_hz=hz,
             max_flight_s=seconds,
-            link_timeout_s=0.1,
-            max_missed_deadlines=5,
+            link_timeout_s=0.3 if loose else 0.1,
+            max_missed_deadlines=50 if loose else 5,
             low_battery_v=2.5,
         )
         link = open_link(cfg)
@@ -124,6 +126,7 @@ def run(seconds: float, hz: float, workdir: str) -> dict:
     return dict(
         seconds=seconds,
         hz=hz,
+        settings="loose (0.3 s, 50)" if loose else "production (0.1 s, 5)",
         reason=res.reason.name,
         message=res.message,
         flown_s=res.duration_s,
@@ -150,7 +153,8 @@ def run(seconds: float, hz: float, workdir: str) -> dict:
 def table_row(r: dict) -> str:
     ok = r["missed_frac"] <= 0.01 and r["lost_journal_samples"] == 0 and r["reason"] == "COMPLETED"
     return (
-        f"| {r['seconds']:.0f} s @ {r['hz']:.0f} Hz | {r['reason']} after {r['flown_s']:.1f} s | "
+        f"| {r['seconds']:.0f} s @ {r['hz']:.0f} Hz, {r['settings']} | "
+        f"{r['reason']} after {r['flown_s']:.1f} s | "
         f"{r['missed']}/{r['periods']} ({r['missed_frac']:.2%}) | "
         f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} / {r['latency_max_ms']:.1f} ms | "
         f"{r['lost_journal_samples']} of {r['steps']} ({r['journal_steps']} frames, "
@@ -163,9 +167,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--hz", type=float, default=100.0)
+    ap.add_argument("--loose", action="store_true", help="link timeout 0.3 s, 50 missed in a row")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(args.seconds, args.hz, tmp)
+        r = run(args.seconds, args.hz, tmp, args.loose)
     print(json.dumps(r))
     print(
         "| run | ended | missed deadlines | step latency p50/p99/max | lost journal samples | "
