@@ -1,0 +1,84 @@
+"""Hydra launchers and the control-rate configs, through the real ``scripts/learn.py``.
+
+``local_parallel`` (joblib) runs a two-job sweep of a tiny experiment; the Slurm launcher is
+only composed (``--cfg hydra``, which hydra does not combine with ``-m``: no cluster here); the
+75 and 100 Hz control configs compose, validate, and fly one control step of the experiment's
+batched flights with the MPC.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+from mbrl_jax.config import compose, freeze
+from tests.experiment.test_learn import ENV, LEARN, _rows
+
+
+def test_local_parallel_joblib_runs_a_two_job_sweep(tmp_path):
+    sweep = tmp_path / "sweep"
+    p = subprocess.run(
+        [sys.executable, LEARN, "-m", "hydra/launcher=local_parallel", "experiment=tiny",
+         "seed=1,2", "experiment.num_rollouts=1", "experiment.flights_per_rollout=2",
+         "experiment.plots=false", f"hydra.sweep.dir={sweep}"],
+        env=ENV, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    runs = sorted(d for d in os.listdir(sweep) if (sweep / d).is_dir() and d[0].isdigit())
+    assert len(runs) == 2, os.listdir(sweep)
+    seeds = set()
+    for d in runs:
+        assert len(_rows(sweep / d)) == 2  # random rollout + one MPC rollout, each job whole
+        hydra_cfg = yaml.safe_load((sweep / d / ".hydra" / "hydra.yaml").read_text())["hydra"]
+        assert hydra_cfg["launcher"]["_target_"].endswith("JoblibLauncher"), hydra_cfg["launcher"]
+        assert hydra_cfg["launcher"]["n_jobs"] == 2
+        seeds.add(yaml.safe_load((sweep / d / ".hydra" / "config.yaml").read_text())["seed"])
+    assert seeds == {1, 2}
+
+
+def test_slurm_launcher_composes(tmp_path):
+    p = subprocess.run(
+        [sys.executable, LEARN, "hydra/launcher=slurm", "control=100hz",
+         "hydra.launcher.partition=gpu", "--cfg", "hydra"],
+        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    launcher = yaml.safe_load(p.stdout)["hydra"]["launcher"]
+    assert (
+        launcher["_target_"]
+        == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
+    )  # noqa: E501
+    assert (launcher["gpus_per_node"], launcher["cpus_per_task"]) == (1, 8)
+    assert launcher["partition"] == "gpu" and launcher["timeout_min"] == 60
+    assert not (tmp_path / "multirun").exists()  # composed only, nothing submitted or run
+
+
+@pytest.mark.parametrize("control,hz,horizon", [("75hz", 75.0, 9), ("100hz", 100.0, 6)])
+def test_control_config_composes_and_flies_one_step(control, hz, horizon):
+    from mbrl_jax.experiment.flights import fly, mpc_flight_policy
+    from mbrl_jax.experiment.learn_hover import identity_normalizer
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.planning.controller import make_policy
+    from mbrl_jax.training.config import dynamics_spec
+    from sim.fast_env import make_env, takeoff_pwm
+
+    cfg = freeze(compose([f"control={control}", "experiment=tiny", "planner.num_samples=16"]))
+    assert (cfg.control.hz, cfg.planner.horizon) == (hz, horizon)
+    assert cfg.sim.physics_hz % hz == 0
+    env = make_env(cfg.sim, cfg.control.hz)
+    model = make_dynamics(dynamics_spec(cfg.model))
+    params = model.init(jax.random.key(0))
+    norm = identity_normalizer(model.spec)
+    policy = make_policy(model, params, norm, cfg.planner, cfg.cost)
+    ramp = np.asarray(takeoff_pwm(cfg.sim, cfg.control.hz))
+    traj = fly(env, mpc_flight_policy(policy), policy.init(2, params, norm), jax.random.key(1),
+               2, 1, ramp, chunk=1)  # fmt: skip
+    assert np.asarray(traj.obs).shape[:2] == (1, 2)  # one control step of both flights
+    assert np.isfinite(np.asarray(traj.obs)).all() and np.asarray(traj.valid).all()
+    np.testing.assert_allclose(np.asarray(traj.flight_time), 1.0 / hz, rtol=1e-5)
