@@ -2,8 +2,8 @@
 
 This is a smoke run, not the endurance figure: 10 s (``MBRL_SOAK_S``) on a CI machine of 2
 shared cores, where other jobs steal the CPU for tens of milliseconds at a time. Its bound on
-missed deadlines, 5%, is one such a loaded machine meets (1.5% measured at load average ~8, 3.1% at ~11);
-the <= 1% target is measured over 10 minutes by ``benchmarks/endurance.py`` and reported in
+missed deadlines, 5%, is one such a loaded machine meets (1.5% measured at load average ~8,
+3.1% at ~11); the <= 1% target is for ``benchmarks/endurance.py`` (10 minutes), reported in
 ``benchmarks/RESULTS.md``. What holds on any machine is asserted exactly: the flight runs to its
 end, and every step the loop flew is a whole record of its journal (0 lost journal samples).
 """
