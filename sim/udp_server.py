@@ -427,7 +427,7 @@ class SimCrazyflie:
                         status = 2  # ENOENT
                         break
                     block.vars.append((idx, p[j] & 0x0F))
-        elif cmd == 3 and bid in self.blocks:  # start, period in 10 ms units
+        elif cmd == 3 and bid in self.blocks and len(p) >= 3:  # start, period in 10 ms units
             block = self.blocks[bid]
             block.period_s = max(1, p[2]) * 0.01
             block.started, block.next_t = True, now + block.period_s

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
 from sim.collect import Trajectory, step_record
 from sim.episode import rest_height
 from sim.fast_env import Env, random_action
@@ -140,8 +141,12 @@ def fly(
     k_reset, k_run = jax.random.split(key)
     tk = tuple(np.asarray(takeoff, np.float32).reshape(-1).tolist())
     advance = _chunk_fn(env, policy, int(chunk), tk, bool(with_vbat))
+    mesh = batch_mesh(int(num_flights), devices)
     carry = FlightCarry(
-        _reset_fn(env, int(num_flights))(k_reset), policy_state, k_run, jnp.int32(0)
+        shard_batch(_reset_fn(env, int(num_flights))(k_reset), mesh),
+        shard_policy_state(policy_state, mesh),
+        k_run,
+        jnp.int32(0),
     )
     outs, steps = [], 0
     while steps < max_steps:

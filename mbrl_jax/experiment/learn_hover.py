@@ -284,7 +284,7 @@ class Experiment:
         state = load_state(self.run_dir) if self.resume else fresh
         params = norm = None
         if state.rollout >= 0:
-            ck = self.ckpt.restore(state.rollout)
+            ck = self.ckpt.restore(state.rollout, spec=self.model.spec)
             if ck.fingerprint != state.dataset.fingerprint():
                 raise RuntimeError(
                     f"checkpoint {state.rollout} was trained on other data than dataset.npz"

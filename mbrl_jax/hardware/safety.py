@@ -125,7 +125,7 @@ class StateMonitor:
             age = math.inf if sample is None else now - sample.t_host
             return SafetyStop(StopReason.STALE_STATE, f"newest sample {age * 1e3:.0f} ms old")
         roll, pitch = float(sample.state[3]), float(sample.state[4])
-        if abs(roll) > self.angle_limit or abs(pitch) > self.angle_limit:
+        if not (abs(roll) <= self.angle_limit and abs(pitch) <= self.angle_limit):  # NaN too
             return SafetyStop(
                 StopReason.ANGLE_LIMIT,
                 f"roll {roll:.1f} deg, pitch {pitch:.1f} deg, limit {self.angle_limit:.0f} deg",

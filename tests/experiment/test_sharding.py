@@ -12,8 +12,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 from mbrl_jax.experiment.sharding import batch_mesh, usable_devices
 
 SCRIPT = r"""
@@ -76,12 +74,6 @@ def test_usable_devices_divide_the_batch():
     assert batch_mesh(5, devs[:1]) is None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="mbrl_jax/experiment/flights.py: fly() takes `devices` but never uses it (every flight "
-    "runs on the default device); fix: mesh = batch_mesh(num_flights, devices), shard the reset "
-    "env state with shard_batch and the policy state with shard_policy_state before the loop",
-)
 def test_flights_sharded_over_four_devices_match_one_device():
     env = {
         **os.environ,

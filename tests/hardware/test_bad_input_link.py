@@ -100,12 +100,6 @@ def test_fuzzed_packets_never_apply_a_malformed_command(servers):
     assert r["applied_not_sent"] == 0 and r["applied_other_source"] == 0, r["first_bad"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="sim/udp_server.py _log: a 2-byte log 'start' ([3, id]) for an existing block reads "
-    "p[2] and the server dies (IndexError); fix: require len(p) >= 3 for cmd 3 (issue-18's file)",
-)
 def test_a_short_log_start_packet_does_not_kill_the_simulated_crazyflie(servers):
     log_ctl = (5 << 4) | (3 << 2) | 1
     create_block_1 = bytes([log_ctl, 6, 1])  # CREATE_BLOCK_V2, id 1, no variables
