@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sim import dynamics as dyn
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
 from sim.fast_env import make_env
@@ -57,14 +58,16 @@ def _handover_fn(cfg: SimConfig, hz: float, flights: int):
             return jax.vmap(env.step)(s, jnp.broadcast_to(u, (flights, 4))), None
 
         s, _ = jax.lax.scan(body, s, schedule)
-        return s.pos[:, 2] - rest_height(cfg), s.vel[:, 2], s.done
+        rpy = jax.vmap(dyn.euler_from_quat)(s.quat)
+        tilt = jnp.degrees(jnp.max(jnp.abs(rpy[:, :2]), axis=1))
+        return s.pos[:, 2] - rest_height(cfg), s.vel[:, 2], s.done, tilt
 
     return run
 
 
 def takeoff_stats(cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int):
     sched = jnp.asarray(takeoff_schedule(profile, NOMINAL_P_EQ, hz))
-    h, vz, done = (
+    h, vz, done, tilt = (
         np.asarray(x) for x in _handover_fn(cfg, hz, flights)(sched, jax.random.key(seed))
     )
     pct = lambda x: [float(np.percentile(x, q)) for q in (5, 50, 95)]  # noqa: E731
@@ -72,6 +75,7 @@ def takeoff_stats(cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: i
         "airborne_at_handover": float(np.mean(h >= cfg.liftoff_height)),
         "height_m_p5_p50_p95": pct(h),
         "vz_mps_p5_p50_p95": pct(vz),
+        "tilt_deg_p50_p95": pct(tilt)[1:],
         "ended_during_takeoff": float(np.mean(done)),
     }
 
@@ -119,12 +123,15 @@ def main(argv=None) -> list[dict]:
         print(json.dumps(rec), flush=True)
         out.append(rec)
     head = f"\n{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
-    head += f" {'tipped':>6}" + ("  last rollout: lifted, at cap, mean time" if args.learn else "")
+    head += f" {'tilt p50/p95':>12} {'tipped':>6}" + (
+        "  last rollout: lifted, at cap, mean time" if args.learn else ""
+    )
     print(head)
     for r in out:
         h = "/".join(f"{100 * x:.1f}" for x in r["height_m_p5_p50_p95"])
         line = f"{r['variant']:<14} {r['airborne_at_handover']:>8.0%} {h:>20} "
-        line += f"{r['vz_mps_p5_p50_p95'][1]:>12.2f} {r['ended_during_takeoff']:>6.0%}"
+        tilt = "/".join(f"{x:.1f}" for x in r["tilt_deg_p50_p95"])
+        line += f"{r['vz_mps_p5_p50_p95'][1]:>12.2f} {tilt:>12} {r['ended_during_takeoff']:>6.0%}"
         if "learn" in r:
             lr = r["learn"]
             line += (

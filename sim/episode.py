@@ -118,18 +118,21 @@ class TakeoffProfile:
 
     ``trapezoid`` (default): from ``start_frac`` up to ``peak_frac`` over ``rise_s``, held, then
     down to ``end_frac`` over the last ``fall_s`` of ``duration_s``: a short burst that leaves
-    the floor decisively and hands over with the vertical speed reduced. ``linear``: the paper's
+    the floor decisively (>= 5 cm at the hand-over on the nominal robot) and hands over with the
+    vertical speed reduced, before open-loop tilt grows (``benchmarks/robustness.py``). ``linear``: the paper's
     ramp from ``start_frac`` to ``peak_frac`` over ``duration_s`` (``rise_s``, ``fall_s`` and
     ``end_frac`` unused). Registered as the ``takeoff`` node of the root config and of fly.py.
     """
 
     shape: str = "trapezoid"
-    duration_s: float = 0.25  # [L19] 250 ms open loop before the controller
+    # shorter than the paper's 250 ms: asymmetric thrust tilts an open-loop body by the square of
+    # the time it flies uncontrolled (hand-over tilt p50 9.8 deg here, 13 deg at 250 ms and 1.35)
+    duration_s: float = 0.2
     start_frac: float = 0.8
-    peak_frac: float = 1.35
+    peak_frac: float = 1.45
     end_frac: float = 0.95
-    rise_s: float = 0.05
-    fall_s: float = 0.1
+    rise_s: float = 0.04
+    fall_s: float = 0.08
 
 
 def validate_takeoff(p: TakeoffProfile) -> None:

@@ -151,8 +151,9 @@ def test_takeoff_schedule_shapes_and_grid():
     p_eq = np.array([36334.0, 36847.0, 39682.0, 33483.0])
     prof = TakeoffProfile()
     sched = takeoff_schedule(prof, p_eq, 50)
-    assert sched.shape == (12, 4) and np.all(sched % 256 == 0)
-    frac = takeoff_fraction(prof, np.arange(1, 13) / 12 * prof.duration_s)
+    k = int(round(prof.duration_s * 50))
+    assert sched.shape == (k, 4) and np.all(sched % 256 == 0)
+    frac = takeoff_fraction(prof, np.arange(1, k + 1) / k * prof.duration_s)
     np.testing.assert_array_equal(sched, np.floor(frac[:, None] * p_eq / 256) * 256)
     assert frac.max() == pytest.approx(prof.peak_frac) and frac[-1] == pytest.approx(prof.end_frac)
     lin = takeoff_schedule(TakeoffProfile(shape="linear", start_frac=0.5, peak_frac=1.0), p_eq, 50)
@@ -186,3 +187,7 @@ def test_default_takeoff_leaves_the_floor_on_the_nominal_sim():
     assert np.mean(h >= cfg.liftoff_height) >= 0.95
     assert np.all(~np.asarray(s.done))  # none flipped over during the takeoff
     assert np.median(np.asarray(s.vel[:, 2])) < 1.0  # a burst, not a launch
+    # open loop, thrust asymmetry tilts the body: the burst is short so that the hand-over tilt
+    # stays moderate (the 250 ms profile at 1.35 x p_eq: median 13 deg, 1% past 40 deg)
+    tilt = np.degrees(np.max(np.abs(np.asarray(jax.vmap(dyn.euler_from_quat)(s.quat))[:, :2]), 1))
+    assert np.median(tilt) < 12.0 and tilt.max() < 40.0
