@@ -119,9 +119,10 @@ class TakeoffProfile:
     ``trapezoid`` (default): from ``start_frac`` up to ``peak_frac`` over ``rise_s``, held, then
     down to ``end_frac`` over the last ``fall_s`` of ``duration_s``: a short burst that leaves
     the floor decisively (>= 5 cm at the hand-over on the nominal robot) and hands over with the
-    vertical speed reduced, before open-loop tilt grows (``benchmarks/robustness.py``). ``linear``: the paper's
-    ramp from ``start_frac`` to ``peak_frac`` over ``duration_s`` (``rise_s``, ``fall_s`` and
-    ``end_frac`` unused). Registered as the ``takeoff`` node of the root config and of fly.py.
+    vertical speed reduced, before open-loop tilt grows (``benchmarks/robustness.py``).
+    ``linear``: the paper's ramp from ``start_frac`` to ``peak_frac`` over ``duration_s``
+    (``rise_s``, ``fall_s`` and ``end_frac`` unused). Registered as the ``takeoff`` node of the
+    root config and of fly.py.
     """
 
     shape: str = "trapezoid"
