@@ -70,9 +70,14 @@ def test_take_off_hover_stop_and_find_the_flight(sim, tmp_path):
     # the flight is in the log: journal + dataset export, readable as training data
     fl = flightlog.read_flight(result.journal)
     assert not fl.truncated and fl.stop["reason"] == "COMPLETED"
+    # flight time is airborne time: 2.5 s from the detected liftoff (within the takeoff burst)
+    assert abs(result.airborne_s - 2.5) < 0.05 and 0.1 < result.duration_s - 2.5 < 0.5
+    assert fl.stop["t_liftoff"] is not None
     # every period is a step or a counted miss (timing is reported, not asserted: CI is shared)
-    assert abs(len(fl.steps["step"]) + result.stats.missed - 2.5 * 50) <= 3
-    assert np.abs(fl.steps["state"][:, 3:5]).max() < 15.0  # level hover
+    assert abs(len(fl.steps["step"]) + result.stats.missed - result.duration_s * 50) <= 3
+    # the open-loop takeoff burst tilts the body (asymmetric thrust); the PD levels it out
+    tilt = np.abs(fl.steps["state"][:, 3:5]).max(axis=1)
+    assert tilt.max() < 35.0 and tilt[int(1.0 * 50) :].max() < 15.0  # level hover after 1 s
     ds = dataset.load(result.journal.replace(".mbrlog", ".npz"))
     assert len(ds) > 100 and ds.num_flights == 1
     assert len(flightlog.load_flights(cfg.log_dir)) == len(ds)
