@@ -64,9 +64,11 @@ def test_control_config_composes_and_flies_one_step(control, hz, horizon):
     from mbrl_jax.experiment.flights import fly, mpc_flight_policy
     from mbrl_jax.experiment.learn_hover import identity_normalizer
     from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.planning.base import p_eq_array
     from mbrl_jax.planning.controller import make_policy
     from mbrl_jax.training.config import dynamics_spec
-    from sim.fast_env import make_env, takeoff_pwm
+    from sim.episode import takeoff_schedule
+    from sim.fast_env import make_env
 
     cfg = freeze(compose([f"control={control}", "experiment=tiny", "planner.num_samples=16"]))
     assert (cfg.control.hz, cfg.planner.horizon) == (hz, horizon)
@@ -76,9 +78,12 @@ def test_control_config_composes_and_flies_one_step(control, hz, horizon):
     params = model.init(jax.random.key(0))
     norm = identity_normalizer(model.spec)
     policy = make_policy(model, params, norm, cfg.planner, cfg.cost)
-    ramp = np.asarray(takeoff_pwm(cfg.sim, cfg.control.hz))
+    ramp = takeoff_schedule(cfg.takeoff, np.asarray(p_eq_array(cfg.planner)), cfg.control.hz)
+    assert len(ramp) == round(cfg.takeoff.duration_s * hz)
     traj = fly(env, mpc_flight_policy(policy), policy.init(2, params, norm), jax.random.key(1),
                2, 1, ramp, chunk=1)  # fmt: skip
     assert np.asarray(traj.obs).shape[:2] == (1, 2)  # one control step of both flights
     assert np.isfinite(np.asarray(traj.obs)).all() and np.asarray(traj.valid).all()
-    np.testing.assert_allclose(np.asarray(traj.flight_time), 1.0 / hz, rtol=1e-5)
+    # one step of the takeoff: still on the floor, so no airborne time yet
+    np.testing.assert_array_equal(np.asarray(traj.flight_time), 0.0)
+    np.testing.assert_array_equal(np.asarray(traj.actions[0]), np.stack([ramp[0]] * 2))
