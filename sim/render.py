@@ -14,6 +14,7 @@ import numpy as np
 
 from sim import constants
 from sim.config import SimConfig
+from sim.episode import rest_height
 
 
 class RenderUnavailable(RuntimeError):
@@ -87,9 +88,10 @@ def render_flight(
 
 
 def plot_flight(flight: dict[str, np.ndarray], path: str, title: str = "") -> str:
-    """PNG of attitude (deg), body rates (deg/s), accelerations and PWMs over time of one flight.
+    """PNG of attitude (deg), body rates (deg/s), accelerations, true height and PWMs over time.
 
-    ``flight`` as returned by :func:`flight_arrays`.
+    ``flight`` as returned by :func:`flight_arrays`; the height panel (true COM height above
+    rest, with the liftoff threshold of :mod:`sim.episode`) needs ``pos``, optional ``cfg``.
     """
     import matplotlib
 
@@ -97,7 +99,8 @@ def plot_flight(flight: dict[str, np.ndarray], path: str, title: str = "") -> st
     import matplotlib.pyplot as plt
 
     t, obs = flight["time"], flight["obs"]
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    cfg = flight.get("cfg") or SimConfig()
+    fig, axes = plt.subplots(5, 1, figsize=(8, 11), sharex=True)
     for ax, sl, names, unit in (
         (axes[0], slice(3, 6), ("roll", "pitch", "yaw"), "deg"),
         (axes[1], slice(0, 3), ("wx", "wy", "wz"), "deg/s"),
@@ -108,12 +111,18 @@ def plot_flight(flight: dict[str, np.ndarray], path: str, title: str = "") -> st
         ax.set_ylabel(unit)
         ax.legend(loc="upper left", ncol=3, fontsize=8)
         ax.grid(alpha=0.3)
-    for i in range(4):
-        axes[3].step(t, flight["actions"][:, i], where="post", label=f"m{i + 1}")
-    axes[3].set_ylabel("PWM")
-    axes[3].set_xlabel("time (s)")
-    axes[3].legend(loc="upper left", ncol=4, fontsize=8)
+    if "pos" in flight:
+        axes[3].plot(t, 100 * (np.asarray(flight["pos"])[:, 2] - rest_height(cfg)), label="height")
+        axes[3].axhline(100 * cfg.liftoff_height, color="k", ls="--", lw=0.8, label="liftoff")
+        axes[3].legend(loc="upper left", ncol=2, fontsize=8)
+    axes[3].set_ylabel("height (cm)")
     axes[3].grid(alpha=0.3)
+    for i in range(4):
+        axes[4].step(t, flight["actions"][:, i], where="post", label=f"m{i + 1}")
+    axes[4].set_ylabel("PWM")
+    axes[4].set_xlabel("time (s)")
+    axes[4].legend(loc="upper left", ncol=4, fontsize=8)
+    axes[4].grid(alpha=0.3)
     reason = constants.REASONS[flight["reason"]]
     fig.suptitle(f"{title} ({len(t)} steps, {t[-1] if len(t) else 0:.2f} s, ended: {reason})")
     fig.tight_layout()
