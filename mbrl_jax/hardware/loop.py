@@ -29,6 +29,7 @@ Whatever ends the flight (time up, a safety stop, an exception, a signal through
 from __future__ import annotations
 
 import math
+import signal
 import time
 import traceback
 from typing import NamedTuple, Protocol
@@ -157,7 +158,8 @@ def fly(
             if guardian.fired is not None:
                 raise guardian.fired
             if guardian.signal_received is not None:
-                raise SafetyStop(StopReason.SIGNAL, f"signal {guardian.signal_received}")
+                name = signal.Signals(guardian.signal_received).name
+                raise SafetyStop(StopReason.SIGNAL, name)
             if echo_mode and seq and cfg.pair_wait_frac > 0:
                 link.wait_for_seq(seq, deadline + cfg.pair_wait_frac * period - time.monotonic())
             sample, count = link.newest()
