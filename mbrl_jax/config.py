@@ -38,6 +38,7 @@ from mbrl_jax.planning.config import (
     CostConfig,
     MPPIConfig,
     RandomShooterConfig,
+    missing_cost_channels,
 )
 from mbrl_jax.training.config import (
     ModelConfig,
@@ -205,8 +206,8 @@ def validate_planner(p: Any, group: str = "planner") -> None:
 
 def validate_cost(c: Any, group: str = "cost") -> None:
     weights = ("angle_weight", "rate_weight", "yaw_weight", "action_weight", "terminal_weight")
-    _non_negative(group, c, weights)
-    _positive(group, c, ("action_scale",))
+    _non_negative(group, c, (*weights, "height_weight", "vz_weight"))
+    _positive(group, c, ("action_scale", "target_height", "control_hz"))
     _need(len(c.p_eq) == 4, f"{group}.p_eq", list(c.p_eq), "4 PWMs")
 
 
@@ -266,6 +267,9 @@ def validate(cfg: Any) -> Any:
         ) from None
     validate_planner(cfg.planner)
     validate_cost(cfg.cost)
+    missing = missing_cost_channels(cfg.cost.name, cfg.model.extra_channels)
+    if missing:
+        raise ConfigError(missing)
     _positive("control", cfg.control, ("hz",))
     _sim_ranges(cfg.sim)
     try:

@@ -7,8 +7,9 @@ steps (whatever the policy says), then the policy, until the env reports ``done`
 
 Row ``t`` of a flight is ``(obs_t, pwm_t, obs_{t+1})``, ``pwm_t`` the command sent after seeing
 ``obs_t``; rows stop at ``done``. Sequence ids are the 16-bit command ids (``step % 65536``),
-timestamps are sim seconds when ``obs_t`` arrived, ``vbat`` the logged battery voltage at ``obs_t``
--- the same columns the hardware logger writes.
+timestamps are sim seconds when ``obs_t`` arrived, ``vbat`` the logged battery voltage and
+``zrange`` the height sensor's reading (m, :mod:`sim.zranger`) at ``obs_t`` -- the same columns the
+hardware logger writes.
 
 Policy contract: ``policy_step(policy_state, obs [B, 9], key) -> (policy_state, pwm [B, 4])``, pure.
 """
@@ -41,6 +42,7 @@ class Trajectory(NamedTuple):
       pos: ``[T, B, 3]`` and quat ``[T, B, 4]``: true pose after step t (for plots/renders).
       airborne: ``[T, B]`` the row is valid and the body had lifted off when obs_t was taken.
       height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
+      zrange: ``[T, B]`` the height sensor's reading (m) at obs_t.
       reason: ``[B]`` int32 termination reason (``constants.REASONS``; 0 = hit max_steps).
       flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
@@ -56,6 +58,7 @@ class Trajectory(NamedTuple):
     quat: jax.Array
     airborne: jax.Array
     height: jax.Array
+    zrange: jax.Array
     reason: jax.Array
     flight_time: jax.Array
     num_steps: jax.Array
@@ -65,7 +68,7 @@ def step_record(s, s2, pwm, rest: float) -> tuple:
     """The per-step fields of a :class:`Trajectory` (up to ``reason``) for the step ``s -> s2``
     under ``pwm [B, 4]`` (``rest``: the resting height); every flight runner logs with it."""
     return (s.obs, pwm, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat,
-            s.airborne & ~s.done, s.pos[..., 2] - rest)  # fmt: skip
+            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange)  # fmt: skip
 
 
 def make_run_flights(
@@ -161,6 +164,7 @@ def trajectory_to_dataset(
         seq_ids=st % 65536,
         timestamps=rows(traj.time).astype(np.float64),
         vbat=rows(traj.vbat),
+        zrange=rows(traj.zrange),
     )
 
 

@@ -4,6 +4,14 @@
 A row gets an input only where its H-1 predecessors are the consecutive steps of the *same*
 flight; rows at the start of a flight or after a pruned gap are skipped, so no input ever mixes
 two flights or jumps over missing data.
+
+Extra state channels (``model.extra_channels``) are per-row dataset fields appended to the 9-dim
+state. A *predicted* channel (``zrange``, the height sensor) is part of the model's predicted
+state: its next value is the reading of the row one step later in the same flight, so a row
+without that successor has no target and is skipped. An *input* channel (``vbat``) is input
+only, carried forward constant in rollouts. Whatever order they are named in, the state vector
+holds ``[9 logged dims, predicted channels, input channels]`` (:func:`ordered_channels`), so the
+first ``S`` dims of every input slot are the predicted state.
 """
 
 from __future__ import annotations
@@ -14,6 +22,35 @@ import numpy as np
 
 from mbrl_jax.data.dataset import TransitionDataset, previous_rows
 
+# extra state channel -> whether the model predicts it (else it is an input only)
+CHANNELS: dict[str, bool] = {"zrange": True, "vbat": False}
+
+
+def check_channels(extra_channels) -> None:
+    """Raises ``ValueError`` naming an unknown or repeated channel."""
+    for name in extra_channels:
+        if name not in CHANNELS:
+            raise ValueError(f"unknown extra state channel '{name}'; known: {sorted(CHANNELS)}")
+    if len(set(extra_channels)) != len(tuple(extra_channels)):
+        raise ValueError(f"extra state channels named twice: {list(extra_channels)}")
+
+
+def predicted_channels(extra_channels) -> tuple[str, ...]:
+    """The predicted ones of ``extra_channels``, in the order given."""
+    check_channels(extra_channels)
+    return tuple(c for c in extra_channels if CHANNELS[c])
+
+
+def input_channels(extra_channels) -> tuple[str, ...]:
+    """The input-only ones of ``extra_channels``, in the order given."""
+    check_channels(extra_channels)
+    return tuple(c for c in extra_channels if not CHANNELS[c])
+
+
+def ordered_channels(extra_channels) -> tuple[str, ...]:
+    """``extra_channels`` in state-vector order: predicted channels first, then input ones."""
+    return predicted_channels(extra_channels) + input_channels(extra_channels)
+
 
 class Stacked(NamedTuple):
     """Inputs and raw targets of the rows that have a full history.
@@ -21,7 +58,7 @@ class Stacked(NamedTuple):
     Attributes:
       states: ``[m, H, S']`` state history, newest first (``S' = 9 + extra channels``).
       actions: ``[m, H, A]`` action history, newest first.
-      next_states: ``[m, 9]`` raw ``s_{t+1}``.
+      next_states: ``[m, S]`` raw ``s_{t+1}`` (``S = 9 + predicted channels``).
       rows: ``[m]`` int64, index of each input's row ``t`` in the source dataset (ascending).
     """
 
@@ -31,16 +68,47 @@ class Stacked(NamedTuple):
     rows: np.ndarray
 
 
+def _channel(ds: TransitionDataset, name: str) -> np.ndarray:
+    return np.asarray(getattr(ds, name), np.float32)
+
+
 def state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) -> np.ndarray:
-    """``[n, 9 + len(extra_channels)]`` state with extra channels (e.g. ``'vbat'``) appended."""
+    """``[n, 9 + len(extra_channels)]`` state with the extra channels appended in state-vector
+    order (:func:`ordered_channels`).
+
+    Raises ``ValueError`` for an unknown channel or one with NaN rows (not logged)."""
     cols = [ds.states]
-    for name in extra_channels:
-        if name != "vbat":
-            raise ValueError(f"unknown extra state channel '{name}'; known: ['vbat']")
-        v = ds.vbat[:, None]
+    for name in ordered_channels(extra_channels):
+        v = _channel(ds, name)[:, None]
         if not np.all(np.isfinite(v)):
-            raise ValueError("extra channel 'vbat' requested but the dataset has NaN vbat rows")
+            raise ValueError(
+                f"extra channel '{name}' requested but the dataset has NaN {name} rows"
+                + (" (no height sensor logged)" if name == "zrange" else "")
+            )
         cols.append(v)
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def next_rows(ds: TransitionDataset) -> np.ndarray:
+    """``[n]`` int64: the row one control step later in the same flight, or -1."""
+    prev = previous_rows(ds)
+    nxt = np.full(len(ds), -1, np.int64)
+    has = prev >= 0
+    nxt[prev[has]] = np.flatnonzero(has)
+    return nxt
+
+
+def next_state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()):
+    """``[n, 9 + predicted channels]`` raw ``s_{t+1}`` of every row: ``next_states`` with each
+    predicted channel's reading of the next row appended (NaN where the row has no successor)."""
+    pred = predicted_channels(extra_channels)
+    if not pred:
+        return np.asarray(ds.next_states, np.float32)
+    nxt = next_rows(ds)
+    cols = [ds.next_states]
+    for name in pred:
+        v = _channel(ds, name)[np.maximum(nxt, 0)]
+        cols.append(np.where(nxt >= 0, v, np.nan)[:, None])
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
@@ -75,19 +143,24 @@ def stack_history(
     Args:
       ds: transitions (any row order; steps consecutive within a flight).
       history: H, number of past (state, action) pairs in the input, the newest included.
-      extra_channels: names of extra per-step input channels appended to the state.
+      extra_channels: names of extra per-step channels appended to the state (see the module
+        docstring); with a predicted channel, rows without a next row are skipped too.
 
     Returns:
       :class:`Stacked` with ``m <= n`` rows.
     """
     s = state_channels(ds, extra_channels)
     lag = history_rows(ds, history)
-    rows = np.flatnonzero(np.all(lag >= 0, axis=1))
+    keep = np.all(lag >= 0, axis=1)
+    nxt = next_state_channels(ds, extra_channels)
+    if predicted_channels(extra_channels):
+        keep &= next_rows(ds) >= 0
+    rows = np.flatnonzero(keep)
     lag = lag[rows]  # [m, H], newest first
     return Stacked(
         states=s[lag],
         actions=ds.actions[lag],
-        next_states=ds.next_states[rows],
+        next_states=nxt[rows],
         rows=rows,
     )
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax.data.dataset import TransitionDataset
-from mbrl_jax.data.history import stack_history
+from mbrl_jax.data.history import next_state_channels, stack_history, state_channels
 from mbrl_jax.models.dynamics import DynamicsModel, Normalizer
 
 
@@ -21,7 +21,7 @@ from mbrl_jax.models.dynamics import DynamicsModel, Normalizer
 def _open_loop_fn(model: DynamicsModel):
     def run(params, norm, state_hist, action_hist, future_actions):
         """state_hist [H, S'], action_hist [H, A] (a_t first), future_actions [k-1, A]."""
-        extra = state_hist[0, model.spec.state_dim :]
+        extra = state_hist[0, model.spec.state_dim :]  # input-only channels: carried constant
 
         def body(carry, a_next):
             sh, ah = carry
@@ -68,16 +68,19 @@ def flight_predictions(
     """One-step predictions along a flight and ``num_starts`` open-loop ``horizon``-step ones.
 
     Returns:
-      ``(truth [L, 9], one_step [L, 9], [(start, [k, 9]), ...])``: ``truth[i]`` is the state at
-      step i of the flight, ``one_step[i]`` the prediction of it from step i-1 (NaN where there
-      is no full history).
+      ``(truth [L, S], one_step [L, S], [(start, [k, S]), ...])``: ``truth[i]`` is the state at
+      step i of the flight (``S`` = 9 logged dims + the model's predicted channels, e.g. the
+      height), ``one_step[i]`` the prediction of it from step i-1 (NaN where there is no full
+      history, or no target).
     """
     sel = np.flatnonzero(ds.flight_ids == flight_id)
     if sel.size == 0:
         raise ValueError(f"flight {flight_id} not in the dataset")
     flight = ds.select(sel)
     spec = model.spec
-    truth = np.concatenate([flight.states, flight.next_states[-1:]], axis=0)
+    pred = spec.predicted_channels
+    now, nxt = state_channels(flight, pred), next_state_channels(flight, pred)
+    truth = np.concatenate([now, nxt[-1:]], axis=0)
     st = stack_history(flight, spec.history, spec.extra_channels)
     one = np.full_like(truth, np.nan)
     if len(st.rows):
@@ -97,9 +100,11 @@ def flight_predictions(
 
 
 def multistep_rmse(model, params, norm, ds: TransitionDataset, horizon: int, max_starts=64):
-    """``[horizon, S]`` RMS error of open-loop predictions by steps ahead, over the flights."""
+    """``[horizon, S]`` RMS error of open-loop predictions by steps ahead, over the flights (a
+    predicted channel's error where its target exists)."""
     spec = model.spec
     st = stack_history(ds, spec.history, spec.extra_channels)
+    target = next_state_channels(ds, spec.predicted_channels)
     errs = [[] for _ in range(horizon)]
     idx = np.linspace(0, len(st.rows) - 1, min(max_starts, len(st.rows))).astype(int)
     for i in np.unique(idx):
@@ -115,5 +120,8 @@ def multistep_rmse(model, params, norm, ds: TransitionDataset, horizon: int, max
             model, params, norm, st.states[i], st.actions[i], ds.actions[row + 1 : row + k]
         )
         for j in range(k):
-            errs[j].append(traj[j] - ds.next_states[row + j])
-    return np.stack([np.sqrt(np.mean(np.square(e), 0)) if e else np.full(9, np.nan) for e in errs])
+            errs[j].append(traj[j] - target[row + j])
+    s = spec.state_dim
+    return np.stack(
+        [np.sqrt(np.nanmean(np.square(e), 0)) if e else np.full(s, np.nan) for e in errs]
+    )

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
 from sim.collect import Trajectory, step_record
 from sim.episode import rest_height
@@ -67,8 +68,17 @@ class FlightCarry(NamedTuple):
     t: jax.Array
 
 
+def observation(s, channels: tuple[str, ...] = ()) -> jax.Array:
+    """``[B, 9 + len(channels)]`` the policy's observation of the batched env state ``s``: the
+    logged state and the extra channels' readings (``zrange``, ``vbat``: fields of
+    :class:`sim.fast_env.EnvState`) in state-vector order
+    (:func:`mbrl_jax.data.history.ordered_channels`)."""
+    cols = [s.obs] + [getattr(s, c)[:, None] for c in ordered_channels(channels)]
+    return jnp.concatenate(cols, axis=1) if len(cols) > 1 else s.obs
+
+
 @functools.lru_cache(maxsize=16)
-def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, with_vbat: bool):
+def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, channels: tuple):
     takeoff = jnp.asarray(np.array(takeoff_key, np.float32).reshape(-1, 4))
     k_takeoff = int(takeoff.shape[0])
     v_step = jax.vmap(env.step)
@@ -77,7 +87,7 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, wi
     def body(carry: FlightCarry, _):
         s, ps, key, t = carry
         key, kp = jax.random.split(key)
-        obs = jnp.concatenate([s.obs, s.vbat[:, None]], axis=1) if with_vbat else s.obs
+        obs = observation(s, channels)
 
         def open_loop(ps):
             pwm = jnp.broadcast_to(takeoff[jnp.minimum(t, k_takeoff - 1)], (obs.shape[0], 4))
@@ -116,7 +126,7 @@ def fly(
     max_steps: int,
     takeoff: np.ndarray,
     chunk: int = 25,
-    with_vbat: bool = False,
+    channels: tuple[str, ...] = (),
     progress: Callable[[int, int], None] | None = None,
     devices: list | None = None,
 ) -> Trajectory:
@@ -130,7 +140,8 @@ def fly(
       max_steps: upper bound on control steps (:func:`sim.episode.episode_steps`).
       takeoff: ``[K, 4]`` PWMs of the open-loop takeoff ramp.
       chunk: control steps per compiled call (the granularity of early exit).
-      with_vbat: append the logged battery voltage to the policy's observation (extra channel).
+      channels: extra state channels appended to the policy's observation (the model's
+        ``extra_channels``: ``zrange`` the height reading, ``vbat`` the battery voltage).
       progress: called with (flights done, steps flown) after each chunk.
       devices: devices to spread the flights over (default: all; the most that divide
         ``num_flights`` are used, see :mod:`mbrl_jax.experiment.sharding`).
@@ -140,7 +151,7 @@ def fly(
     """
     k_reset, k_run = jax.random.split(key)
     tk = tuple(np.asarray(takeoff, np.float32).reshape(-1).tolist())
-    advance = _chunk_fn(env, policy, int(chunk), tk, bool(with_vbat))
+    advance = _chunk_fn(env, policy, int(chunk), tk, ordered_channels(tuple(channels)))
     mesh = batch_mesh(int(num_flights), devices)
     carry = FlightCarry(
         shard_batch(_reset_fn(env, int(num_flights))(k_reset), mesh),

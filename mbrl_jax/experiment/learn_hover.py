@@ -61,6 +61,9 @@ from sim import constants as sim_constants
 from sim.collect import trajectory_to_dataset
 from sim.episode import episode_steps, takeoff_schedule
 from sim.fast_env import make_env
+from sim.zranger import zrange_at_rest
+
+HEIGHT_COSTS = ("hover_height",)  # costs holding cost.target_height: the table reports |h - h*|
 
 
 class RunState(NamedTuple):
@@ -188,7 +191,7 @@ class Experiment:
         self.env = make_env(cfg.sim, self.hz)
         self.max_steps = episode_steps(cfg.sim, self.hz)
         self.model = make_dynamics(dynamics_spec(cfg.model))
-        self.with_vbat = "vbat" in tuple(cfg.model.extra_channels)
+        self.channels = tuple(self.model.spec.extra_channels)
         self.p_eq = np.asarray(p_eq_array(cfg.planner))
         # the vehicle's equilibrium PWMs, not the simulator's true hover: as on a real robot
         self.takeoff = takeoff_schedule(cfg.takeoff, self.p_eq, self.hz)
@@ -217,7 +220,7 @@ class Experiment:
 
         return fly(
             self.env, policy, policy_state, key, num_flights, self.max_steps, self.takeoff,
-            chunk=self.cfg.experiment.chunk_steps, with_vbat=self.with_vbat, progress=progress,
+            chunk=self.cfg.experiment.chunk_steps, channels=self.channels, progress=progress,
         )  # fmt: skip
 
     def train(self, dataset, r: int, prev=None, progress: bool = True):
@@ -260,6 +263,16 @@ class Experiment:
         ps = self.mpc.init(num, params, norm)
         traj = self._fly(self.mpc_policy, ps, self.rollout_key(r), num, bar)
         return trajectory_to_dataset(traj, offset), _flight_records(traj, r, offset), [traj]
+
+    def height_errors(self, heights: list[np.ndarray]) -> list[np.ndarray] | None:
+        """Per flight ``|true height - cost.target_height|`` (m) of the airborne steps, for a
+        cost with a target height (``None`` otherwise). The target is a height sensor reading, so
+        the true height compared is the noise-free reading of a level body: height above rest
+        plus the reading at rest."""
+        if self.cfg.cost.name not in HEIGHT_COSTS:
+            return None
+        at_rest = zrange_at_rest(self.cfg.sim)
+        return [np.abs(h + at_rest - float(self.cfg.cost.target_height)) for h in heights]
 
     # -- the loop ----------------------------------------------------------------------------
 
@@ -325,7 +338,7 @@ class Experiment:
                 row = summarize_flights(
                     r, times, reasons, sim_constants.REASONS, pr, len(new), trained_points,
                     self.cfg.sim.max_time_s, time.perf_counter() - t0,
-                    heights_m=heights,
+                    heights_m=heights, height_errors_m=self.height_errors(heights),
                 )  # fmt: skip
                 state = RunState(r, dataset, state.flights + flights, state.rows + [row])
                 _commit(self.run_dir, state)
@@ -373,4 +386,10 @@ class Experiment:
                 self.model, params, norm, state.dataset, longest["flight_id"],
                 self.cfg.experiment.eval_multistep,
             )  # fmt: skip
-            plots.predictions(truth, one, multi, self.hz, os.path.join(d, "predictions.png"))
+            spec = self.model.spec
+            pred = spec.predicted_channels  # e.g. the height: one more panel
+            plots.predictions(
+                truth, one, multi, self.hz, os.path.join(d, "predictions.png"),
+                dims=(*plots.DEFAULT_DIMS, *(spec.channel_index(c) for c in pred)),
+                names=(*ds_lib.STATE_NAMES, *pred),
+            )  # fmt: skip

@@ -73,20 +73,25 @@ def time_vs_points(rows: list[RolloutRow], path: str, label: str = "") -> str:
     return _save(fig, path)
 
 
+DEFAULT_DIMS = (ROLL, PITCH, 0, 1)  # the prediction figure's state dims
+
+
 def predictions(
     truth: np.ndarray,
     one_step: np.ndarray,
     multi_step: list[tuple[int, np.ndarray]],
     control_hz: float,
     path: str,
-    dims=(ROLL, PITCH, 0, 1),
+    dims=DEFAULT_DIMS,
+    names=STATE_NAMES,
 ) -> str:
     """One-step and multi-step model predictions against the simulated flight.
 
     Args:
-      truth: ``[L, 9]`` logged states of one flight.
-      one_step: ``[L, 9]`` one-step predictions aligned with ``truth`` (NaN where no history).
-      multi_step: ``[(start index, [k, 9] open-loop prediction of steps start+1..start+k)]``.
+      truth: ``[L, S]`` logged states of one flight (``S`` = 9, or more with predicted channels).
+      one_step: ``[L, S]`` one-step predictions aligned with ``truth`` (NaN where no history).
+      multi_step: ``[(start index, [k, S] open-loop prediction of steps start+1..start+k)]``.
+      dims / names: the state dims to plot and the name of every state dim.
     """
     t = np.arange(len(truth)) / control_hz
     fig, axes = plt.subplots(len(dims), 1, figsize=(8, 2.0 * len(dims)), sharex=True)
@@ -102,7 +107,7 @@ def predictions(
                 lw=1.0,
                 label=f"{len(traj)}-step prediction" if i == 0 else None,
             )
-        ax.set_ylabel(STATE_NAMES[d])
+        ax.set_ylabel(names[d])
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper left", ncol=3)
     np.atleast_1d(axes)[-1].set_xlabel("time (s)")

@@ -3,7 +3,9 @@
 Columns (Lambert et al. 2019, appendix table): rollout R, mean flight time (ms), its std, points
 collected in the rollout, total points the flying model was trained on, RMS pitch & roll (deg);
 plus the share of flights that lifted off, the mean and minimum true height above rest while
-airborne, the share that reached the time cap and the count of each termination reason.
+airborne, the mean true distance from the target height of a height-holding cost
+(``cost=hover_height``; ``-`` for the others), the share that reached the time cap and the count
+of each termination reason.
 
 Flight time is airborne time (:mod:`sim.episode`): a flight that never left the floor counts 0 s,
 and RMS pitch & roll and the heights are taken over the steps flown after liftoff only.
@@ -27,10 +29,13 @@ COLUMNS = (
     "frac_liftoff",
     "mean_height_m",
     "min_height_m",
+    "height_err_m",
     "frac_at_cap",
     "reasons",
     "wall_s",
 )
+
+OPTIONAL_COLUMNS = ("height_err_m",)  # a file written before the column existed reads NaN
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +54,7 @@ class RolloutRow:
     frac_at_cap: float
     reasons: str
     wall_s: float
+    height_err_m: float = float("nan")  # mean |true height - target| while airborne
 
     def as_csv(self) -> dict:
         return {k: getattr(self, k) for k in COLUMNS}
@@ -66,6 +72,7 @@ def summarize_flights(
     wall_s: float = float("nan"),
     lifted_off: np.ndarray | None = None,
     heights_m: list[np.ndarray] | None = None,
+    height_errors_m: list[np.ndarray] | None = None,
 ) -> RolloutRow:
     """Builds a row from per-flight results.
 
@@ -76,6 +83,8 @@ def summarize_flights(
       time_cap_s: the flight time cap (a flight within half a control step of it counts as capped).
       lifted_off: ``[F]`` bool, the flight left the floor (default: airborne time > 0).
       heights_m: per flight, true heights above rest of its airborne steps (NaN when none).
+      height_errors_m: per flight, ``|true height - target|`` of its airborne steps (a
+        height-holding cost's target; ``None``: no target).
     """
     t = np.asarray(flight_times_s, np.float64) * 1000.0
     counts = {reason_names[int(r)]: int(np.sum(reasons == r)) for r in np.unique(reasons)}
@@ -84,6 +93,11 @@ def summarize_flights(
     )
     lifted = (t > 0) if lifted_off is None else np.asarray(lifted_off, bool)
     h = np.concatenate([np.asarray(x, np.float64) for x in heights_m]) if heights_m else []
+    he = (
+        np.concatenate([np.asarray(x, np.float64) for x in height_errors_m])
+        if height_errors_m
+        else []
+    )
     return RolloutRow(
         rollout=int(rollout),
         mean_time_ms=float(t.mean()),
@@ -97,6 +111,7 @@ def summarize_flights(
         frac_at_cap=float(np.mean(t >= 1000.0 * time_cap_s - 1e-6)),
         reasons=";".join(f"{k}:{v}" for k, v in sorted(counts.items())),
         wall_s=float(wall_s),
+        height_err_m=float(np.mean(he)) if len(he) else float("nan"),
     )
 
 
@@ -108,7 +123,7 @@ def format_header() -> str:
     return (
         f"{'R':>3} | {'mean time (ms)':>14} | {'std (ms)':>9} | {'collected':>9} | "
         f"{'trained':>8} | {'RMS p&r (deg)':>13} | {'lifted':>7} | {'h mean':>8} | "
-        f"{'h min':>7} | {'at cap':>6} | {'wall (s)':>8} | reasons"
+        f"{'h min':>7} | {'|h-h*|':>7} | {'at cap':>6} | {'wall (s)':>8} | reasons"
     )
 
 
@@ -118,6 +133,7 @@ def format_row(row: RolloutRow) -> str:
         f"{row.collected_points:>9d} | {row.trained_points:>8d} | "
         f"{row.rms_pitch_roll_deg:>13.2f} | {row.frac_liftoff:>7.0%} | "
         f"{_cm(row.mean_height_m):>8} | {_cm(row.min_height_m):>7} | "
+        f"{_cm(row.height_err_m):>7} | "
         f"{row.frac_at_cap:>6.0%} | {row.wall_s:>8.1f} | "
         f"{row.reasons}"
     )
@@ -139,7 +155,7 @@ def read_csv(path: str) -> list[RolloutRow]:
     out = []
     with open(path, newline="") as f:
         for rec in csv.DictReader(f):
-            missing = [c for c in COLUMNS if c not in rec]
+            missing = [c for c in COLUMNS if c not in rec and c not in OPTIONAL_COLUMNS]
             if missing:
                 raise ValueError(f"{path}: not a rollouts.csv (column '{missing[0]}' missing)")
             out.append(
@@ -156,6 +172,7 @@ def read_csv(path: str) -> list[RolloutRow]:
                     frac_at_cap=float(rec["frac_at_cap"]),
                     reasons=rec["reasons"],
                     wall_s=float(rec["wall_s"]),
+                    height_err_m=float(rec.get("height_err_m") or "nan"),
                 )
             )
     return out

@@ -4,8 +4,9 @@ Glue between the dataset (raw logged units), the normaliser and the ensemble. Pe
 follows Lambert et al. 2019 sec. IV: Euler angles are predicted as a change of state, rates and
 accelerations as the absolute next value ("predicting their deltas diverged").
 
-Shapes: ``H`` history length, ``S`` = 9 predicted state dims, ``S'`` = S + extra input channels
-(e.g. battery voltage), ``A`` = 4 PWMs, ``E`` members, ``...`` any batch shape.
+Shapes: ``H`` history length, ``S`` predicted state dims (the 9 logged ones, plus the predicted
+extra channels such as the height ``zrange``), ``S'`` = S + input-only channels (e.g. battery
+voltage), ``A`` = 4 PWMs, ``E`` members, ``...`` any batch shape.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax.data.dataset import EULER, STATE_DIM, YAW
-from mbrl_jax.data.history import Stacked
+from mbrl_jax.data.history import Stacked, input_channels, ordered_channels, predicted_channels
 from mbrl_jax.models.ensemble import Ensemble, EnsembleSpec, Params, make_ensemble
 
 DELTA_DEFAULT = tuple(range(EULER.start, EULER.stop))  # roll, pitch, yaw
@@ -30,9 +31,15 @@ class DynamicsSpec:
 
     Attributes:
       history: H, steps of (state, action) history in the input.
-      extra_channels: names of extra per-step input channels (``('vbat',)``), input only.
+      extra_channels: names of extra per-step channels (:data:`mbrl_jax.data.history.CHANNELS`):
+        a predicted one (``'zrange'``) is one of the ``state_dim`` predicted dims, placed after
+        the logged ones; an input one (``'vbat'``) only widens the input (``in_state_dim``).
       delta_dims: state dims predicted as a change ``s_{t+1} - s_t``; the rest are absolute.
       num_members, hidden, activation, init_max_logvar, init_min_logvar: the ensemble's.
+      state_dim: predicted state width, the predicted extra channels included (10 for the
+        Crazyflie's 9 logged dims and ``zrange``; :func:`mbrl_jax.training.dynamics_spec` adds
+        them to ``ModelConfig.state_dim``).
+      action_dim: A.
       wrap_dims: delta dims that are angles in degrees (yaw), wrapped at ±180; indices at or
         past ``state_dim`` are ignored (toy systems).
     """
@@ -55,10 +62,36 @@ class DynamicsSpec:
             raise ValueError(
                 f"DynamicsSpec.delta_dims {list(bad)} outside [0, state_dim={self.state_dim})"
             )
+        if self.base_state_dim < 1:
+            raise ValueError(
+                f"DynamicsSpec.state_dim={self.state_dim} leaves no logged dims besides the "
+                f"predicted channels {list(self.predicted_channels)}"
+            )
+
+    @property
+    def predicted_channels(self) -> tuple[str, ...]:
+        return predicted_channels(self.extra_channels)
+
+    @property
+    def input_channels(self) -> tuple[str, ...]:
+        return input_channels(self.extra_channels)
+
+    @property
+    def base_state_dim(self) -> int:
+        """Logged state dims (9), without the predicted extra channels."""
+        return self.state_dim - len(self.predicted_channels)
 
     @property
     def in_state_dim(self) -> int:
-        return self.state_dim + len(self.extra_channels)
+        return self.state_dim + len(self.input_channels)
+
+    def channel_index(self, name: str) -> int:
+        """Index of an extra channel in the state vector (``[..., S']``; a predicted one is also
+        its index in the predicted ``[..., S]``); ``ValueError`` when the model lacks it."""
+        order = ordered_channels(self.extra_channels)
+        if name not in order:
+            raise ValueError(f"the model has no '{name}' channel (extra_channels: {list(order)})")
+        return self.base_state_dim + order.index(name)
 
     @property
     def in_dim(self) -> int:

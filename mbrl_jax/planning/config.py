@@ -153,6 +153,13 @@ class CostConfig:
       action_scale: PWM counts that make one unit of the action term.
       terminal_weight: extra weight on the state cost of the last predicted step (0: paper).
       p_eq: reference PWMs of the action term.
+      target_height: ``hover_height`` only: the height to hold, as the height sensor reads it
+        (m from the sensor to the floor; a level body on its legs reads ~3 mm).
+      height_weight: ``hover_height``: weight on ``(zrange - target_height)²`` per step (m²).
+      vz_weight: ``hover_height``: weight on the squared vertical rate ``(Δzrange · control_hz)²``
+        between consecutive predicted heights (m/s).
+      control_hz: the model's step rate, for the vertical rate (``conf/cost/hover_height.yaml``
+        takes it from ``control.hz``).
     """
 
     name: str = "hover"
@@ -163,6 +170,25 @@ class CostConfig:
     action_scale: float = 1000.0
     terminal_weight: float = 0.0
     p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
+    target_height: float = 0.5
+    height_weight: float = 1000.0
+    vz_weight: float = 100.0
+    control_hz: float = 50.0
+
+
+# cost name -> the model's extra channels it reads (the cost cannot be built without them)
+COST_CHANNELS: dict[str, tuple[str, ...]] = {"hover_height": ("zrange",)}
+
+
+def missing_cost_channels(cost_name: str, extra_channels) -> str | None:
+    """A one-line error when cost ``cost_name`` needs a channel ``extra_channels`` lacks."""
+    need = [c for c in COST_CHANNELS.get(cost_name, ()) if c not in tuple(extra_channels)]
+    if not need:
+        return None
+    return (
+        f"cost '{cost_name}' needs the model's {need[0]} channel: set "
+        f"model.extra_channels=[{', '.join([*extra_channels, *need])}]"
+    )
 
 
 PLANNER_CONFIGS = {

@@ -7,10 +7,14 @@ rollout can accumulate it inside its ``lax.scan`` without storing the trajectory
   ``s_{t+1}`` and the action ``a_t`` that produced it;
 * ``terminal(last_state [..., S]) -> [...]``: an extra cost on ``s_T``.
 
-The trajectory cost is ``Σ_{t<T} stage(s_{t+1}, a_t) + terminal(s_T)`` (:func:`trajectory_cost`).
-Build one from a :class:`~mbrl_jax.planning.config.CostConfig` with :func:`make_cost`; an unknown
-name lists the known ones. State layout: rates ``0:3`` (deg/s), Euler ``3:6`` (deg), see
-:mod:`mbrl_jax.data.dataset`.
+* ``transition(state [..., S], next_state [..., S]) -> [...]`` (optional): a term of two
+  consecutive states (``hover_height``'s vertical rate from two predicted heights).
+
+The trajectory cost is ``Σ_{t<T} stage(s_{t+1}, a_t) + transition(s_t, s_{t+1}) + terminal(s_T)``
+(:func:`trajectory_cost`). Build one from a :class:`~mbrl_jax.planning.config.CostConfig` and the
+model's spec with :func:`make_cost`; an unknown name lists the known ones. State layout: rates
+``0:3`` (deg/s), Euler ``3:6`` (deg), see :mod:`mbrl_jax.data.dataset`; a predicted extra
+channel (the height ``zrange``, m) at :meth:`~mbrl_jax.models.dynamics.DynamicsSpec.channel_index`.
 """
 
 from __future__ import annotations
@@ -23,7 +27,8 @@ import jax
 import jax.numpy as jnp
 
 from mbrl_jax.data.dataset import PITCH, RATES, ROLL, STATE_DIM, YAW
-from mbrl_jax.planning.config import CostConfig
+from mbrl_jax.models.dynamics import DynamicsSpec
+from mbrl_jax.planning.config import CostConfig, missing_cost_channels
 
 
 class Cost(NamedTuple):
@@ -35,6 +40,8 @@ class Cost(NamedTuple):
         (and ``terminal`` is ``terminal_weight`` times it); the fused rollout kernel needs it.
       terminal_weight: the terminal factor of that form.
       action: the action part of ``stage``, ``[..., A] -> [...]`` (``None``: no action term).
+      transition: the term of consecutive states (``None``: none); a cost with one is not of the
+        fused kernel's form.
     """
 
     stage: Callable[[jax.Array, jax.Array], jax.Array]
@@ -42,6 +49,7 @@ class Cost(NamedTuple):
     state_weights: tuple[float, ...] | None = None
     terminal_weight: float = 0.0
     action: Callable[[jax.Array], jax.Array] | None = None
+    transition: Callable[[jax.Array, jax.Array], jax.Array] | None = None
 
 
 def hover_state_cost(state, angle_weight=10.0, rate_weight=1.0, yaw_weight=0.0):
@@ -59,8 +67,12 @@ def action_deviation_cost(action, p_eq, scale=1000.0):
     return jnp.sum(((action - jnp.asarray(p_eq, action.dtype)) / scale) ** 2, axis=-1)
 
 
-def make_hover_cost(cfg: CostConfig) -> Cost:
-    """The paper's hover cost, with the optional action and terminal terms of ``cfg``."""
+def make_hover_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
+    """The paper's hover cost, with the optional action and terminal terms of ``cfg``.
+
+    Its state weights cover the 9 logged dims; a model predicting more (``zrange``) has them
+    at weight 0."""
+    del spec  # reads the logged dims only
     w = dict(angle_weight=cfg.angle_weight, rate_weight=cfg.rate_weight, yaw_weight=cfg.yaw_weight)
     p_eq = tuple(float(v) for v in cfg.p_eq)
 
@@ -91,34 +103,86 @@ def make_hover_cost(cfg: CostConfig) -> Cost:
     )
 
 
-def make_level_cost(cfg: CostConfig) -> Cost:
+def make_level_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
     """Attitude only: ``λ (roll² + pitch²)`` (+ terms of ``cfg``), no rate penalty."""
-    return make_hover_cost(dataclasses.replace(cfg, rate_weight=0.0))
+    return make_hover_cost(dataclasses.replace(cfg, rate_weight=0.0), spec)
 
 
-COSTS: dict[str, Callable[[CostConfig], Cost]] = {
+def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
+    """Hover at a height: the paper's hover terms plus a height and a vertical-rate term.
+
+    ``stage = hover(s') + w_h (h' - h*)² (+ action term)``, ``transition = w_v ((h' - h) f)²``,
+    ``terminal = terminal_weight · (hover(s_T) + w_h (h_T - h*)²)``, with ``h`` the predicted
+    height sensor reading (``zrange``, m), ``h*`` = ``cfg.target_height``, ``w_h`` / ``w_v`` =
+    ``cfg.height_weight`` / ``cfg.vz_weight`` and ``f`` = ``cfg.control_hz``.
+
+    Raises:
+      ValueError: ``spec`` is missing or its model has no ``zrange`` channel (one line).
+    """
+    if spec is None:
+        raise ValueError("cost 'hover_height' needs the model's spec to find its height channel")
+    msg = missing_cost_channels("hover_height", spec.extra_channels)
+    if msg:
+        raise ValueError(msg)
+    k = spec.channel_index("zrange")
+    hover = make_hover_cost(cfg)
+    target, w_h, w_v = float(cfg.target_height), float(cfg.height_weight), float(cfg.vz_weight)
+    hz = float(cfg.control_hz)
+
+    def height_cost(state):
+        return w_h * (state[..., k] - target) ** 2
+
+    def stage(state, action):
+        return hover.stage(state, action) + height_cost(state)
+
+    def transition(state, next_state):
+        return w_v * ((next_state[..., k] - state[..., k]) * hz) ** 2
+
+    def terminal(state):
+        if not cfg.terminal_weight:
+            return jnp.zeros(state.shape[:-1], state.dtype)
+        return hover.terminal(state) + cfg.terminal_weight * height_cost(state)
+
+    return Cost(
+        stage=stage,
+        terminal=terminal,
+        terminal_weight=float(cfg.terminal_weight),
+        action=hover.action,
+        transition=transition if w_v else None,
+    )
+
+
+COSTS: dict[str, Callable[[CostConfig, DynamicsSpec | None], Cost]] = {
     "hover": make_hover_cost,
     "level": make_level_cost,
+    "hover_height": make_hover_height_cost,
 }
 
 
-def make_cost(cfg: CostConfig | None = None) -> Cost:
-    """Looks ``cfg.name`` up in :data:`COSTS` and builds the cost."""
+def make_cost(cfg: CostConfig | None = None, spec: DynamicsSpec | None = None) -> Cost:
+    """Looks ``cfg.name`` up in :data:`COSTS` and builds the cost for a model of ``spec`` (a
+    cost reading an extra channel, ``hover_height``, needs it)."""
     cfg = CostConfig() if cfg is None else cfg
     if cfg.name not in COSTS:
         raise ValueError(f"unknown cost '{cfg.name}'; known: {sorted(COSTS)}")
-    return COSTS[cfg.name](cfg)
+    return COSTS[cfg.name](cfg, spec)
 
 
-def trajectory_cost(cost: Cost, states, actions):
+def trajectory_cost(cost: Cost, states, actions, first_state=None):
     """Cost of whole trajectories.
 
     Args:
       states: ``[..., T, S]`` predicted ``s_1..s_T`` (raw units).
       actions: ``[..., T, A]`` the actions ``a_0..a_{T-1}`` that produced them.
+      first_state: ``[..., S]`` ``s_0``, the observed state (needed by a ``transition`` term).
 
     Returns:
       ``[...]`` total cost.
     """
     stage = cost.stage(states, actions).sum(-1)
+    if cost.transition is not None:
+        if first_state is None:
+            raise ValueError("this cost has a transition term: pass first_state (s_0)")
+        prev = jnp.concatenate([first_state[..., None, :], states[..., :-1, :]], axis=-2)
+        stage = stage + cost.transition(prev, states).sum(-1)
     return stage + cost.terminal(states[..., -1, :])

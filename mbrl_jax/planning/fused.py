@@ -166,7 +166,12 @@ class KernelModel(NamedTuple):
 
 def supports(spec: DynamicsSpec, cost: Cost, propagation: str) -> bool:
     """Whether the kernel computes this rollout (mean propagation, quadratic state cost)."""
-    return propagation == "mean" and cost.state_weights is not None and spec.history >= 1
+    return (
+        propagation == "mean"
+        and cost.state_weights is not None
+        and cost.transition is None
+        and spec.history >= 1
+    )
 
 
 def _compiler_params(num_warps: int, num_stages: int):
@@ -229,7 +234,7 @@ def make_fused_score(
     act_impl = TILE["act"] if act is None else act
     if act_impl not in ACTS:
         raise ValueError(f"unknown act '{act_impl}'; known: {list(ACTS)}")
-    if cost.state_weights is None:
+    if cost.state_weights is None or cost.transition is not None:
         raise ValueError("the fused kernel needs a cost with quadratic state_weights")
     if precision not in KERNEL_PRECISIONS:
         raise ValueError(f"unknown precision '{precision}'; known: {list(KERNEL_PRECISIONS)}")

@@ -41,7 +41,7 @@ def make_model_planner(
     spec = model.spec if isinstance(model, DynamicsModel) else model
     rollout = make_rollout(
         spec,
-        make_cost(cost_cfg),
+        make_cost(cost_cfg, spec),
         planner_cfg.horizon,
         propagation=planner_cfg.propagation,
         num_particles=planner_cfg.num_particles,

@@ -4,8 +4,9 @@
 function ``(problem, actions, key) -> costs`` that the planners minimise. One call predicts all
 particles of all candidates through the ensemble for T steps. The rolling H-step history lives in
 the scan carry as fixed-size arrays ``[P, N, H·S']`` / ``[N, (H-1)·A]`` that are shifted by one
-slot per step (no growing arrays). Extra input channels (e.g. battery voltage) are carried forward
-constant from the newest observation.
+slot per step (no growing arrays). Predicted extra channels (the height ``zrange``) are part of
+the predicted state and fed back like it; input-only channels (battery voltage) are carried
+forward constant from the newest observation.
 
 Candidates constant over the horizon (the paper's random shooter) are passed as ``[N, 1, A]``:
 after the first ``H - 1`` steps their whole action history equals the candidate, so the
@@ -174,6 +175,8 @@ def make_rollout(
             nxt = prop.step(fm, s_hist, a_hist, act_pre, k)
             raw = denormalize_states(fm, nxt[..., :s])
             acc = acc + cost.stage(raw, a_raw)
+            if cost.transition is not None:
+                acc = acc + cost.transition(denormalize_states(fm, s_hist[..., :s]), raw)
             s_hist = jnp.concatenate([nxt, s_hist[..., : (h - 1) * sx]], axis=-1)
             return (s_hist, a_hist[:, : (h - 1) * a_dim], acc), (raw if collect else None)
 

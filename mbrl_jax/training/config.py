@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from mbrl_jax.data.dataset import ACTION_DIM, EULER, STATE_DIM
+from mbrl_jax.data.history import CHANNELS, predicted_channels
 from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
 
@@ -37,9 +38,13 @@ class ModelConfig:
       hidden: hidden layer widths (paper: two of 250).
       activation: ``swish`` (paper, beta=1), ``relu``, ``tanh`` or ``elu``.
       history: H, steps of (state, action) history in the input (paper: 4, best of 1..10).
-      extra_channels: extra per-step input channels (``['vbat']``, the appendix's battery test).
+      extra_channels: extra per-step state channels: ``vbat`` (battery volts, input only: the
+        appendix's battery test) and ``zrange`` (the height sensor in metres, predicted: the model's
+        state grows to ``state_dim + 1``; see :mod:`mbrl_jax.data.history`).
       delta_dims: state dims predicted as a change of state (paper: the Euler angles 3, 4, 5);
         the others are predicted as the absolute next value.
+      extra_target: how the predicted extra channels are learnt: ``delta`` (a change of state,
+        like the angles) or ``absolute``.
       init_max_logvar / init_min_logvar: initial soft log-variance bounds, in normalised target
         units (PETS appendix A.1: 0.5 / -10; the authors' code starts at +1 / -1).
       state_dim / action_dim: the predicted state and the action widths (9 and 4 for the
@@ -54,10 +59,14 @@ class ModelConfig:
     delta_dims: list[int] = dataclasses.field(
         default_factory=lambda: list(range(EULER.start, EULER.stop))
     )
+    extra_target: str = "delta"
     init_max_logvar: float = 0.5
     init_min_logvar: float = -10.0
     state_dim: int = STATE_DIM
     action_dim: int = ACTION_DIM
+
+
+EXTRA_TARGETS = ("delta", "absolute")
 
 
 @dataclasses.dataclass
@@ -271,16 +280,29 @@ def prune_rules(cfg: Any) -> dict[str, dict[str, Any]]:
 def dynamics_spec(model_cfg: Any = None) -> DynamicsSpec:
     """A :class:`ModelConfig` (any accepted form) -> the model's static :class:`DynamicsSpec`."""
     f = _fields_of(ModelConfig() if model_cfg is None else model_cfg, ModelConfig)
+    extra = tuple(str(c) for c in _plain(f.get("extra_channels", ())))
+    _check_extra(extra)
+    predicted = predicted_channels(extra)
+    target = str(f.get("extra_target", "delta"))
+    if target not in EXTRA_TARGETS:
+        raise ValueError(f"ModelConfig.extra_target = '{target}': expected one of {EXTRA_TARGETS}")
+    base = int(f.get("state_dim", STATE_DIM))
+    delta = tuple(int(d) for d in _plain(f.get("delta_dims", ModelConfig().delta_dims)))
+    bad = [d for d in delta if not 0 <= d < base]
+    if bad:
+        raise ValueError(f"ModelConfig.delta_dims: {bad} outside [0, {base})")
+    if target == "delta":  # the predicted channels sit right after the logged dims
+        delta = delta + tuple(range(base, base + len(predicted)))
     spec = DynamicsSpec(
         history=int(f.get("history", 4)),
-        extra_channels=tuple(str(c) for c in _plain(f.get("extra_channels", ()))),
-        delta_dims=tuple(int(d) for d in _plain(f.get("delta_dims", ModelConfig().delta_dims))),
+        extra_channels=extra,
+        delta_dims=delta,
         num_members=int(f.get("num_members", 5)),
         hidden=tuple(int(h) for h in _plain(f.get("hidden", (250, 250)))),
         activation=str(f.get("activation", "swish")),
         init_max_logvar=float(f.get("init_max_logvar", 0.5)),
         init_min_logvar=float(f.get("init_min_logvar", -10.0)),
-        state_dim=int(f.get("state_dim", STATE_DIM)),
+        state_dim=base + len(predicted),
         action_dim=int(f.get("action_dim", ACTION_DIM)),
     )
     validate_spec(spec)
@@ -300,6 +322,14 @@ def validate_spec(spec: DynamicsSpec) -> None:
         raise ValueError(f"ModelConfig.delta_dims: {bad} outside [0, {spec.state_dim})")
     if spec.init_min_logvar >= spec.init_max_logvar:
         raise ValueError("ModelConfig.init_min_logvar must be < init_max_logvar")
-    for c in spec.extra_channels:
-        if c != "vbat":
-            raise ValueError(f"ModelConfig.extra_channels: unknown channel '{c}'; known: ['vbat']")
+    _check_extra(spec.extra_channels)
+
+
+def _check_extra(extra) -> None:
+    for c in extra:
+        if c not in CHANNELS:
+            raise ValueError(
+                f"ModelConfig.extra_channels: unknown channel '{c}'; known: {sorted(CHANNELS)}"
+            )
+    if len(set(extra)) != len(extra):
+        raise ValueError(f"ModelConfig.extra_channels: a channel named twice in {list(extra)}")

@@ -257,6 +257,12 @@ def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
     cfg = as_train_config(cfg)
     pruned, removed = prune(dataset, prune_rules(cfg), control_hz=cfg.control_hz)
     stacked = stack_history(pruned, spec.history, tuple(spec.extra_channels))
+    if stacked.next_states.shape[-1] != spec.state_dim:
+        raise ValueError(
+            f"the model predicts {spec.state_dim} state dims, the data gives "
+            f"{stacked.next_states.shape[-1]} (9 logged + predicted channels "
+            f"{list(spec.predicted_channels)}): build the spec with training.dynamics_spec"
+        )
     return stacked, removed, pruned.flight_ids[stacked.rows]
 
 
