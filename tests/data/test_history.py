@@ -7,6 +7,8 @@ from mbrl_jax.data import dataset as D
 from mbrl_jax.data.history import (
     flatten_input,
     history_rows,
+    next_state_channels,
+    ordered_channels,
     stack_history,
     state_channels,
     valid_history_mask,
@@ -122,3 +124,26 @@ def test_previous_rows():
     shuffled = ds.select(np.array([4, 2, 0, 3, 1]))
     # shuffled rows: 0=(f1,s1) 1=(f0,s2) 2=(f0,s0) 3=(f1,s0) 4=(f0,s1)
     np.testing.assert_array_equal(D.previous_rows(shuffled), [3, 4, -1, -1, 2])
+
+
+def test_zrange_is_a_predicted_channel_with_the_next_rows_reading():
+    ds = _flights([5, 3])  # flights 0 and 1, rows 0..4 and 5..7
+    z = np.arange(8, dtype=np.float32) / 10.0
+    ds = ds._replace(zrange=z, vbat=np.full(8, 3.9, np.float32))
+    # named in any order, the state is [9 logged, zrange (predicted), vbat (input)]
+    st = stack_history(ds, history=2, extra_channels=("vbat", "zrange"))
+    # full history and a next row in the same flight: rows 1..3 and 6 (4 and 7 end a flight)
+    np.testing.assert_array_equal(st.rows, [1, 2, 3, 6])
+    assert st.states.shape == (4, 2, 11) and st.next_states.shape == (4, 10)
+    np.testing.assert_allclose(st.states[:, 0, 9], z[st.rows])
+    np.testing.assert_allclose(st.states[:, 1, 9], z[st.rows - 1])
+    np.testing.assert_allclose(st.states[:, :, 10], 3.9)
+    np.testing.assert_allclose(st.next_states[:, 9], z[st.rows + 1])  # the next row's reading
+    np.testing.assert_allclose(st.next_states[:, :9], ds.next_states[st.rows])
+    nxt = next_state_channels(ds, ("zrange",))
+    assert np.isnan(nxt[4, 9]) and np.isnan(nxt[7, 9]) and nxt[3, 9] == np.float32(0.4)
+    # an input channel alone keeps every row with a full history
+    assert len(stack_history(ds, history=2, extra_channels=("vbat",)).rows) == 6
+    with pytest.raises(ValueError, match="NaN zrange rows \\(no height sensor logged\\)"):
+        state_channels(ds._replace(zrange=np.full(8, np.nan, np.float32)), ("zrange",))
+    assert ordered_channels(("vbat", "zrange")) == ("zrange", "vbat")

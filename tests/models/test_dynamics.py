@@ -125,3 +125,30 @@ def test_yaw_delta_wraps_at_180_degrees():
     assert float(back[5]) == pytest.approx(-179.0) and float(back[4]) == pytest.approx(12.0)
     toy = DynamicsSpec(state_dim=2, action_dim=1, delta_dims=(0,))
     assert not toy.wrap_mask.any()
+
+
+def test_zrange_channel_is_predicted_vbat_is_not():
+    from mbrl_jax.training import dynamics_spec
+    from mbrl_jax.training.config import ModelConfig
+
+    spec = dynamics_spec(ModelConfig(num_members=2, hidden=[16], extra_channels=["vbat", "zrange"]))
+    assert (spec.state_dim, spec.in_state_dim, spec.base_state_dim) == (10, 11, 9)
+    assert spec.predicted_channels == ("zrange",) and spec.input_channels == ("vbat",)
+    assert spec.channel_index("zrange") == 9 and spec.channel_index("vbat") == 10
+    assert spec.ensemble_spec().out_dim == 10 and spec.in_dim == 4 * (11 + 4)
+    np.testing.assert_array_equal(np.flatnonzero(spec.delta_mask), [3, 4, 5, 9])  # a delta
+    absolute = dynamics_spec(ModelConfig(extra_channels=["zrange"], extra_target="absolute"))
+    np.testing.assert_array_equal(np.flatnonzero(absolute.delta_mask), [3, 4, 5])
+    model = make_dynamics(spec)
+    params = model.init(jax.random.key(0))
+    st = _stacked(spec=spec)
+    mean, var = model.predict(params, fit_normalizer(spec, st), st.states, st.actions)
+    assert mean.shape == var.shape == (2, 40, 10)
+    # the height is predicted as s_t's height plus a change
+    s10 = np.asarray(st.states[:, 0, :10])
+    t = np.asarray(raw_targets(spec, st.states[:, 0], st.next_states))
+    np.testing.assert_allclose(t[:, 9], st.next_states[:, 9] - s10[:, 9], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="no 'zrange' channel"):
+        SPEC.channel_index("zrange")
+    with pytest.raises(ValueError, match="extra_target"):
+        dynamics_spec(ModelConfig(extra_channels=["zrange"], extra_target="ratio"))

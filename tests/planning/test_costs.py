@@ -54,3 +54,50 @@ def test_quadratic_form_matches_stage():
     quad = float(jnp.sum(jnp.asarray(cost.state_weights) * s**2))
     assert float(cost.stage(s, a)) == pytest.approx(quad + float(cost.action(a)), rel=1e-6)
     assert float(cost.terminal(s)) == pytest.approx(cost.terminal_weight * quad, rel=1e-6)
+
+
+def _height_spec():
+    from mbrl_jax.models.dynamics import DynamicsSpec
+
+    return DynamicsSpec(extra_channels=("zrange", "vbat"), state_dim=10, delta_dims=(3, 4, 5, 9))
+
+
+def test_hover_height_lowest_at_the_target_and_by_hand():
+    cfg = CostConfig(name="hover_height", target_height=0.5, height_weight=1000.0,
+                     vz_weight=100.0, control_hz=50.0)  # fmt: skip
+    cost = make_cost(cfg, _height_spec())
+    h = jnp.linspace(0.0, 1.0, 101)
+    s = jnp.zeros((101, 10)).at[:, 9].set(h)
+    stage = np.asarray(cost.stage(s, jnp.full((101, 4), HOVER_PWM)))
+    assert h[np.argmin(stage)] == pytest.approx(0.5) and stage.min() == pytest.approx(0.0, abs=1e-6)
+    # the hover terms on top, as the paper's cost; the height term 1000 * 0.2²
+    s1 = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 0.0, 0.0, 0.0, 9.81, 0.3])
+    assert float(cost.stage(s1, jnp.zeros(4))) == pytest.approx(10 * 41 + 14 + 1000 * 0.04, rel=1e-5)
+    # vertical rate from consecutive heights: 1 cm a step at 50 Hz is 0.5 m/s
+    a = s1.at[9].set(0.50)
+    b = s1.at[9].set(0.51)
+    assert float(cost.transition(a, b)) == pytest.approx(100 * 0.25, rel=1e-4)
+    # a trajectory holding the target still beats one climbing through it
+    hold = jnp.zeros((3, 10)).at[:, 9].set(0.5)
+    climb = jnp.zeros((3, 10)).at[:, 9].set(jnp.array([0.49, 0.5, 0.51]))
+    acts = jnp.zeros((3, 4))
+    c_hold = float(trajectory_cost(cost, hold, acts, first_state=hold[0]))
+    c_climb = float(trajectory_cost(cost, climb, acts, first_state=climb[0].at[9].set(0.48)))
+    assert c_hold == pytest.approx(0.0, abs=1e-6) and c_climb > 1.0
+    with pytest.raises(ValueError, match="first_state"):
+        trajectory_cost(cost, hold, acts)
+    assert cost.state_weights is None  # not the fused kernel's quadratic form
+
+
+def test_hover_height_needs_the_height_channel():
+    from mbrl_jax.models.dynamics import DynamicsSpec
+
+    cfg = CostConfig(name="hover_height")
+    with pytest.raises(ValueError, match=r"needs the model's zrange channel: set model.extra_chan"):
+        make_cost(cfg, DynamicsSpec(extra_channels=("vbat",)))
+    with pytest.raises(ValueError, match="needs the model's spec"):
+        make_cost(cfg)
+    # the paper's hover cost reads the logged dims of a 10-dim state, the height not at all
+    hover = make_cost(CostConfig(), _height_spec())
+    s = jnp.zeros(10).at[9].set(3.0)
+    assert float(hover.stage(s, jnp.zeros(4))) == 0.0

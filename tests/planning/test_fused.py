@@ -175,3 +175,22 @@ def test_batched_plan_is_one_kernel_launch(b):
     except RuntimeError as err:  # a jaxlib without CUDA lowering support
         pytest.skip(f"no CUDA cross-lowering here: {err}")
     assert lowered.as_text().count("__gpu$xla.gpu.triton") == 1
+
+
+def test_fused_score_with_a_predicted_height_channel():
+    """The kernel is generic in the state width: a predicted height (S = 10) and a carried
+    battery voltage (S' = 11) score as the scan does; a cost with a transition term is not its."""
+    model, params, norm = build(
+        extra_channels=("zrange", "vbat"), state_dim=10, delta_dims=(3, 4, 5, 9)
+    )
+    cost = make_cost(CostConfig(terminal_weight=1.0), model.spec)
+    ref = jax.jit(make_rollout(model, cost, T, backend="xla").score)
+    got = jax.jit(make_fused_score(model.spec, cost, T, "float32", block_rows=16, interpret=True))
+    problem = ModelProblem(params, norm, *history(model.spec))
+    acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(1), (24, T, 4))
+    want = ref(problem, acts, jax.random.key(0))
+    np.testing.assert_allclose(got(problem, acts, jax.random.key(0)), want, rtol=1e-5)
+    height = make_cost(CostConfig(name="hover_height"), model.spec)
+    assert not supports(model.spec, height, "mean")
+    with pytest.raises(ValueError, match="quadratic state cost"):
+        make_rollout(model, height, T, backend="pallas")

@@ -52,9 +52,11 @@ def trajectories(model, params, norm, mode, actions, key=0, **kw):
 
 
 @pytest.mark.parametrize("mode", ["mean", "expectation"])
-@pytest.mark.parametrize("extra", [(), ("vbat",)])
+@pytest.mark.parametrize("extra", [(), ("vbat",), ("zrange", "vbat")])
 def test_matches_predict_loop(mode, extra):
-    model, params, norm = build(extra_channels=extra)
+    # zrange: predicted (state_dim 10) and fed back; vbat: carried constant
+    dims = {"state_dim": 10, "delta_dims": (3, 4, 5, 9)} if "zrange" in extra else {}
+    model, params, norm = build(extra_channels=extra, **dims)
     acts = actions_for()
     got = trajectories(model, params, norm, mode, acts, deterministic=True)
     states, past = history(model.spec)
@@ -276,3 +278,29 @@ def test_bf16_step_with_rational_tanh_stays_close_to_fp32():
         out[prec] = np.asarray(prop.step(fm, s_hist, a_hist, None, None))
     err = np.abs(out["bfloat16"] - out["float32"]).max() / np.abs(out["float32"]).max()
     assert 0 < err < 2e-2, err
+
+
+def test_rollout_feeds_back_the_predicted_height():
+    """A model whose every output is its target mean: the height changes by +2 cm a step, so
+    the predicted heights ramp from the observed one, and the height cost follows them."""
+    from mbrl_jax.models.dynamics import Normalizer
+
+    model, params, _ = build(extra_channels=("zrange",), state_dim=10, delta_dims=(3, 4, 5, 9))
+    params = jax.tree.map(jnp.zeros_like, params)  # network output 0: the target is its mean
+    spec = model.spec
+    norm = Normalizer(
+        state_mean=jnp.zeros(10), state_std=jnp.ones(10),
+        action_low=jnp.full(4, 20000.0), action_high=jnp.full(4, 60000.0),
+        target_mean=jnp.zeros(10).at[9].set(0.02), target_std=jnp.ones(10),
+    )  # fmt: skip
+    states = jnp.zeros((spec.history, 10)).at[:, 9].set(0.1)
+    past = jnp.full((spec.history - 1, 4), 36000.0)
+    problem = ModelProblem(params, norm, states, past)
+    acts = jnp.full((2, 1, 4), 36000.0)
+    cfg = CostConfig(name="hover_height", target_height=0.5, height_weight=1.0, vz_weight=0.0)
+    roll = make_rollout(model, make_cost(cfg, spec), T, propagation="mean")
+    traj = jax.jit(roll.trajectories)(problem, acts, jax.random.key(0))  # [E, N, T, S]
+    want = 0.1 + 0.02 * np.arange(1, T + 1)
+    np.testing.assert_allclose(traj[..., 9], np.broadcast_to(want, traj.shape[:-1]), atol=1e-6)
+    score = jax.jit(roll.score)(problem, acts, jax.random.key(0))
+    np.testing.assert_allclose(score, np.sum((want - 0.5) ** 2), rtol=1e-5)
