@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Issue 14 item 4's GPU targets for height-aware hovering, in one device call: the paper's sizes
+# (experiment=hover_height_paper: E=5 of 2x250, N=5000, T=12 at 50 Hz, 12 rollouts of 10 flights)
+# with the height channel (model.extra_channels=[zrange]) and cost=hover_height on the nominal
+# sim, 3 seeds. Not run yet (no GPU in the session that wrote it). Prints each
+# run's table; the targets: >= 90% of flights at the 10 s cap, |h-h*| <= 10 cm while airborne,
+# RMS pitch & roll <= 3 deg, reached with <= 3,000 trained points (the table's columns
+# "at cap", "|h-h*|", "RMS p&r", "trained").
+# Needs the carried wheel folder (git-ignored) as benchmarks/gpu_session.sh does. Device command
+# (run tool, carry [".whl"]):  bash benchmarks/hover_height_gpu.sh [seeds...]   (default: 0 1 2)
+# Each seed is capped at CAP seconds (default 540: experiment=paper took 4.4 min on one H100, so
+# within a 10-minute device call pass one seed a call: bash benchmarks/hover_height_gpu.sh 1).
+set -uo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-/tmp/hover_height_gpu}
+CAP=${CAP:-540}
+mkdir -p "$OUT"
+if ls .whl/*.whl >/dev/null 2>&1 && [ ! -d /tmp/site/mujoco ]; then  # not yet installed
+  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
+    >"$OUT/pip.log" 2>&1 || tail -5 "$OUT/pip.log"
+fi
+export PYTHONPATH=/tmp/site:$PWD MUJOCO_GL=disable PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+SEEDS="$*"
+[ -z "$SEEDS" ] && SEEDS="0 1 2"
+for s in $SEEDS; do
+  echo "== seed $s (cap ${CAP}s)"
+  t0=$SECONDS
+  timeout "$CAP" python scripts/learn.py experiment=hover_height_paper experiment.plots=false \
+    progress=false seed="$s" hydra.run.dir="$OUT/seed$s" >"$OUT/seed$s.log" 2>&1
+  echo "-- rc $? after $((SECONDS - t0)) s"
+  tail -n 16 "$OUT/seed$s.log"
+done
