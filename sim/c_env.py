@@ -43,6 +43,7 @@ from sim.config import SimConfig, validate
 from sim.episode import check_termination, check_termination_np, rest_height
 from sim.mujoco_model import load_model
 from sim.sensors import SensorModel
+from sim.zranger import zrange_at_rest, zrange_step_np
 
 CHUNK = 32  # substeps of IMU samples processed per jitted call, at most
 # a flush of n substeps runs the smallest of these lengths >= n (one compile each, on first use):
@@ -74,6 +75,7 @@ class CrazyflieC:
         self._drag = tuple(float(x) for x in self._p.rotor_drag)
         self._process = _chunk_processor(cfg)
         self._reset_fn = jax.jit(self._sample_reset)
+        self._zrng = np.random.default_rng(seed)  # the height sensor's noise and dropouts
         self.reset()
 
     def warmup(self) -> None:
@@ -126,6 +128,7 @@ class CrazyflieC:
         self._hist = collections.deque([(first, self._vbat_loaded())], maxlen=self._lat + 1)
         self._last_obs = (first, _quantise_vbat(self._v_oc))
         self._drop_u = 1.0
+        self._zrange = zrange_at_rest(self.cfg)
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
         """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
@@ -162,6 +165,10 @@ class CrazyflieC:
         n = int(round(seconds * self.cfg.physics_hz))
         if self.done or n <= 0:
             return
+        a = self.ids.root_qpos  # cos(tilt) from qpos: xmat lags one substep after mj_step
+        t0, z0 = self.time, float(self.data.qpos[a + 2])
+        qx, qy = float(self.data.qpos[a + 4]), float(self.data.qpos[a + 5])
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         if not sensors:
             self._advance_physics_only(n)
         else:
@@ -180,6 +187,14 @@ class CrazyflieC:
             )
         self._airborne, self._t_liftoff, self.reason = bool(air), float(t_lift), int(reason)
         self.done = self.reason != constants.RUNNING
+        if sensors:  # the height sensor: a sample completing in (t0, t] reads the pose at t0
+            z, u = self._zrng.standard_normal(), self._zrng.uniform()
+            self._zrange = zrange_step_np(self._zrange, z0, r22, t0, self.time, z, u, self.cfg)
+
+    def zrange(self) -> float:
+        """The height sensor's reading now (m, whole mm; :mod:`sim.zranger`): a new sample every
+        ``1 / zrange_hz``, taken at the start of the :meth:`advance` it completes in."""
+        return self._zrange
 
     def _pose(self):
         a = self.ids.root_qpos

@@ -16,8 +16,10 @@ Model (per control step, pure ``jnp``, one world; ``vmap`` for batches):
   value, as the firmware's outlier rejection does;
 * **quantisation**: whole millimetres, as logged.
 
-The reading lives in :class:`sim.fast_env.EnvState` as ``zrange`` (m). It is an observation
-channel for height-aware control; the paper's state does not have it.
+The reading lives in :class:`sim.fast_env.EnvState` as ``zrange`` (m); the C backend
+(:class:`sim.c_env.CrazyflieC`, ``zrange()``) runs the same model in Python floats
+(:func:`zrange_step_np`, its own noise stream). It is an observation channel for height-aware
+control; the paper's state does not have it.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 from sim.config import SimConfig
 from sim.sensors import normals_from_words, random_pairs, uniform_from_words
@@ -62,6 +65,20 @@ def zrange_step(prev, pos_z, r22, t0, t1, key, counter, index: int, cfg: SimConf
         & (u >= cfg.zrange_drop_prob)
     )
     return jnp.where(sample_due(t0, t1, cfg) & valid, jnp.maximum(reading, 0.0), prev)
+
+
+def zrange_step_np(prev, pos_z, r22, t0, t1, z, u, cfg: SimConfig) -> float:
+    """:func:`zrange_step` in Python floats, with the standard normal ``z`` and the uniform ``u``
+    drawn by the caller (the C backend's noise stream)."""
+    if not math.floor(t1 * cfg.zrange_hz + 1e-6) > math.floor(t0 * cfg.zrange_hz + 1e-6):
+        return prev
+    cos_t = max(float(r22), 1e-3)
+    true = (float(pos_z) + cfg.leg_z * cos_t) / cos_t
+    std = cfg.zrange_noise_m + cfg.zrange_noise_frac * abs(true)
+    valid = true <= cfg.zrange_max_m and r22 > math.cos(math.radians(60.0))
+    if not (valid and u >= cfg.zrange_drop_prob):
+        return prev
+    return max(float(np.round(np.float32((true + std * z) * 1000.0)) / np.float32(1000.0)), 0.0)
 
 
 def zrange_at_rest(cfg: SimConfig) -> float:

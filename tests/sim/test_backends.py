@@ -22,6 +22,9 @@ CFG = clean_cfg(
     pwm_bits=8,
     obs_latency_s=0.008,
     cmd_delay_s=0.004,
+    zrange_noise_m=0.0,
+    zrange_noise_frac=0.0,
+    zrange_drop_prob=0.0,
 )
 
 
@@ -54,17 +57,21 @@ def test_fast_matches_c_backend(fast_run):
     cf = CrazyflieC(CFG, seed=0)
     cf.set_body(np.asarray(s0.pos), np.asarray(s0.quat), thrust=hover_thrust(CFG))
     cf._v_oc, cf._sens = float(s0.v_oc), s0.sensor  # same battery and filter state
-    obs, pos = [], []
+    obs, pos, zr = [], [], []
     for u in _pwm_sequence(40):
         cf.set_pwm(u)
         cf.advance(1.0 / HZ)
         obs.append(cf.observe()[0])
         pos.append(cf.true_state()["pos"])
+        zr.append(cf.zrange())
         if cf.done:
             break
     n = len(obs)
     np.testing.assert_allclose(np.array(pos), np.asarray(fast.pos[:n]), atol=1e-4)
     np.testing.assert_allclose(np.array(obs), np.asarray(fast.obs[:n]), atol=0.02)
+    # the height sensor (noise off): the same samples at 40 Hz, to the logged millimetre
+    np.testing.assert_allclose(np.array(zr), np.asarray(fast.zrange[:n]), atol=1.01e-3)
+    assert abs(zr[-1] - (float(pos[0][2]) + CFG.leg_z)) < 0.05  # ~1.485 m, a live reading
     assert cf.reason == int(fast.reason[n - 1])
 
 
@@ -135,3 +142,26 @@ def test_c_backend_time_slicing_and_compiles():
         np.testing.assert_allclose(a.true_state()["pos"], b.true_state()["pos"], atol=1e-9)
     a.advance(0.3)  # 150 substeps: chunks of 32 and a shorter one
     assert a._process._cache_size() == compiled
+
+
+def test_c_backend_height_sensor_noise_and_rate_at_rest():
+    """The C backend's height sensor (sim.zranger's model, its own noise stream): a level body
+    on its legs reads leg_radius with the near-floor noise, a new sample every 25 ms."""
+    from sim.zranger import zrange_at_rest
+
+    cfg = clean_cfg(zrange_drop_prob=0.0, liftoff_window_s=100.0)  # no no_liftoff end
+    cf = CrazyflieC(cfg, seed=3)
+    assert cf.zrange() == zrange_at_rest(cfg)
+    readings = []
+    for _ in range(300):
+        cf.advance(1.0 / cfg.zrange_hz)
+        readings.append(cf.zrange())
+    r = np.array(readings)
+    std = cfg.zrange_noise_m + cfg.zrange_noise_frac * zrange_at_rest(cfg)
+    assert not cf.done
+    # the noise is cut at 0 m (as the sensor reads no negative range): mean and std near, not at
+    assert abs(r.mean() - zrange_at_rest(cfg)) < 0.0015 and 0.6 * std < r.std() < 1.2 * std
+    np.testing.assert_allclose(r * 1000.0, np.round(r * 1000.0), atol=1e-3)  # whole mm
+    held = CrazyflieC(cfg, seed=3)
+    held.advance(0.5 / cfg.zrange_hz)  # no sample completes within half a period
+    assert held.zrange() == zrange_at_rest(cfg)
