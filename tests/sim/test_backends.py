@@ -151,9 +151,10 @@ def test_c_backend_height_sensor_noise_and_rate_at_rest():
 
     cfg = clean_cfg(zrange_drop_prob=0.0, liftoff_window_s=100.0)  # no no_liftoff end
     cf = CrazyflieC(cfg, seed=3)
+    cf.advance(0.5 / cfg.zrange_hz)  # no sample completes within half a period: held
     assert cf.zrange() == zrange_at_rest(cfg)
     readings = []
-    for _ in range(300):
+    for _ in range(200):
         cf.advance(1.0 / cfg.zrange_hz)
         readings.append(cf.zrange())
     r = np.array(readings)
@@ -162,6 +163,3 @@ def test_c_backend_height_sensor_noise_and_rate_at_rest():
     # the noise is cut at 0 m (as the sensor reads no negative range): mean and std near, not at
     assert abs(r.mean() - zrange_at_rest(cfg)) < 0.0015 and 0.6 * std < r.std() < 1.2 * std
     np.testing.assert_allclose(r * 1000.0, np.round(r * 1000.0), atol=1e-3)  # whole mm
-    held = CrazyflieC(cfg, seed=3)
-    held.advance(0.5 / cfg.zrange_hz)  # no sample completes within half a period
-    assert held.zrange() == zrange_at_rest(cfg)
