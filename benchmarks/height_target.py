@@ -83,7 +83,9 @@ def main() -> None:
             print(json.dumps(r), flush=True)
             rows.append(r)
     h = args.horizon
-    print(f"\n{'target':>9} {'seed':>4} {'1-step mm':>9} {'open 1':>7} {'open 6':>7} {f'open {h}':>7}")
+    print(
+        f"\n{'target':>9} {'seed':>4} {'1-step mm':>9} {'open 1':>7} {'open 6':>7} {f'open {h}':>7}"
+    )
     for r in rows:
         print(
             f"{r['target']:>9} {r['seed']:>4} {r['one_step_rmse_mm']:>9.1f} "

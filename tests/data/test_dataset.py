@@ -161,6 +161,8 @@ def test_zrange_round_trips_and_an_older_file_reads_nan(tmp_path):
     got = D.load(tmp_path / "old.npz")
     assert got.zrange.dtype == np.float32 and np.all(np.isnan(got.zrange))
     assert got.fingerprint() == _ds().fingerprint()
-    assert D.make_dataset(np.zeros((2, 9)), np.zeros((2, 4)), np.zeros((2, 9)), 0).zrange.shape == (2,)
+    assert D.make_dataset(np.zeros((2, 9)), np.zeros((2, 4)), np.zeros((2, 9)), 0).zrange.shape == (
+        2,
+    )
     with pytest.raises(D.DatasetFormatError, match="field 'zrange'"):
         D.validate(ds._replace(zrange=np.zeros(12, np.float64)))

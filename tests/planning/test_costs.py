@@ -72,7 +72,9 @@ def test_hover_height_lowest_at_the_target_and_by_hand():
     assert h[np.argmin(stage)] == pytest.approx(0.5) and stage.min() == pytest.approx(0.0, abs=1e-6)
     # the hover terms on top, as the paper's cost; the height term 1000 * 0.2²
     s1 = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 0.0, 0.0, 0.0, 9.81, 0.3])
-    assert float(cost.stage(s1, jnp.zeros(4))) == pytest.approx(10 * 41 + 14 + 1000 * 0.04, rel=1e-5)
+    assert float(cost.stage(s1, jnp.zeros(4))) == pytest.approx(
+        10 * 41 + 14 + 1000 * 0.04, rel=1e-5
+    )
     # vertical rate from consecutive heights: 1 cm a step at 50 Hz is 0.5 m/s
     a = s1.at[9].set(0.50)
     b = s1.at[9].set(0.51)

@@ -25,6 +25,8 @@ def test_random_collection_has_exact_points_and_schema():
         np.testing.assert_allclose(np.diff(rows.timestamps), 1 / 25, atol=1e-5)
     assert np.all(ds.actions % 256 == 0)
     assert np.all((ds.vbat > 3.0) & (ds.vbat < 4.3))
+    assert np.all((ds.zrange >= 0.0) & (ds.zrange < 3.0))  # the height sensor, metres
+    assert ds.zrange.max() > 0.05  # the takeoff lifts every flight above 5 cm
 
 
 def test_policy_flights_one_compile_ramp_and_stop_at_done():
