@@ -50,13 +50,13 @@ def planner(devices, **kw):
     cfg = RandomShooterConfig(num_samples=37, horizon=5, devices=devices, **kw)
     return make_model_planner(model, cfg, CostConfig())
 
-# mean propagation has no randomness: the split must not change a single cost
-for chunk in (-1, 0, 8):
-    one = planner(1, chunk=chunk)[1].score(problem, cand, key)
-    two = jax.jit(planner(2, chunk=chunk)[1].score)(problem, cand, key)
-    assert two.shape == (37,), two.shape
-    np.testing.assert_allclose(np.asarray(two), np.asarray(one), rtol=2e-5, atol=1e-5)
-    assert len(jax.jit(planner(0)[1].score)(problem, cand, key)) == 37  # 0: all devices
+# mean propagation has no randomness: the split must not change a single cost (chunked on each
+# device; chunking alone is checked in process below)
+one = planner(1, chunk=8)[1].score(problem, cand, key)
+two = jax.jit(planner(2, chunk=8)[1].score)(problem, cand, key)
+assert two.shape == (37,), two.shape
+np.testing.assert_allclose(np.asarray(two), np.asarray(one), rtol=2e-5, atol=1e-5)
+assert len(jax.jit(planner(0)[1].score)(problem, cand, key)) == 37  # 0: all devices
 
 # a whole plan, single state and vmapped over a batch of 3 states
 p1, p2 = planner(1)[0], planner(2)[0]

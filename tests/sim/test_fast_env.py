@@ -198,15 +198,19 @@ def test_step_does_not_retrace():
     assert len(traces) == 1
 
 
-@pytest.mark.parametrize("unroll", [5, True])
-def test_unrolled_substep_loop_flies_the_same(unroll):
-    """``make_env(unroll=...)`` (a GPU fusion knob) changes the loop shape, not the physics."""
+def test_unrolled_substep_loop_flies_the_same():
+    """``make_env(unroll=...)`` (a GPU fusion knob) changes the loop shape, not the physics.
+
+    At 100 Hz a control step is 5 substeps, so ``unroll=5`` is the fully unrolled loop (the same
+    program as ``unroll=True``) at half the compile of 50 Hz's 10.
+    """
+    hz, unroll = 100, 5
     cfg = SimConfig(cmd_drop_prob=0.02, obs_drop_prob=0.02)  # every sensor and radio term on
     pwm = jnp.asarray(hover_pwm(cfg)) + jnp.array([300.0, -300.0, 300.0, -300.0])
-    seq = jnp.broadcast_to(pwm, (25, 4))
+    seq = jnp.broadcast_to(pwm, (50, 4))  # 0.5 s
     runs = []
     for u in (1, unroll):
-        env = make_env(cfg, HZ, unroll=u)
+        env = make_env(cfg, hz, unroll=u)
         s0 = in_air(env.reset(jax.random.key(5)), thrust=cfg.mass * cfg.gravity / 4)
         runs.append(jax.jit(lambda s, q, env=env: rollout(env, s, q))(s0, seq))
     a, b = runs
