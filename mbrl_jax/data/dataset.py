@@ -8,6 +8,8 @@ State layout (9, as the Crazyflie logs it; Lambert et al. 2019, eq. 3), see ``ST
   ``[wx, wy, wz]`` gyro rates (deg/s), ``[roll, pitch, yaw]`` filtered Euler angles (deg),
   ``[ax, ay, az]`` accelerometer specific force (m/s^2; +9.81 on z at rest).
 Actions are the four motor PWMs ``[m1, m2, m3, m4]`` in 0..65535 (only the high byte is effective).
+Optional per-row channels: ``vbat`` (battery volts) and ``zrange`` (the height sensor, metres), NaN
+where not logged.
 
 Files are plain ``.npz`` written with ``allow_pickle=False`` and a ``schema``/``version`` field; a
 file of the wrong shape, dtype or version raises :class:`DatasetFormatError` naming the field.
@@ -48,7 +50,10 @@ FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "seq_ids": (np.dtype(np.int32), ()),
     "timestamps": (np.dtype(np.float64), ()),
     "vbat": (np.dtype(np.float32), ()),
+    "zrange": (np.dtype(np.float32), ()),
 }
+# fields a file may lack (written before the field existed): they load as NaN, "not logged"
+OPTIONAL_FIELDS = ("zrange",)
 
 # what numpy and zipfile raise on a damaged archive or member: a flipped bit can turn the zip
 # headers into a claim of another compression method (NotImplementedError, zlib.error), an
@@ -84,6 +89,8 @@ class TransitionDataset(NamedTuple):
       seq_ids: ``[n]`` int32, the 16-bit command sequence id of ``actions`` (echoed by the robot).
       timestamps: ``[n]`` float64, seconds (host monotonic clock or sim time) when ``s_t`` arrived.
       vbat: ``[n]`` float32, battery voltage in volts at ``s_t`` (an optional extra input channel).
+      zrange: ``[n]`` float32, the height sensor's reading at ``s_t`` in metres (Z-ranger/Flow
+        deck ``range.zrange``, logged in mm); NaN where no deck was fitted.
     """
 
     states: np.ndarray
@@ -94,6 +101,7 @@ class TransitionDataset(NamedTuple):
     seq_ids: np.ndarray
     timestamps: np.ndarray
     vbat: np.ndarray
+    zrange: np.ndarray
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.states.shape[0])
@@ -107,9 +115,14 @@ class TransitionDataset(NamedTuple):
         return TransitionDataset(*(np.asarray(f)[mask_or_index] for f in self))
 
     def fingerprint(self) -> str:
-        """SHA-256 over every field's bytes: identifies the exact data a model was trained on."""
+        """SHA-256 over every field's bytes: identifies the exact data a model was trained on.
+
+        An optional field that is NaN throughout (not logged) is left out, so the data of a
+        file written before that field existed keeps its fingerprint."""
         h = hashlib.sha256()
         for name, arr in zip(self._fields, self, strict=True):
+            if name in OPTIONAL_FIELDS and np.all(np.isnan(arr)):
+                continue
             h.update(name.encode())
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()
@@ -154,11 +167,12 @@ def make_dataset(
     seq_ids=None,
     timestamps=None,
     vbat=None,
+    zrange=None,
 ) -> TransitionDataset:
     """Builds a validated dataset, casting to the schema dtypes and filling optional fields.
 
     ``steps`` defaults to the row's index within its flight, ``seq_ids`` to ``steps % 65536``,
-    ``timestamps`` to zeros and ``vbat`` to NaN (unknown).
+    ``timestamps`` to zeros and ``vbat`` and ``zrange`` to NaN (not logged).
     """
     states = np.asarray(states, np.float32)
     n = states.shape[0] if states.ndim else 0
@@ -183,6 +197,9 @@ def make_dataset(
         seq_ids=np.asarray(seq_ids, np.int32),
         timestamps=np.zeros(n) if timestamps is None else np.asarray(timestamps, np.float64),
         vbat=np.full(n, np.nan, np.float32) if vbat is None else np.asarray(vbat, np.float32),
+        zrange=(
+            np.full(n, np.nan, np.float32) if zrange is None else np.asarray(zrange, np.float32)
+        ),
     )
     validate(ds)
     return ds
@@ -289,10 +306,15 @@ def load(path: str | os.PathLike) -> TransitionDataset:
             raise DatasetFormatError(
                 f"{path}: field 'version' is {int(version)}, this code reads version {VERSION}"
             )
-        missing = [k for k in FIELDS if k not in keys]
+        missing = [k for k in FIELDS if k not in keys and k not in OPTIONAL_FIELDS]
         if missing:
             raise DatasetFormatError(f"{path}: field '{missing[0]}' missing")
-        ds = TransitionDataset(**{k: read(k) for k in FIELDS})
+        got = {k: read(k) for k in FIELDS if k in keys}
+        n = got["states"].shape[0] if got["states"].ndim else 0
+        for k in OPTIONAL_FIELDS:
+            if k not in got:
+                got[k] = np.full(n, np.nan, FIELDS[k][0])
+        ds = TransitionDataset(**got)
     try:
         validate(ds)
     except DatasetFormatError as e:
