@@ -16,6 +16,12 @@ work per substep is scalar Python, not numpy on ``[4]`` arrays. Observations kee
 history so ``observe()`` returns the sample from ``obs_latency_s`` ago, quantised, and repeats the
 previous one with ``obs_drop_prob``.
 
+The height sensor (:mod:`sim.zranger`, the Z-ranger/Flow deck) is sampled at ``zrange_hz`` on the
+substep clock: each sample reads the pose at the start of its ranging window (one sample
+period earlier), with the fast backend's noise, range limit, tilt limit and dropouts
+(:func:`sim.zranger.zrange_reading_np`), and :attr:`CrazyflieC.zrange` holds it between samples
+(not updated by ``advance(..., sensors=False)``).
+
 Usage::
 
     cf = CrazyflieC(SimConfig(), seed=0)
@@ -43,6 +49,7 @@ from sim.config import SimConfig, validate
 from sim.episode import check_termination, check_termination_np, rest_height
 from sim.mujoco_model import load_model
 from sim.sensors import SensorModel
+from sim.zranger import zrange_reading_np
 
 CHUNK = 32  # substeps of IMU samples processed per jitted call, at most
 # a flush of n substeps runs the smallest of these lengths >= n (one compile each, on first use):
@@ -54,7 +61,8 @@ class CrazyflieC:
     """A single simulated Crazyflie 2.x on MuJoCo's C engine.
 
     Attributes (read-only): ``time`` (s since reset), ``done``, ``reason`` (index into
-    ``constants.REASONS``), ``applied_pwm`` [4], ``model``/``data`` (MuJoCo), ``cfg``.
+    ``constants.REASONS``), ``applied_pwm`` [4], ``zrange`` (height sensor reading, m),
+    ``model``/``data`` (MuJoCo), ``cfg``.
     """
 
     def __init__(self, cfg: SimConfig | None = None, seed: int = 0):
@@ -69,6 +77,7 @@ class CrazyflieC:
         self._lat = int(round(cfg.obs_latency_s * cfg.physics_hz))
         self._delay = int(round(cfg.cmd_delay_s * cfg.physics_hz))
         self._key = jax.random.key(seed)
+        self._zrng = np.random.default_rng([seed, 0x5A])  # the height sensor's noise stream
         # per-substep host work in Python floats: numpy costs ~1 us a call on [4]-arrays
         self._dv = (cfg.battery_v_full - cfg.battery_v_empty) / (cfg.battery_capacity_ah * 3600.0)
         self._drag = tuple(float(x) for x in self._p.rotor_drag)
@@ -126,6 +135,10 @@ class CrazyflieC:
         self._hist = collections.deque([(first, self._vbat_loaded())], maxlen=self._lat + 1)
         self._last_obs = (first, _quantise_vbat(self._v_oc))
         self._drop_u = 1.0
+        self._z_k = 0  # height samples taken since reset
+        self._z_due = self._zrange_due(1)
+        self._z_pose = self._zrange_pose()
+        self.zrange = zrange_reading_np(0.0, *self._z_pose, 0.0, 1.0, self.cfg)
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
         """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
@@ -138,6 +151,23 @@ class CrazyflieC:
         self._airborne = bool(np.asarray(pos)[2] >= rest_height(self.cfg) + self.cfg.liftoff_height)
         self._t_liftoff = self.time if self._airborne else 0.0
         mujoco.mj_forward(m, d)
+
+    def _zrange_due(self, k: int) -> int:
+        """Substep index at which height sample ``k`` (at ``k / zrange_hz`` s) completes."""
+        return math.ceil(k * self.cfg.physics_hz / self.cfg.zrange_hz - 1e-9)
+
+    def _zrange_pose(self) -> tuple[float, float]:
+        """``(COM height, cos(tilt))`` now, what a ranging window starting now measures."""
+        return float(self.data.qpos[self.ids.root_qpos + 2]), float(
+            self.data.xmat[self.ids.body][8]
+        )
+
+    def _zrange_sample(self) -> None:
+        z, u = self._zrng.standard_normal(), self._zrng.random()
+        self.zrange = zrange_reading_np(self.zrange, *self._z_pose, z, u, self.cfg)
+        self._z_pose = self._zrange_pose()
+        self._z_k += 1
+        self._z_due = self._zrange_due(self._z_k + 1)
 
     # -------------------------------------------------------------------------------- control
     def set_pwm(self, pwm) -> None:
@@ -252,6 +282,8 @@ class CrazyflieC:
         buf.vbat.append(vbat)
         buf.n = i + 1
         self._step_i += 1
+        if self._step_i >= self._z_due:
+            self._zrange_sample()
 
     def _advance_physics_only(self, n: int):
         while n > 0:

@@ -17,10 +17,13 @@ last ``sim.reset`` or connection):
 ``--latency-ms`` (one-way delay on the same), ``--link-drop-at/--link-drop-for`` (answer
 nothing), ``--log-stop-at`` (log data stops, commands still apply), ``--freeze-sensor-at``
 (log values stop changing), ``--stuck-motor I --stuck-pwm P --stuck-at T``, ``--vbat-drop-at T
---vbat-low V``. The same faults can be set at run time through sim-only parameters
-(:data:`FAULT_PARAMS`: ``sim.loss`` per mille, ``sim.latencyMs``, ``sim.linkDropAt`` ms, ...;
-65535 = never), and ``sim.reset = 1`` puts the body back on the floor (faults are kept). The
-process exits by itself after ``--max-seconds``, or ``--idle-exit`` seconds without traffic.
+--vbat-low V``, ``--nan-sample-at T`` (one log sample carries a NaN). The same faults can be
+set at run time through sim-only parameters (:data:`FAULT_PARAMS`: ``sim.loss`` per mille,
+``sim.latencyMs``, ``sim.linkDropAt`` ms, ...; 65535 = never), and ``sim.reset = 1`` puts the
+body back on the floor (faults are kept). The process exits by itself after ``--max-seconds``,
+or ``--idle-exit`` seconds without traffic.
+``--deck zranger2|flow2`` fits a height deck: ``range.zrange`` then reads the body's height
+sensor (param ``sim.deck`` 0/1/2 changes it at run time, for the next connection).
 
 The names of the server and firmware modules stay importable from here.
 """
@@ -34,6 +37,7 @@ import os
 import sys
 
 from sim.udp_firmware import (
+    DECKS,
     FAULT_PARAMS,
     FIRMWARE_NAME,
     LOG_STRUCT,
@@ -110,6 +114,12 @@ def main(argv: list[str] | None = None) -> None:
         "--needs-arming", action="store_true", help="platform must be armed (CF 2.1 BL)"
     )
     ap.add_argument("--no-app", action="store_true", help="stock firmware: no mbrl app")
+    ap.add_argument(
+        "--deck",
+        choices=tuple(DECKS),
+        default="none",
+        help="height deck: sets deck.bcZRanger2 / deck.bcFlow2, range.zrange reads the sensor",
+    )
     ap.add_argument("--idle-exit", type=float, default=30.0)
     ap.add_argument("--max-seconds", type=float, default=600.0)
     for f in dataclasses.fields(Faults):
@@ -126,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
         args.seed,
         args.idle_exit,
         args.max_seconds,
+        DECKS[args.deck],
     )
     if args.port_file:
         tmp = args.port_file + ".tmp"

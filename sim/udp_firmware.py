@@ -62,6 +62,7 @@ class Faults:
     stuck_at: float = 0.0
     vbat_drop_at: float = -1.0
     vbat_low: float = 3.0
+    nan_sample_at: float = -1.0  # one log sample then carries a NaN (its first FP16 value)
 
 
 NEVER = 0xFFFF  # a uint16 fault time of 65535 ms means "never" (for link_drop_for: "forever")
@@ -78,7 +79,12 @@ FAULT_PARAMS = {
     "sim.stuckAt": ("stuck_at", "uint16_t", 1e-3),
     "sim.vbatDropAt": ("vbat_drop_at", "uint16_t", 1e-3),
     "sim.vbatLowMv": ("vbat_low", "uint16_t", 1e-3),
+    "sim.nanAt": ("nan_sample_at", "uint16_t", 1e-3),
 }
+# the height decks the simulated Crazyflie can carry (``--deck`` / param ``sim.deck``): the value
+# of sim.deck -> the firmware's deck param that reads non-zero (packets.HEIGHT_DECK_PARAMS)
+DECKS = {"none": 0, "zranger2": 1, "flow2": 2}
+DECK_PARAMS = {"deck.bcZRanger2": 1, "deck.bcFlow2": 2}
 
 
 def fault_due(t_rel: float | None, at: float) -> bool:

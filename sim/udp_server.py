@@ -37,7 +37,14 @@ the physics is advanced to "now". Every change of the applied PWMs is appended t
 as ``t_monotonic,m1,m2,m3,m4,cause`` (flushed at once; :func:`read_record` parses it), so tests
 can check when motors stopped against host events on the same system-wide ``CLOCK_MONOTONIC``.
 Each time-based fault also gets one row, cause ``fault:<name>`` (``link_drop``, ``log_stop``,
-``freeze_sensor``, ``vbat_drop``, ``stuck_motor``), stamped with the instant it took effect.
+``freeze_sensor``, ``vbat_drop``, ``stuck_motor``, ``nan_sample``), stamped with the instant it
+took effect.
+
+A height deck (``deck``: 0 none, 1 Z-ranger v2, 2 Flow v2; the sim-only param ``sim.deck``
+changes it at run time, seen by the next connection) sets the firmware's read-only deck params
+``deck.bcZRanger2`` / ``deck.bcFlow2``; ``range.zrange`` (uint16 mm) is always in the log TOC,
+as in the firmware, and reads the physics' height sensor (``physics.zrange``, m: the C
+backend's model of :mod:`sim.zranger`) with a deck and 0 without one.
 
 Faults (:class:`~sim.udp_firmware.Faults`) count from *takeoff*, the first non-zero applied PWM
 since the last ``sim.reset`` or connection; they are set at start or at run time through the
@@ -65,11 +72,13 @@ from mbrl_jax.hardware import packets
 from sim.udp_firmware import (
     APP_LOG_TOC,
     APP_PARAM_TOC,
+    DECK_PARAMS,
     FAULT_PARAMS,
     FIRMWARE_NAME,
     LOG_STRUCT,
     LOG_TYPES,
     NEVER,
+    PARAM_RO,
     PARAM_TYPES,
     PROTOCOL_VERSION,
     Faults,
@@ -107,8 +116,10 @@ class SimCrazyflie:
         seed: int = 0,
         idle_exit: float = 30.0,
         max_seconds: float = 600.0,
+        deck: int = 0,
     ):
         self.physics = physics
+        self.deck = int(deck)
         self.physics_hz = float(getattr(getattr(physics, "cfg", None), "physics_hz", 500))
         self.faults = faults or Faults()
         self.fw = Firmware(needs_arming, has_app)
@@ -143,6 +154,7 @@ class SimCrazyflie:
         ]
         log += [("pm.vbat", "float", lambda: s()[1])]
         log += [("stateEstimate.z", "float", self._true_z)]  # sim: true height, for tests
+        log += [("range.zrange", "uint16_t", lambda: self._zrange_mm)]
         log += [(f"motor.m{i + 1}", "uint32_t", lambda i=i: self.pwm[i]) for i in range(4)]
         if self.fw.has_app:
             get = {
@@ -155,7 +167,8 @@ class SimCrazyflie:
         params += [(n, "uint16_t", 0) for n in packets.MOTOR_POWER_PARAMS]
         if self.fw.has_app:
             params += list(APP_PARAM_TOC)
-        params += [("sim.reset", "uint8_t", 0)]
+        params += [(n, "uint8_t", PARAM_RO) for n in DECK_PARAMS]
+        params += [("sim.reset", "uint8_t", 0), ("sim.deck", "uint8_t", 0)]
         params += [(n, t, 0) for n, (_, t, _) in FAULT_PARAMS.items()]
         self.param_toc = params
         self.log_entries = [self._toc_entry(n, LOG_TYPES[t]) for n, t, _ in log]
@@ -180,7 +193,14 @@ class SimCrazyflie:
             if field == "stuck_motor":
                 return v + 1
             return NEVER if v < 0 or math.isinf(v) else int(round(v / scale + 1e-9))
-        return {"mbrl.wdMs": fw.wd_ms, "mbrl.stopped": int(fw.latched), "sim.reset": 0}[name]
+        if name in DECK_PARAMS:
+            return int(self.deck == DECK_PARAMS[name])
+        return {
+            "mbrl.wdMs": fw.wd_ms,
+            "mbrl.stopped": int(fw.latched),
+            "sim.reset": 0,
+            "sim.deck": self.deck,
+        }[name]
 
     def _param_set(self, name: str, value: int, now: float) -> None:
         fw = self.fw
@@ -197,6 +217,8 @@ class SimCrazyflie:
             setattr(self.faults, field, int(v) - 1 if field == "stuck_motor" else v)
         elif name == "sim.reset" and value:
             self._reset_body()
+        elif name == "sim.deck" and value in (0, *DECK_PARAMS.values()):
+            self.deck = value
         self._event("param " + name, now)
 
     # ---- body ------------------------------------------------------------------------------
@@ -212,6 +234,8 @@ class SimCrazyflie:
         self.injected: set[str] = set()
         self.frozen: tuple[np.ndarray, float] | None = None
         self.physics_done_reported = False
+        self._nan_sent = False
+        self._zrange_mm = 0
         self._take_sample(self.t_phys)
         self._event("reset", self.t_phys, cause="reset")
 
@@ -250,6 +274,7 @@ class SimCrazyflie:
             ("log_stop", f.log_stop_at),
             ("freeze_sensor", f.freeze_sensor_at),
             ("vbat_drop", f.vbat_drop_at),
+            ("nan_sample", f.nan_sample_at),
         ]
         if f.stuck_motor >= 0:
             out.append(("stuck_motor", f.stuck_at))
@@ -283,6 +308,8 @@ class SimCrazyflie:
             return
         obs, vbat = self.physics.observe()
         obs = np.asarray(obs, np.float64)
+        z = getattr(self.physics, "zrange", None)
+        self._zrange_mm = int(min(round(z * 1000.0), 0xFFFF)) if self.deck and z is not None else 0
         if fault_due(t_rel, f.vbat_drop_at):
             vbat = f.vbat_low
         self._sample = (obs, float(vbat))
@@ -412,6 +439,7 @@ class SimCrazyflie:
             self.blocks.clear()
             self.t_takeoff = None
             self.injected = set()
+            self._nan_sent = False
             self._send(5, 1, b"\x05\x00\x00")
             return
         bid = p[1] if len(p) > 1 else 0
@@ -443,8 +471,11 @@ class SimCrazyflie:
         if fault_due(self._t_rel(now), self.faults.log_stop_at):
             return
         out = bytearray()
+        poison = not self._nan_sent and fault_due(self._t_rel(now), self.faults.nan_sample_at)
         for idx, fetch in block.vars:
             v = self.log_toc[idx][2]()
+            if poison and fetch in (7, 8):
+                v, poison, self._nan_sent = math.nan, False, True
             if fetch == 8:
                 out += struct.pack("<e", float(np.clip(v, -65504.0, 65504.0)))
             elif fetch == 7:

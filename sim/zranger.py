@@ -67,3 +67,17 @@ def zrange_step(prev, pos_z, r22, t0, t1, key, counter, index: int, cfg: SimConf
 def zrange_at_rest(cfg: SimConfig) -> float:
     """The noise-free reading of a level body on its legs (m)."""
     return cfg.leg_radius
+
+
+def zrange_reading_np(prev: float, pos_z: float, r22: float, normal: float, u: float, cfg):
+    """:func:`zrange_step`'s reading for a sample that is due, in plain floats (the C backend,
+    :mod:`sim.c_env`, draws ``normal`` ~ N(0, 1) and ``u`` ~ U[0, 1) itself): the slant range
+    plus noise in whole mm, or ``prev`` when the sample is invalid (out of range, tilted past
+    60 deg, a dropout)."""
+    cos_t = max(r22, 1e-3)
+    true = (pos_z + cfg.leg_z * cos_t) / cos_t
+    std = cfg.zrange_noise_m + cfg.zrange_noise_frac * abs(true)
+    valid = true <= cfg.zrange_max_m and r22 > math.cos(math.radians(60.0))
+    if not valid or u < cfg.zrange_drop_prob:
+        return prev
+    return max(round((true + std * normal) * 1000.0) / 1000.0, 0.0)

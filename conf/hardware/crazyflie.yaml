@@ -27,3 +27,4 @@ connect_timeout_s: 20
 estop_on_fault: true
 reset_param: ""
 toc_cache_dir: ""
+height_sensor: auto         # auto | required | off: range.zrange of a Z-ranger v2 / Flow v2 deck

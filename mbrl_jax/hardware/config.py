@@ -51,6 +51,10 @@ class HardwareConfig:
       reset_param: a parameter written to 1 before each flight to reset the simulated
         Crazyflie (``sim.reset``); empty for a real robot.
       toc_cache_dir: cflib TOC cache directory (empty: no cache).
+      height_sensor: the height channel (``range.zrange`` of a Z-ranger v2 or Flow v2 deck,
+        found by the firmware params ``deck.bcZRanger2`` / ``deck.bcFlow2``): ``auto`` (logged
+        and used for liftoff and landing when the deck is there, IMU-only otherwise),
+        ``required`` (no deck: the link refuses to open, before arming) or ``off``.
     """
 
     uri: str = "radio://0/80/2M/E7E7E7E7E7"
@@ -77,10 +81,12 @@ class HardwareConfig:
     estop_on_fault: bool = True
     reset_param: str = ""
     toc_cache_dir: str = ""
+    height_sensor: str = "auto"
 
 
 COMMAND_MODES = ("app", "motor_power_param")
 ARM_MODES = ("auto", "always", "never")
+HEIGHT_SENSOR_MODES = ("auto", "required", "off")
 
 
 def validate(cfg: HardwareConfig) -> HardwareConfig:
@@ -93,6 +99,10 @@ def validate(cfg: HardwareConfig) -> HardwareConfig:
         raise ValueError(f"hardware.command_mode: '{cfg.command_mode}', known: {COMMAND_MODES}")
     if cfg.arm not in ARM_MODES:
         raise ValueError(f"hardware.arm: '{cfg.arm}', known: {ARM_MODES}")
+    if cfg.height_sensor not in HEIGHT_SENSOR_MODES:
+        raise ValueError(
+            f"hardware.height_sensor: '{cfg.height_sensor}', known: {HEIGHT_SENSOR_MODES}"
+        )
     if len(cfg.equilibrium_pwm) != 4:
         raise ValueError(f"hardware.equilibrium_pwm: needs 4 values, got {cfg.equilibrium_pwm}")
     if not 0 <= cfg.pwm_min < cfg.pwm_max <= 65535:

@@ -14,18 +14,23 @@ File layout (little endian)::
     header  n bytes  JSON: flight_id, uri, command_mode, control_hz, t_wall, step_format, ...
     frames  ...      [uint8 kind][uint16 len][len bytes payload][uint32 crc32(kind, len, payload)]
 
-    kind 1 STEP, payload STEP_FORMAT (124 bytes):
+    kind 1 STEP, payload STEP_FORMAT (128 bytes):
       uint32 step, uint16 seq (sent), int32 echo (seq echoed by the state, -1 unknown),
       uint8 phase (0 ramp, 1 controller), uint8 flags (bit0 new sample, bit1 missed deadline),
       float64 t_deadline, t_state, t_send (host monotonic s),
       float32 state[9], vbat, pwm_sent[4] (as applied: steps of 256), pwm_raw[4] (planner),
-      pwm_logged[4] (what the firmware was applying when the state was sampled)
+      pwm_logged[4] (what the firmware was applying when the state was sampled),
+      zrange (height sensor range in m with the state, NaN without a height deck)
     kind 2 EVENT, payload JSON (``stop`` with reason and message, ``summary``)
 
 :func:`flight_to_dataset` turns a journal into a :class:`~mbrl_jax.data.dataset.TransitionDataset`
 row per pair of consecutive steps ``(s_k, a_k, s_{k+1})`` whose state at ``k+1`` is a new sample
 that answers command ``k``: it echoes ``seq_k`` (``app`` mode), or its logged PWMs equal
 ``a_k`` (``motor_power_param`` mode, no echo).
+
+The header names its ``step_format``; journals written before the height channel (format
+:data:`STEP_FORMAT_V1`, 124-byte steps without ``zrange``) read with ``zrange`` NaN, and a format
+this code does not know is a one-line :class:`~mbrl_jax.data.dataset.DatasetFormatError`.
 """
 
 from __future__ import annotations
@@ -44,8 +49,10 @@ from mbrl_jax.data import dataset as ds_lib
 
 MAGIC = b"MBRLLOG1"
 KIND_STEP, KIND_EVENT = 1, 2
-STEP_FORMAT = "<IHiBBddd9ff4f4f4f"
+STEP_FORMAT = "<IHiBBddd9ff4f4f4ff"
+STEP_FORMAT_V1 = "<IHiBBddd9ff4f4f4f"  # before the height channel: no zrange
 STEP_SIZE = struct.calcsize(STEP_FORMAT)
+_STEP_SIZES = {STEP_FORMAT: STEP_SIZE, STEP_FORMAT_V1: struct.calcsize(STEP_FORMAT_V1)}
 _FRAME_HEAD = struct.Struct("<BH")
 _CRC = struct.Struct("<I")
 FLAG_NEW_SAMPLE, FLAG_MISSED = 1, 2
@@ -67,6 +74,7 @@ class StepRecord(NamedTuple):
     pwm_sent: np.ndarray
     pwm_raw: np.ndarray
     pwm_logged: np.ndarray
+    zrange: float = float("nan")
 
 
 def _encode_step(r: StepRecord) -> bytes:
@@ -85,11 +93,12 @@ def _encode_step(r: StepRecord) -> bytes:
         *np.asarray(r.pwm_sent, np.float32),
         *np.asarray(r.pwm_raw, np.float32),
         *np.asarray(r.pwm_logged, np.float32),
+        r.zrange,
     )
 
 
-def _decode_step(b: bytes) -> StepRecord:
-    v = struct.unpack(STEP_FORMAT, b)
+def _decode_step(b: bytes, fmt: str = STEP_FORMAT) -> StepRecord:
+    v = struct.unpack(fmt, b)
     return StepRecord(
         *v[:8],
         np.array(v[8:17], np.float32),
@@ -97,6 +106,7 @@ def _decode_step(b: bytes) -> StepRecord:
         np.array(v[18:22], np.float32),
         np.array(v[22:26], np.float32),
         np.array(v[26:30], np.float32),
+        v[30] if len(v) > 30 else float("nan"),
     )
 
 
@@ -163,15 +173,15 @@ class Flight(NamedTuple):
         return next((e for e in self.events if e.get("event") == "stop"), None)
 
 
-def _frame_at(data: bytes, pos: int) -> tuple[int, object, int] | None:
+def _frame_at(data: bytes, pos: int, fmt: str = STEP_FORMAT) -> tuple[int, object, int] | None:
     """``(kind, decoded payload, end)`` of a whole, valid frame at ``pos``, else ``None``.
 
-    Valid: a known kind, the length that kind has (a STEP is exactly ``STEP_SIZE``), inside the
-    file, a matching CRC, and (an EVENT) a JSON object."""
+    Valid: a known kind, the length that kind has (a STEP is exactly the size of the journal's
+    step format ``fmt``), inside the file, a matching CRC, and (an EVENT) a JSON object."""
     if pos + _FRAME_HEAD.size > len(data):
         return None
     kind, length = _FRAME_HEAD.unpack_from(data, pos)
-    if kind == KIND_STEP and length != STEP_SIZE or kind not in (KIND_STEP, KIND_EVENT):
+    if kind == KIND_STEP and length != _STEP_SIZES[fmt] or kind not in (KIND_STEP, KIND_EVENT):
         return None
     body_end = pos + _FRAME_HEAD.size + length
     end = body_end + _CRC.size
@@ -179,7 +189,7 @@ def _frame_at(data: bytes, pos: int) -> tuple[int, object, int] | None:
         return None
     payload = data[pos + _FRAME_HEAD.size : body_end]
     if kind == KIND_STEP:
-        return kind, _decode_step(payload), end
+        return kind, _decode_step(payload, fmt), end
     try:
         event = json.loads(payload)
     except ValueError:  # JSONDecodeError and UnicodeDecodeError
@@ -203,6 +213,12 @@ def _read_header(path: str, data: bytes) -> tuple[dict, int]:
         raise ds_lib.DatasetFormatError(f"{path}: flight journal header is not JSON ({e})") from e
     if not isinstance(header, dict) or "flight_id" not in header:
         raise ds_lib.DatasetFormatError(f"{path}: flight journal header has no 'flight_id'")
+    fmt = header.get("step_format", STEP_FORMAT_V1)
+    if fmt not in _STEP_SIZES:
+        raise ds_lib.DatasetFormatError(
+            f"{path}: flight journal step format {fmt!r} unknown (this code reads "
+            f"{STEP_FORMAT!r} and {STEP_FORMAT_V1!r}; written by a newer version?)"
+        )
     return header, start + n
 
 
@@ -220,11 +236,12 @@ def read_flight(path: str) -> Flight:
     with open(path, "rb") as f:
         data = f.read()
     header, pos = _read_header(path, data)
+    fmt = header.get("step_format", STEP_FORMAT_V1)
     steps, events, damaged, truncated = [], [], 0, False
     while pos < len(data):
-        frame = _frame_at(data, pos)
+        frame = _frame_at(data, pos, fmt)
         if frame is None:
-            nxt = next((p for p in range(pos + 1, len(data)) if _frame_at(data, p)), None)
+            nxt = next((p for p in range(pos + 1, len(data)) if _frame_at(data, p, fmt)), None)
             if nxt is None:  # nothing whole after this point: a cut or corrupt tail
                 truncated = True
                 break
@@ -267,6 +284,7 @@ def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.Tr
         seq_ids=st["seq"][i],
         timestamps=st["t_state"][i],
         vbat=st["vbat"][i],
+        zrange=st["zrange"][i],
     )
 
 

@@ -11,6 +11,19 @@ commands with ``cf.send_packet``:
   step, sent without waiting for each echo (cflib's ``param.set_value`` would serialise them on
   round trips); ``motorPowerSet.enable`` is set at flight start and cleared on stop.
 
+The height channel (``height_sensor``): at open, the firmware params ``deck.bcZRanger2`` and
+``deck.bcFlow2`` say whether a deck with the VL53L1x is attached; if one is (and the mode is not
+``off``), a second log block carries ``range.zrange`` (:data:`~.packets.HEIGHT_BLOCK`) and every
+state sample carries the newest reading in metres (NaN when it is older than
+:data:`HEIGHT_STALE_S` or out of range). ``required`` without a deck raises :class:`LinkError`
+before arming. :attr:`height_deck` names the deck found, :attr:`height_on` says whether the
+channel is logged.
+
+A log sample that does not decode (:class:`~.packets.PacketError`: a NaN, a missing variable)
+is dropped in cflib's receive thread, never raised there: :attr:`bad_samples` counts them and
+:attr:`last_bad_sample` holds the newest message (the loop's staleness check stops a flight
+whose samples all fail).
+
 :meth:`stop` is safe to call from any thread, any number of times: once called, :meth:`send_pwm`
 does nothing until the next :meth:`begin_flight`, so a stop cannot be overtaken by a command.
 """
@@ -18,6 +31,7 @@ does nothing until the next :meth:`begin_flight`, so a stop cannot be overtaken 
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import threading
 import time
@@ -31,6 +45,8 @@ logger = logging.getLogger(__name__)
 
 # opening a link fails this soon when nothing answers (the TOC download has connect_timeout_s)
 ANSWER_TIMEOUT_S = 5.0
+# a height reading older than this is not attached to a state sample (the deck samples at 40 Hz)
+HEIGHT_STALE_S = 0.1
 
 
 class LinkError(RuntimeError):
@@ -63,6 +79,7 @@ class CrazyflieLink:
       arm: ``auto`` | ``always`` | ``never`` (see :class:`~.config.HardwareConfig`).
       connect_timeout_s: :meth:`open` raises :class:`LinkError` after this long.
       toc_cache_dir: cflib's TOC cache (empty: none).
+      height_sensor: ``auto`` | ``required`` | ``off`` (see :class:`~.config.HardwareConfig`).
     """
 
     def __init__(
@@ -72,8 +89,15 @@ class CrazyflieLink:
         arm: str = "auto",
         connect_timeout_s: float = 20.0,
         toc_cache_dir: str = "",
+        height_sensor: str = "auto",
     ):
         self.uri, self.mode, self.arm_mode = uri, command_mode, arm
+        self.height_sensor = height_sensor
+        self.height_deck = ""
+        self.height_on = False
+        self._zrange, self._t_zrange = math.nan, -math.inf
+        self.bad_samples = 0
+        self.last_bad_sample = ""
         self.connect_timeout_s = connect_timeout_s
         self.toc_cache_dir = toc_cache_dir
         self.cf = None
@@ -116,6 +140,7 @@ class CrazyflieLink:
             self._close_cf()
             raise LinkError(f"could not connect to {self.uri}: {why}")
         self._check_firmware()
+        self._check_height_deck()
         self._maybe_arm()
         self._start_logging(LogConfig)
         return self
@@ -146,6 +171,36 @@ class CrazyflieLink:
                     raise LinkError(f"{self.uri}: parameter {name} missing from the firmware")
                 self._param_ids[name] = el.ident
 
+    def _check_height_deck(self) -> None:
+        """Finds a height deck from the firmware's deck params (their values arrive with the
+        connection); ``required`` without one closes the link and raises, before arming."""
+        if self.height_sensor == "off":
+            return
+        ptoc, found = self.cf.param.toc, []
+        for name in packets.HEIGHT_DECK_PARAMS:
+            if ptoc.get_element_by_complete_name(name) is None:
+                found.append(f"{name} not in the firmware")
+                continue
+            try:
+                value = int(self.cf.param.get_value(name))
+            except (KeyError, ValueError, TypeError):
+                value = 0
+            if value:
+                self.height_deck = name
+                break
+            found.append(f"{name} = 0")
+        ltoc = self.cf.log.toc
+        if self.height_deck and ltoc.get_element_by_complete_name("range.zrange") is None:
+            found.append(f"{self.height_deck} set but no range.zrange log variable")
+            self.height_deck = ""
+        self.height_on = bool(self.height_deck)
+        if self.height_sensor == "required" and not self.height_on:
+            self._close_cf()
+            raise LinkError(
+                f"{self.uri}: hardware.height_sensor=required, but no Z-ranger v2 or Flow v2 "
+                f"deck ({', '.join(found)}): attach one, or set hardware.height_sensor=auto|off"
+            )
+
     def _maybe_arm(self) -> None:
         if self.arm_mode == "never" or self.cf.platform.get_protocol_version() < 12:
             return
@@ -169,6 +224,8 @@ class CrazyflieLink:
                 (packets.PARAM_STATE_BLOCK, packets.LOG_PERIOD_MS, self._on_param_data),
                 (packets.PARAM_BATTERY_BLOCK, packets.BATTERY_PERIOD_MS, self._on_battery),
             ]
+        if self.height_on:
+            blocks.append((packets.HEIGHT_BLOCK, packets.HEIGHT_PERIOD_MS, self._on_height))
         self._logconfs = []
         for block, period, cb in blocks:
             lc = LogConfig(name=f"mbrl_{len(self._logconfs)}", period_in_ms=period)
@@ -184,19 +241,47 @@ class CrazyflieLink:
 
     # ---- state in --------------------------------------------------------------------------
     def _publish(self, sample: packets.StateSample) -> None:
+        if self.height_on and sample.t_host - self._t_zrange <= HEIGHT_STALE_S:
+            sample = sample._replace(zrange=self._zrange)
         with self._cond:
             self._sample = sample
             self._count += 1
             self._cond.notify_all()
 
+    def _bad_sample(self, e: packets.PacketError) -> None:
+        """A sample that failed to decode: dropped, counted, logged once and every 100th."""
+        self.bad_samples += 1
+        self.last_bad_sample = str(e)
+        if self.bad_samples == 1 or self.bad_samples % 100 == 0:
+            logger.warning("%s: log sample dropped (%d so far): %s", self.uri, self.bad_samples, e)
+
+    # cflib calls these from its receive thread: nothing may raise there
     def _on_app_data(self, ts, data, logconf) -> None:
-        self._publish(packets.decode_app_block(data, ts, time.monotonic()))
+        try:
+            sample = packets.decode_app_block(data, ts, time.monotonic())
+        except packets.PacketError as e:
+            return self._bad_sample(e)
+        self._publish(sample)
 
     def _on_param_data(self, ts, data, logconf) -> None:
-        self._publish(packets.decode_param_block(data, self._vbat, ts, time.monotonic()))
+        try:
+            sample = packets.decode_param_block(data, self._vbat, ts, time.monotonic())
+        except packets.PacketError as e:
+            return self._bad_sample(e)
+        self._publish(sample)
 
     def _on_battery(self, ts, data, logconf) -> None:
-        self._vbat = float(data["pm.vbat"])
+        try:
+            self._vbat = packets.decode_battery(data)
+        except packets.PacketError as e:
+            self._bad_sample(e)
+
+    def _on_height(self, ts, data, logconf) -> None:
+        try:
+            self._zrange = packets.decode_zrange(data)
+        except packets.PacketError as e:
+            return self._bad_sample(e)
+        self._t_zrange = time.monotonic()
 
     def newest(self) -> tuple[packets.StateSample | None, int]:
         """The newest sample and the running count of samples received."""

@@ -18,9 +18,14 @@ planning + send), ``jitter`` = lateness of the wake-up itself; a step whose comm
 than one period after its deadline is *missed*; the periods it overran are skipped (no bursts) and
 counted as missed too. ``max_missed_deadlines`` consecutive misses stop the flight.
 
-Flight time is airborne time, as in the simulator: liftoff is estimated from the IMU
-(:mod:`.airborne`); ``max_flight_s`` counts from it, and a flight that has not lifted off
-``liftoff_window_s`` after its start stops as ``NO_LIFTOFF`` with 0 s.
+Flight time is airborne time, as in the simulator; ``max_flight_s`` counts from liftoff, and a
+flight that has not lifted off ``liftoff_window_s`` after its start stops as ``NO_LIFTOFF`` with
+0 s. Which detector (:class:`~.airborne.LiftoffDetector`) decides it depends on the link's height
+channel (``link.height_on``, see :mod:`.link`): with a Z-ranger/Flow deck, the logged
+``range.zrange`` gives liftoff (5 cm above the first reading of the flight) and landing (back
+within 1 cm of it: the flight stops as ``LANDED``, the simulator's "a landing is a crash"; a
+NaN reading, out of range or stale, is skipped); without one, the accelerometer estimate gives
+liftoff only. The journal records the reading of every step (NaN without the deck).
 
 Whatever ends the flight (time up, a safety stop, an exception, a signal through the guardian),
 ``finally`` sends the stop: zero PWMs plus the firmware's stop, before anything else happens.
@@ -137,6 +142,7 @@ def fly(
     )
     ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm, cfg.control_hz)
     liftoff = LiftoffDetector(cfg.liftoff_height)
+    height_on = bool(getattr(link, "height_on", False))
     echo_mode = cfg.command_mode == "app"
     record = getattr(controller, "record", None)
     lat: list[float] = []
@@ -169,8 +175,22 @@ def fly(
                 raise fault
             t_flight = now - t0
             obs = np.array(sample.state, np.float32)
-            if not liftoff.update(obs, now) and t_flight >= cfg.liftoff_window_s:
+            zrange = float(sample.zrange) if height_on else math.nan
+            if not height_on:
+                airborne = liftoff.update(obs, now)
+            elif math.isfinite(zrange):
+                airborne = liftoff.update(obs, now, zrange)
+            else:  # no valid reading this step: the height detector keeps its state
+                airborne = liftoff.t_liftoff is not None
+            if not airborne and t_flight >= cfg.liftoff_window_s:
                 stop = SafetyStop(StopReason.NO_LIFTOFF, f"none {t_flight:.2f} s after the start")
+                break
+            if liftoff.landed:
+                stop = SafetyStop(
+                    StopReason.LANDED,
+                    f"range.zrange {zrange * 1e3:.0f} mm, "
+                    f"{liftoff.airborne_time(now):.2f} s after liftoff",
+                )
                 break
             if liftoff.airborne_time(now) >= cfg.max_flight_s:
                 stop = SafetyStop(StopReason.COMPLETED, f"{liftoff.airborne_time(now):.2f} s")
@@ -213,6 +233,7 @@ def fly(
                     pwm,
                     raw_arr,
                     sample.pwm,
+                    zrange,
                 )
             )
             writer.maybe_sync(t_send)
@@ -252,6 +273,8 @@ def fly(
             missed=missed,
             t_liftoff=liftoff.t_liftoff,
             airborne_s=liftoff.airborne_time(t_stop),
+            height_on=height_on,
+            bad_samples=getattr(link, "bad_samples", 0),
         )
     return FlightResult(
         flight_id,

@@ -35,6 +35,15 @@ applied PWMs in one block and the battery in a second, slower one::
     state block, 10 ms: 9 x FP16 state (18 bytes) + motor.m1..m4 fetched as uint16 (8 bytes) = 26
     battery block, 100 ms: pm.vbat as float (4 bytes)
 
+Height block (both modes), 10 ms, only when a height deck is found (Z-ranger v2 or Flow v2:
+the firmware params ``deck.bcZRanger2`` / ``deck.bcFlow2`` are non-zero)::
+
+    offset size fetch    variable          unit (firmware)
+    0      2    uint16   range.zrange      mm, the VL53L1x's downward range (40 Hz, held between)
+
+A reading at or above :data:`ZRANGE_OUTLIER_MM` (the firmware's ``RANGE_OUTLIER_LIMIT`` of
+``zranger2.c``: out of range or an outlier) decodes to NaN, as does a missing deck.
+
 FP16 carries ~3 significant digits: 0.125 deg at 180 deg, 1 deg/s at 1000 deg/s, 0.004 g at 1 g.
 
 Decoding never trusts the bytes: a command of the wrong length, a log payload of the wrong
@@ -46,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import struct
 from typing import NamedTuple
@@ -104,6 +114,12 @@ PARAM_STATE_BLOCK = (
 )
 PARAM_BATTERY_BLOCK = (LogVar("pm.vbat", "float", "battery V"),)
 BATTERY_PERIOD_MS = 100
+HEIGHT_BLOCK = (LogVar("range.zrange", "uint16_t", "height sensor range mm"),)
+HEIGHT_PERIOD_MS = 10
+# firmware params (uint8, read-only) that are non-zero when the deck is attached, in the order
+# they are tried; either deck carries the VL53L1x that range.zrange reads
+HEIGHT_DECK_PARAMS = ("deck.bcZRanger2", "deck.bcFlow2")
+ZRANGE_OUTLIER_MM = 5000
 
 # the firmware app's own TOC entries (the header declares them; the sim serves them)
 APP_LOG_VARS = {"mbrl.seq": "uint16_t", "mbrl.pwm": "uint32_t"}
@@ -124,7 +140,7 @@ def block_format(block: tuple[LogVar, ...]) -> str:
     return "<" + "".join(_FMT[v.fetch] for v in block)
 
 
-for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK):
+for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK, HEIGHT_BLOCK):
     assert struct.calcsize(block_format(_b)) <= LOG_MAX_PAYLOAD, _b
 assert struct.calcsize(block_format(APP_BLOCK)) == LOG_MAX_PAYLOAD
 
@@ -211,6 +227,8 @@ class StateSample(NamedTuple):
       pwm: ``[4]`` float32, PWMs the firmware was applying when the sample was taken.
       t_fw_ms: firmware tick of the sample (24 bits, wraps every 4.6 h).
       t_host: host ``time.monotonic()`` when the sample was received (0 if not set).
+      zrange: height sensor range (m) newest when the sample was received; NaN without a
+        height deck, before its first reading, or when that reading is stale or out of range.
     """
 
     state: np.ndarray
@@ -219,6 +237,7 @@ class StateSample(NamedTuple):
     pwm: np.ndarray
     t_fw_ms: int
     t_host: float
+    zrange: float = math.nan
 
 
 def _number(values: dict, name: str, finite: bool = True) -> float:
@@ -283,6 +302,19 @@ def decode_param_block(values: dict, vbat: float, t_fw_ms: int = 0, t_host=0.0) 
     return StateSample(
         _state_from_values(values), float(vbat), -1, pwm, int(t_fw_ms), float(t_host)
     )
+
+
+def decode_battery(values: dict) -> float:
+    """cflib's ``data`` dict of a :data:`PARAM_BATTERY_BLOCK` sample -> volts (PacketError if
+    missing, not a number or NaN/inf)."""
+    return float(_number(values, "pm.vbat"))
+
+
+def decode_zrange(values: dict) -> float:
+    """cflib's ``data`` dict of a :data:`HEIGHT_BLOCK` sample -> range in metres (NaN at or
+    above :data:`ZRANGE_OUTLIER_MM`). Raises :class:`PacketError` if it is not a uint16."""
+    mm = _unsigned(values, "range.zrange", 16)
+    return mm / 1000.0 if mm < ZRANGE_OUTLIER_MM else math.nan
 
 
 def encode_log_values(block: tuple[LogVar, ...], values: dict) -> bytes:

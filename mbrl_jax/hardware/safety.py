@@ -31,11 +31,13 @@ import numpy as np
 
 
 class StopReason(enum.Enum):
-    """Why a flight ended. ``COMPLETED``, ``CONTROLLER_DONE`` and ``NO_LIFTOFF`` are clean."""
+    """Why a flight ended. ``COMPLETED``, ``CONTROLLER_DONE``, ``NO_LIFTOFF`` and ``LANDED``
+    are clean (no emergency stop)."""
 
     COMPLETED = "flight time reached"
     CONTROLLER_DONE = "controller finished"
     NO_LIFTOFF = "no liftoff within the liftoff window"
+    LANDED = "landed after liftoff (height sensor)"
     ANGLE_LIMIT = "angle limit"
     NAN_ACTION = "planner output NaN/inf"
     ACTION_RANGE = "planner output out of range"
@@ -49,7 +51,12 @@ class StopReason(enum.Enum):
 
     @property
     def is_fault(self) -> bool:
-        return self not in (StopReason.COMPLETED, StopReason.CONTROLLER_DONE, StopReason.NO_LIFTOFF)
+        return self not in (
+            StopReason.COMPLETED,
+            StopReason.CONTROLLER_DONE,
+            StopReason.NO_LIFTOFF,
+            StopReason.LANDED,
+        )
 
 
 class SafetyStop(Exception):

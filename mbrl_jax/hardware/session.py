@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware import flightlog, packets
 from mbrl_jax.hardware.config import HardwareConfig, validate
 from mbrl_jax.hardware.link import CrazyflieLink
 from mbrl_jax.hardware.loop import Controller, FlightResult, fly
@@ -34,15 +34,40 @@ FLIGHT_ENDINGS = (
     StopReason.CONTROLLER_DONE,
     StopReason.ANGLE_LIMIT,
     StopReason.NO_LIFTOFF,
+    StopReason.LANDED,
 )
 
 
-def open_link(cfg: HardwareConfig) -> CrazyflieLink:
+def height_line(link: CrazyflieLink, cfg: HardwareConfig) -> str:
+    """One line saying whether the height channel is on, and so which liftoff detector flies."""
+    if link.height_on:
+        return (
+            f"height channel ON: {link.height_deck} found, range.zrange logged every "
+            f"{packets.HEIGHT_PERIOD_MS} ms; liftoff and landing from the height reading"
+        )
+    why = "hardware.height_sensor=off" if cfg.height_sensor == "off" else "no height deck found"
+    return (
+        f"height channel OFF ({why}): IMU only, liftoff from the accelerometer, "
+        "no landing detection"
+    )
+
+
+def open_link(cfg: HardwareConfig, verbose: bool = True) -> CrazyflieLink:
+    """Opens the link ``cfg`` names (TOC cache, arming, log blocks; a required height deck that
+    is missing raises :class:`~.link.LinkError` before arming) and prints :func:`height_line`."""
     logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
     link = CrazyflieLink(
-        cfg.uri, cfg.command_mode, cfg.arm, cfg.connect_timeout_s, cfg.toc_cache_dir
+        cfg.uri,
+        cfg.command_mode,
+        cfg.arm,
+        cfg.connect_timeout_s,
+        cfg.toc_cache_dir,
+        cfg.height_sensor,
     )
-    return link.open()
+    link.open()
+    if verbose:
+        print(height_line(link, cfg), flush=True)
+    return link
 
 
 def _reset_robot(link: CrazyflieLink, cfg: HardwareConfig) -> None:
@@ -90,7 +115,7 @@ def run_flights(
     """
     validate(cfg)
     own = link is None
-    link = open_link(cfg) if own else link
+    link = open_link(cfg, verbose) if own else link
     results: list[FlightResult] = []
     watchdog = cfg.max_missed_deadlines / cfg.control_hz
     try:
@@ -108,10 +133,12 @@ def run_flights(
                     control_hz=cfg.control_hz,
                     t_wall=time.time(),
                     equilibrium_pwm=list(cfg.equilibrium_pwm),
+                    height_deck=link.height_deck if link.height_on else "",
                 )
                 writer = flightlog.FlightLogWriter(
                     flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s
                 )
+                bad_before = link.bad_samples
                 try:
                     result = fly(link, controller, cfg, writer, g, fid, takeoff)
                 finally:
@@ -120,11 +147,14 @@ def run_flights(
                 results.append(result)
                 if verbose:
                     s = result.stats
+                    bad = link.bad_samples - bad_before
                     print(
                         f"flight {fid}: {result.airborne_s:.2f} s airborne "
                         f"({result.duration_s:.2f} s in all), {s.n_steps} steps, "
                         f"latency p50 {s.latency_p50_ms:.1f} ms p99 {s.latency_p99_ms:.1f} ms, "
-                        f"missed {s.missed}, paired {s.paired_frac:.0%} -- {result.message}",
+                        f"missed {s.missed}, paired {s.paired_frac:.0%}"
+                        + (f", {bad} bad log samples dropped" if bad else "")
+                        + f" -- {result.message}",
                         flush=True,
                     )
                 if result.reason not in FLIGHT_ENDINGS or g.signal_received is not None:
