@@ -250,6 +250,17 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
         raise ConfigError(f"{group}: {e}") from None
 
 
+def validate_model_train(model: Any, train: Any) -> None:
+    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``)."""
+    try:
+        dynamics_spec(model)
+        validate_train_config(train)
+    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
+        raise ConfigError(
+            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
+        ) from None
+
+
 def validate(cfg: Any) -> Any:
     """Checks every group of a composed :class:`Config` (dataclasses, frozen or not).
 
@@ -257,13 +268,7 @@ def validate(cfg: Any) -> Any:
     unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
     fit together (``control.hz`` divides ``sim.physics_hz``; the hardware's 25..100 Hz).
     """
-    try:
-        dynamics_spec(cfg.model)
-        validate_train_config(cfg.train)
-    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
-        raise ConfigError(
-            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
-        ) from None
+    validate_model_train(cfg.model, cfg.train)
     validate_planner(cfg.planner)
     validate_cost(cfg.cost)
     _positive("control", cfg.control, ("hz",))

@@ -11,8 +11,9 @@ F flights, print the appendix-table row, repeat)::
 
 Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.npz``, the
 dataset format ``scripts/learn.py`` reads). Exit status: 0 when the last flight ended normally
-(airborne time up, the angle limit, or no liftoff), 1 on any other safety stop (message
-printed), 2 on a config error.
+(airborne time up, the angle limit, a landing, or no liftoff), 1 on any other safety stop or a
+link that cannot be opened (a required height deck missing included; message printed), 2 on a
+config error (every group is range-checked before any work: :func:`validate_fly`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from omegaconf import MISSING, OmegaConf
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import mbrl_jax.config  # noqa: E402, F401 - registers the config groups' schemas
+import mbrl_jax.config as config_lib  # noqa: E402 - also registers the config groups' schemas
 from mbrl_jax.hardware import flightlog, session  # noqa: E402
 from mbrl_jax.hardware.config import HardwareConfig, validate  # noqa: E402
 from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # noqa: E402
@@ -83,6 +84,30 @@ class FlyConfig:
 
 
 ConfigStore.instance().store(name="fly", node=FlyConfig)
+
+
+def validate_fly(cfg: FlyConfig) -> FlyConfig:
+    """Every group of fly.py's config with :mod:`mbrl_jax.config`'s validators, and its own
+    fields; raises :class:`~mbrl_jax.config.ConfigError` naming the first bad field."""
+    config_lib.validate_model_train(cfg.model, cfg.train)
+    config_lib.validate_planner(cfg.planner)
+    config_lib.validate_cost(cfg.cost)
+    try:
+        validate(cfg.hardware)
+        validate_takeoff(cfg.takeoff)
+    except ValueError as e:
+        raise config_lib.ConfigError(str(e)) from None
+
+    def need(ok: bool, name: str, value, what: str) -> None:
+        if not ok:
+            raise config_lib.ConfigError(f"{name}={value!r}: must be {what}")
+
+    need(cfg.controller in CONTROLLERS, "controller", cfg.controller, f"in {CONTROLLERS}")
+    need(cfg.flights >= 1, "flights", cfg.flights, ">= 1")
+    need(cfg.rollouts >= 0, "rollouts", cfg.rollouts, ">= 0")
+    need(cfg.initial_flights >= 1, "initial_flights", cfg.initial_flights, ">= 1")
+    need(cfg.seed >= 0, "seed", cfg.seed, ">= 0")
+    return cfg
 
 
 def planner_for(cfg: FlyConfig) -> RandomShooterConfig:
@@ -181,17 +206,15 @@ def main(dcfg) -> None:
     for noisy in ("cflib", "absl", "jax"):  # orbax logs every file at INFO, jax its backends
         logging.getLogger(noisy).setLevel(logging.WARNING)
     try:
-        validate(cfg.hardware)
-        validate_takeoff(cfg.takeoff)
-        if cfg.controller not in CONTROLLERS:
-            raise ValueError(f"controller={cfg.controller!r}, known: {CONTROLLERS}")
+        validate_fly(cfg)
         controller = None if cfg.learn else make_controller(cfg)
     except (ValueError, OSError, CheckpointError) as e:
         print(f"fly.py: config error: {e}", file=sys.stderr, flush=True)
         sys.exit(2)
     print(
         f"fly.py: {cfg.hardware.uri} mode={cfg.hardware.command_mode} "
-        f"{cfg.hardware.control_hz:g} Hz, logs in {cfg.hardware.log_dir}",
+        f"{cfg.hardware.control_hz:g} Hz, height_sensor={cfg.hardware.height_sensor}, "
+        f"logs in {cfg.hardware.log_dir}",
         flush=True,
     )
     try:

@@ -85,3 +85,57 @@ def test_ids_and_load_dir(tmp_path):
     assert len(flightlog.load_flights(d)) == 8
     with pytest.raises(FileExistsError):
         flightlog.FlightLogWriter(flightlog.journal_path(d, 0), {"flight_id": 0})
+
+
+def test_zrange_is_journaled_and_exported(tmp_path):
+    path = str(tmp_path / "flight_0000.mbrlog")
+    w = flightlog.FlightLogWriter(path, {"flight_id": 0})
+    for k in range(4):
+        w.step(_rec(k, k)._replace(zrange=0.01 * k if k != 2 else float("nan")))
+    w.close()
+    fl = flightlog.read_flight(path)
+    np.testing.assert_allclose(fl.steps["zrange"], [0.0, 0.01, np.nan, 0.03], rtol=1e-6)
+    ds = flightlog.flight_to_dataset(fl)  # rows (s_k, a_k, s_k+1): zrange of s_k
+    np.testing.assert_allclose(ds.zrange, [0.0, 0.01, np.nan], rtol=1e-6)
+
+
+def _v1_journal(path, n):
+    """A journal as written before the height channel: 124-byte steps, no zrange."""
+    import json
+    import struct
+    import zlib
+
+    meta = json.dumps({"flight_id": 1, "step_format": flightlog.STEP_FORMAT_V1}).encode()
+    out = flightlog.MAGIC + struct.pack("<I", len(meta)) + meta
+    for k in range(n):
+        r = _rec(k, k)
+        payload = struct.pack(
+            flightlog.STEP_FORMAT_V1, *r[:8], *r.state, r.vbat, *r.pwm_sent, *r.pwm_raw,
+            *r.pwm_logged,
+        )  # fmt: skip
+        head = struct.pack("<BH", flightlog.KIND_STEP, len(payload))
+        out += head + payload + struct.pack("<I", zlib.crc32(head + payload))
+    with open(path, "wb") as f:
+        f.write(out)
+
+
+def test_journals_from_before_the_height_channel_read_with_nan(tmp_path):
+    path = str(tmp_path / "flight_0001.mbrlog")
+    _v1_journal(path, 5)
+    fl = flightlog.read_flight(path)
+    assert len(fl.steps["step"]) == 5 and not fl.truncated and fl.damaged == 0
+    np.testing.assert_array_equal(fl.steps["state"][3], np.arange(9, dtype=np.float32) + 3)
+    assert np.all(np.isnan(fl.steps["zrange"]))
+    assert len(flightlog.flight_to_dataset(fl)) == 4
+
+
+def test_an_unknown_step_format_is_a_one_line_error(tmp_path):
+    path = str(tmp_path / "flight_0002.mbrlog")
+    _write(path, 3)
+    with open(path, "rb") as f:
+        data = f.read()
+    with open(path, "wb") as f:
+        f.write(data.replace(flightlog.STEP_FORMAT.encode(), b"<IHiBBddd9ff4f4f4fd"))  # same length
+    with pytest.raises(dataset.DatasetFormatError, match="step format .* unknown") as e:
+        flightlog.read_flight(path)
+    assert "\n" not in str(e.value)

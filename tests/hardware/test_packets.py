@@ -1,5 +1,6 @@
 """The wire codec: round trips, byte layouts worked out by hand, and the generated C header."""
 
+import math
 import struct
 
 import numpy as np
@@ -80,3 +81,17 @@ def test_generated_header_matches_spec():
     assert on_disk == packets.c_header(), (
         "firmware header is stale: python -m mbrl_jax.hardware.packets --write-header"
     )
+
+
+def test_zrange_decodes_to_metres_and_out_of_range_to_nan():
+    assert packets.decode_zrange({"range.zrange": 0}) == 0.0
+    assert packets.decode_zrange({"range.zrange": 1234}) == pytest.approx(1.234)
+    assert packets.decode_zrange({"range.zrange": packets.ZRANGE_OUTLIER_MM - 1}) < 5.0
+    assert math.isnan(packets.decode_zrange({"range.zrange": packets.ZRANGE_OUTLIER_MM}))
+    assert math.isnan(packets.decode_zrange({"range.zrange": 65535}))
+    for bad in ({}, {"range.zrange": float("nan")}, {"range.zrange": -1}, {"range.zrange": 70000}):
+        with pytest.raises(packets.PacketError):
+            packets.decode_zrange(bad)
+    raw = packets.encode_log_values(packets.HEIGHT_BLOCK, {"range.zrange": 812})
+    assert len(raw) == 2
+    assert packets.decode_zrange(packets.decode_log_values(packets.HEIGHT_BLOCK, raw)) == 0.812

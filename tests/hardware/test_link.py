@@ -1,0 +1,131 @@
+"""The link's height channel and its handling of log samples that do not decode, through real
+cflib against a simulated Crazyflie that carries a Z-ranger v2 deck (``--deck zranger2``).
+
+The deck-less cases (``required`` stops before arming, ``auto`` flies IMU-only and says so) fly
+``scripts/fly.py`` in ``test_fly_script.py``, against the deck-less ``sim`` fixture.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+
+from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware.pd import AttitudePD
+from mbrl_jax.hardware.safety import StopReason
+from mbrl_jax.hardware.session import height_line, run_flights
+from sim.config import SimConfig
+from tests.hardware.conftest import SimServer, make_cfg, open_link, require_c_core, set_faults
+
+LEG_Z = SimConfig().leg_z  # the sensor sits this far below the COM (m, negative)
+
+
+@pytest.fixture(scope="module")
+def deck_sim(tmp_path_factory):
+    """A simulated Crazyflie with a Z-ranger v2 deck, shared by this module."""
+    server = SimServer(str(tmp_path_factory.mktemp("deck_sim")), "--deck", "zranger2")
+    require_c_core(server)
+    yield server
+    server.stop()
+
+
+class HopAndLand:
+    """Attitude PD for ``climb`` steps after the takeoff ramp, then 85% of its thrust: the body
+    rises ~0.5 m and comes back down on its legs within ~1.6 s of liftoff."""
+
+    def __init__(self, equilibrium_pwm, climb: int = 15):
+        self.pd, self.climb = AttitudePD(equilibrium_pwm), climb
+
+    def reset(self) -> None:
+        self.pd.reset()
+        self.n = 0
+
+    def act(self, obs):
+        self.n += 1
+        pwm = self.pd.act(obs)
+        return pwm if self.n <= self.climb else 0.85 * pwm
+
+
+def _true_height_log(link, out: list):
+    """Logs the simulated body's true COM height (sim-only ``stateEstimate.z``) every 10 ms."""
+    from cflib.crazyflie.log import LogConfig
+
+    lc = LogConfig("truth", 10)
+    lc.add_variable("stateEstimate.z", "float")
+    link.cf.log.add_config(lc)
+    lc.data_received_cb.add_callback(
+        lambda ts, d, _: out.append((time.monotonic(), d["stateEstimate.z"]))
+    )
+    lc.start()
+    return lc
+
+
+def test_a_height_deck_is_logged_close_to_the_true_height_and_lands_the_flight(deck_sim, tmp_path):
+    cfg = make_cfg(deck_sim, tmp_path, max_flight_s=3.0, height_sensor="required")
+    link = open_link(cfg)
+    truth: list = []
+    try:
+        assert link.height_on and link.height_deck == "deck.bcZRanger2"
+        assert height_line(link, cfg).startswith("height channel ON: deck.bcZRanger2 found")
+        set_faults(link)
+        lc = _true_height_log(link, truth)
+        (result,) = run_flights(cfg, HopAndLand(cfg.equilibrium_pwm), 1, link=link)
+        lc.stop()
+    finally:
+        link.close()
+    # the height detector ended the flight on the landing, well before the 3 s cap
+    assert result.reason is StopReason.LANDED, result.message
+    assert 0.5 < result.airborne_s < 2.5, result.airborne_s
+    fl = flightlog.read_flight(result.journal)
+    st = fl.steps
+    assert fl.stop["height_on"] is True and fl.header["height_deck"] == "deck.bcZRanger2"
+    z = st["zrange"]
+    assert np.isfinite(z).all(), "a reading missing from a step"
+    # against the truth: the sensor's slant range at a small tilt is COM height + leg_z, seen
+    # through its 40 Hz sample-and-hold and the ranging window (tens of ms); the best lag in
+    # 0..100 ms (about 50 here) leaves the noise (3 mm + 1%) and the hold
+    tz = np.asarray(truth)
+    assert tz[:, 1].max() - tz[:, 1].min() > 0.2, "the body did not climb"
+    errs = {
+        lag: np.median(np.abs(z - (np.interp(st["t_state"] - lag, tz[:, 0], tz[:, 1]) + LEG_Z)))
+        for lag in np.arange(0.0, 0.101, 0.005)
+    }
+    lag, err = min(errs.items(), key=lambda kv: kv[1])
+    assert err < 0.01, f"median |zrange - true| {err * 1e3:.1f} mm at the best lag {lag:.3f} s"
+    assert lag <= 0.075, lag
+    print(f"zrange vs truth: median |err| {err * 1e3:.1f} mm at lag {lag * 1e3:.0f} ms")
+    # up, and down: the landing reading (in the stop message; that step is not flown) is back
+    # within the detector's 1 cm of the first one
+    landed_mm = float(re.search(r"range.zrange (\d+) mm", result.message).group(1))
+    assert z.max() > 0.2 and landed_mm < 1e3 * z[0] + 10.0, (z.max(), landed_mm, z[0])
+    # and into the dataset built from the flight, in metres
+    ds = flightlog.load_flights(cfg.log_dir)
+    assert len(ds) > 0 and np.isfinite(ds.zrange).all() and ds.zrange.max() > 0.2
+
+
+def test_a_log_sample_that_does_not_decode_is_dropped_and_counted(deck_sim, tmp_path, caplog):
+    """A NaN in one log sample (the simulated Crazyflie's ``sim.nanAt`` fault, 0.3 s after
+    takeoff) travels UDP -> cflib -> the link's callback: it is dropped there and counted, the
+    flight goes on, and cflib's receive thread never sees an exception. ``height_sensor=off``
+    with a deck fitted: no height block, zrange NaN in the journal."""
+    cfg = make_cfg(deck_sim, tmp_path, max_flight_s=1.0, height_sensor="off")
+    link = open_link(cfg)
+    try:
+        assert not link.height_on
+        set_faults(link, nanAt=300)
+        with caplog.at_level(logging.WARNING):
+            (result,) = run_flights(cfg, AttitudePD(cfg.equilibrium_pwm), 1, link=link)
+        bad, last = link.bad_samples, link.last_bad_sample
+    finally:
+        link.close()
+    assert result.reason is StopReason.COMPLETED, result.message
+    assert bad == 1 and "'gyro.x' is nan" in last, (bad, last)
+    assert not [r for r in caplog.records if "Exception while doing callback" in r.getMessage()]
+    fl = flightlog.read_flight(result.journal)
+    assert fl.stop["bad_samples"] == 1 and fl.stop["height_on"] is False
+    assert np.all(np.isnan(fl.steps["zrange"])) and math.isfinite(fl.steps["state"].sum())
