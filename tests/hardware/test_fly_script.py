@@ -7,7 +7,9 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 
 from mbrl_jax.hardware import flightlog
@@ -71,3 +73,52 @@ def test_a_missing_or_foreign_checkpoint_is_a_config_error_before_takeoff(sim, t
     assert "fly.py: config error:" in p.stderr and "Traceback" not in p.stderr
     assert ("no such checkpoint directory" if what == "missing" else str(path)) in p.stderr
     assert not os.path.isdir(tmp_path / "logs") or not os.listdir(tmp_path / "logs")
+
+
+def test_auto_without_a_height_deck_flies_imu_only_and_says_so(learned):
+    tmp, p = learned
+    assert "height_sensor=auto" in p.stdout
+    assert "height channel OFF (no height deck found): IMU only" in p.stdout
+    for path in flightlog.journals(str(tmp / "logs")):
+        fl = flightlog.read_flight(path)
+        assert fl.stop["height_on"] is False and np.all(np.isnan(fl.steps["zrange"]))
+
+
+def test_a_required_height_deck_that_is_missing_stops_before_arming(sim, tmp_path):
+    t0 = time.monotonic()
+    p = _fly(sim, tmp_path, "controller=hover", "flights=1", "hardware.height_sensor=required")
+    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("fly.py:")]
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    for words in ("height_sensor=required", "deck.bcZRanger2 = 0", "deck.bcFlow2 = 0"):
+        assert words in lines[0], lines[0]
+    # the link was refused before arming and before any flight: no command, no journal
+    assert not [r for r in sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
+    assert not flightlog.journals(str(tmp_path / "logs"))
+
+
+@pytest.mark.parametrize(
+    "override,words",
+    [
+        ("planner.horizon=0", "planner.horizon=0: must be >= 1"),
+        ("flights=0", "flights=0: must be >= 1"),
+        ("hardware.height_sensor=maybe", "hardware.height_sensor: 'maybe'"),
+    ],
+)
+def test_an_out_of_range_value_is_a_config_error_before_any_work(tmp_path, override, words):
+    """Range errors of every group stop fly.py with one line before the link is opened (the
+    URI here answers nothing: an attempt to connect would take 5 s and say so)."""
+    t0 = time.monotonic()
+    p = _fly(_Silent(), tmp_path, override)
+    assert p.returncode == 2, p.stdout[-3000:] + p.stderr[-3000:]
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("fly.py:")]
+    assert len(lines) == 1 and lines[0].startswith("fly.py: config error: "), p.stderr[-3000:]
+    assert words in lines[0] and "Traceback" not in p.stderr
+    assert "udp://" not in p.stdout and not os.path.isdir(tmp_path / "logs")
+    assert time.monotonic() - t0 < 60
+
+
+class _Silent:
+    """Stands for a server in :func:`_fly`: a loopback URI nobody listens on."""
+
+    uri = "udp://127.0.0.1:9"
