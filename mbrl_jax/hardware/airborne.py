@@ -19,7 +19,14 @@ used only to find liftoff. A landing is not detected from the IMU alone: without
 flight ends by the angle limit (a crash tips the body), the airborne-time cap or a fault. With a
 height reading (``range.zrange`` of a Z-ranger/Flow deck, metres) both liftoff and landing use
 it directly, as the simulator's rule does: liftoff at ``rest + liftoff_height``, landing when the
-reading falls back within ``landing_margin`` of the resting reading.
+reading falls back within ``landing_margin`` of the resting reading (the first reading of the
+flight).
+
+Which one flies: the hardware loop (:mod:`.loop`) passes the logged ``range.zrange`` when the
+link's height channel is on (a Z-ranger v2 or Flow v2 deck found and ``hardware.height_sensor``
+not ``off``; ``scripts/fly.py`` prints ``height channel ON`` or ``OFF`` after connecting), and the
+accelerometer estimate flies otherwise. A height reading that is NaN (out of range, stale) is
+not passed: the height detector keeps its state rather than fall back to the IMU mid-flight.
 """
 
 from __future__ import annotations
