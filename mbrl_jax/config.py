@@ -251,7 +251,8 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
 
 
 def validate_model_train(model: Any, train: Any) -> None:
-    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``)."""
+    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``),
+    for entry points whose config is not a :class:`Config` (``scripts/fly.py``)."""
     try:
         dynamics_spec(model)
         validate_train_config(train)
@@ -268,7 +269,13 @@ def validate(cfg: Any) -> Any:
     unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
     fit together (``control.hz`` divides ``sim.physics_hz``; the hardware's 25..100 Hz).
     """
-    validate_model_train(cfg.model, cfg.train)
+    try:
+        dynamics_spec(cfg.model)
+        validate_train_config(cfg.train)
+    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
+        raise ConfigError(
+            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
+        ) from None
     validate_planner(cfg.planner)
     validate_cost(cfg.cost)
     _positive("control", cfg.control, ("hz",))
