@@ -62,6 +62,20 @@ def test_flies_mpc_from_the_run_directory_of_a_learning_run(sim, learned, tmp_pa
     assert (fl.steps["phase"] == 1).sum() > 0  # the MPC flew after the takeoff ramp
 
 
+def test_a_required_height_deck_that_is_missing_stops_before_arming(sim, tmp_path):
+    """(Right after a flight: the module's simulated Crazyflie exits after 30 s idle.)"""
+    t0 = time.monotonic()
+    p = _fly(sim, tmp_path, "controller=hover", "flights=1", "hardware.height_sensor=required")
+    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("fly.py:")]
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    for words in ("height_sensor=required", "deck.bcZRanger2 = 0", "deck.bcFlow2 = 0"):
+        assert words in lines[0], p.stderr[-3000:]
+    # the link was refused before arming and before any flight: no command, no journal
+    assert not [r for r in sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
+    assert not flightlog.journals(str(tmp_path / "logs"))
+
+
 @pytest.mark.parametrize("what", ["missing", "foreign"])
 def test_a_missing_or_foreign_checkpoint_is_a_config_error_before_takeoff(sim, tmp_path, what):
     path = tmp_path / "ck"
@@ -82,19 +96,6 @@ def test_auto_without_a_height_deck_flies_imu_only_and_says_so(learned):
     for path in flightlog.journals(str(tmp / "logs")):
         fl = flightlog.read_flight(path)
         assert fl.stop["height_on"] is False and np.all(np.isnan(fl.steps["zrange"]))
-
-
-def test_a_required_height_deck_that_is_missing_stops_before_arming(sim, tmp_path):
-    t0 = time.monotonic()
-    p = _fly(sim, tmp_path, "controller=hover", "flights=1", "hardware.height_sensor=required")
-    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
-    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("fly.py:")]
-    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
-    for words in ("height_sensor=required", "deck.bcZRanger2 = 0", "deck.bcFlow2 = 0"):
-        assert words in lines[0], lines[0]
-    # the link was refused before arming and before any flight: no command, no journal
-    assert not [r for r in sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
-    assert not flightlog.journals(str(tmp_path / "logs"))
 
 
 @pytest.mark.parametrize(
