@@ -251,6 +251,18 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
         raise ConfigError(f"{group}: {e}") from None
 
 
+def validate_model_train(model: Any, train: Any) -> None:
+    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``),
+    for entry points whose config is not a :class:`Config` (``scripts/fly.py``)."""
+    try:
+        dynamics_spec(model)
+        validate_train_config(train)
+    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
+        raise ConfigError(
+            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
+        ) from None
+
+
 def validate(cfg: Any) -> Any:
     """Checks every group of a composed :class:`Config` (dataclasses, frozen or not).
 

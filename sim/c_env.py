@@ -191,6 +191,7 @@ class CrazyflieC:
             z, u = self._zrng.standard_normal(), self._zrng.uniform()
             self._zrange = zrange_step_np(self._zrange, z0, r22, t0, self.time, z, u, self.cfg)
 
+    @property
     def zrange(self) -> float:
         """The height sensor's reading now (m, whole mm; :mod:`sim.zranger`): a new sample every
         ``1 / zrange_hz``, taken at the start of the :meth:`advance` it completes in."""

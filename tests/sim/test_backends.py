@@ -63,7 +63,7 @@ def test_fast_matches_c_backend(fast_run):
         cf.advance(1.0 / HZ)
         obs.append(cf.observe()[0])
         pos.append(cf.true_state()["pos"])
-        zr.append(cf.zrange())
+        zr.append(cf.zrange)
         if cf.done:
             break
     n = len(obs)
@@ -152,11 +152,11 @@ def test_c_backend_height_sensor_noise_and_rate_at_rest():
     cfg = clean_cfg(zrange_drop_prob=0.0, liftoff_window_s=100.0)  # no no_liftoff end
     cf = CrazyflieC(cfg, seed=3)
     cf.advance(0.5 / cfg.zrange_hz)  # no sample completes within half a period: held
-    assert cf.zrange() == zrange_at_rest(cfg)
+    assert cf.zrange == zrange_at_rest(cfg)
     readings = []
     for _ in range(200):
         cf.advance(1.0 / cfg.zrange_hz)
-        readings.append(cf.zrange())
+        readings.append(cf.zrange)
     r = np.array(readings)
     std = cfg.zrange_noise_m + cfg.zrange_noise_frac * zrange_at_rest(cfg)
     assert not cf.done
