@@ -204,11 +204,15 @@ def validate_planner(p: Any, group: str = "planner") -> None:
         _need(0 < p.beta <= 1, f"{group}.beta", p.beta, "in (0, 1]")
 
 
-def validate_cost(c: Any, group: str = "cost") -> None:
+def validate_cost(c: Any, model: Any = None, group: str = "cost") -> None:
+    """The cost's ranges and, given the model group, the state channels the cost reads."""
     weights = ("angle_weight", "rate_weight", "yaw_weight", "action_weight", "terminal_weight")
     _non_negative(group, c, (*weights, "height_weight", "vz_weight"))
     _positive(group, c, ("action_scale", "target_height", "control_hz"))
     _need(len(c.p_eq) == 4, f"{group}.p_eq", list(c.p_eq), "4 PWMs")
+    missing = model is not None and missing_cost_channels(c.name, model.extra_channels)
+    if missing:
+        raise ConfigError(missing)
 
 
 def validate_experiment(e: Any, group: str = "experiment") -> None:
@@ -270,18 +274,9 @@ def validate(cfg: Any) -> Any:
     unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
     fit together (``control.hz`` divides ``sim.physics_hz``; the hardware's 25..100 Hz).
     """
-    try:
-        dynamics_spec(cfg.model)
-        validate_train_config(cfg.train)
-    except ValueError as e:  # those name the field as ModelConfig.x / TrainConfig.x
-        raise ConfigError(
-            str(e).replace("ModelConfig.", "model.").replace("TrainConfig.", "train.")
-        ) from None
+    validate_model_train(cfg.model, cfg.train)
     validate_planner(cfg.planner)
-    validate_cost(cfg.cost)
-    missing = missing_cost_channels(cfg.cost.name, cfg.model.extra_channels)
-    if missing:
-        raise ConfigError(missing)
+    validate_cost(cfg.cost, cfg.model)
     _positive("control", cfg.control, ("hz",))
     _sim_ranges(cfg.sim)
     try:

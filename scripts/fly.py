@@ -91,7 +91,7 @@ def validate_fly(cfg: FlyConfig) -> FlyConfig:
     fields; raises :class:`~mbrl_jax.config.ConfigError` naming the first bad field."""
     config_lib.validate_model_train(cfg.model, cfg.train)
     config_lib.validate_planner(cfg.planner)
-    config_lib.validate_cost(cfg.cost)
+    config_lib.validate_cost(cfg.cost, cfg.model)
     try:
         validate(cfg.hardware)
         validate_takeoff(cfg.takeoff)
