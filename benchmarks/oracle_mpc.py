@@ -1,0 +1,249 @@
+"""Oracle MPC: the project's random shooter scored by the TRUE simulator instead of a learned model.
+
+A diagnostic of the central claim "the learned MPC hovers": if the same planner (the random
+shooter's candidate sampling, horizon and cost) cannot hover when every candidate is rolled
+through the simulator itself, the failure is the planner/cost/actuation, not the model.
+
+Every closed-loop step clones each flight's true :class:`sim.fast_env.EnvState` (a pytree: body
+state, motor lag, command queue, observation pipe, sensor filters and its noise key) and rolls
+each of the N candidates of the project's planner (``--planner``: the random shooter's constant
+PWMs over the horizon by default, or CEM/MPPI sequences) through
+``env.step`` for T steps (``vmap`` over candidates and flights, ``lax.scan`` over the horizon).
+The cost is the project's (:func:`mbrl_jax.planning.costs.make_cost`) on what a model would
+predict, the simulated observations (``--score obs``: the delayed, noisy, quantised log block and
+the height sensor) or on the true state (``--score true``: body rates, Euler angles and the
+noise-free slant range). A candidate whose simulated flight ends (angle limit, crash, room)
+before the horizon adds ``--done-penalty`` per remaining step: the frozen state of a landed
+body would otherwise look like a level hover.
+
+Flights start on the floor with the project's takeoff (``sim.episode.TakeoffProfile`` of the
+planner's ``p_eq``), as :func:`mbrl_jax.experiment.flights.fly` flies them; the table reads the
+true state of the sim (airborne time, reasons, RMS pitch & roll and height while airborne).
+
+    python benchmarks/oracle_mpc.py --flights 5 --num-samples 400 --horizon 12
+    python benchmarks/oracle_mpc.py --cost hover_height --sim obs_latency_s=0 cmd_delay_s=0
+
+Prints one JSON line per configuration, then a short table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbrl_jax.models.dynamics import DynamicsSpec
+from mbrl_jax.planning.config import PLANNER_CONFIGS, PWM_GRID, CostConfig
+from mbrl_jax.planning.costs import make_cost
+from mbrl_jax.planning.registry import make_planner
+from sim import constants
+from sim import dynamics as dyn
+from sim.collect import Trajectory, step_record
+from sim.config import SimConfig
+from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
+from sim.fast_env import EnvState, make_env
+from sim.sensors import DEG
+from sim.zranger import slant_range
+
+
+def state_vector(s: EnvState, score: str, cfg: SimConfig) -> jax.Array:
+    """``[..., 10]`` the cost's input for env state ``s``: the 9 logged dims and the height.
+
+    ``obs``: what the log block delivers and the height sensor reads; ``true``: body rates
+    (deg/s), Euler angles (deg) and the noise-free slant range (m) of the true body state.
+    """
+    if score == "obs":
+        return jnp.concatenate([s.obs, s.zrange[..., None]], axis=-1)
+    rpy = jax.vmap(dyn.euler_from_quat)(s.quat.reshape(-1, 4)).reshape(s.quat.shape[:-1] + (3,))
+    r22 = jax.vmap(lambda q: dyn.quat_to_mat(q)[2, 2])(s.quat.reshape(-1, 4))
+    r22 = r22.reshape(s.quat.shape[:-1])
+    h = slant_range(s.pos[..., 2], r22, cfg)
+    zeros = jnp.zeros(s.pos.shape[:-1] + (3,))
+    return jnp.concatenate([s.omega * DEG, rpy * DEG, zeros, h[..., None]], axis=-1)
+
+
+def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float):
+    """``score(state, actions [N, T | 1, A], key) -> [N]``: each candidate's cost when rolled
+    through ``env.step`` from ONE world's true ``state`` (a ``[N, 1, A]`` block is constant)."""
+
+    def roll(s0: EnvState, seq):
+        def body(c, t):
+            s, prev_x, acc = c
+            pwm = seq[jnp.minimum(t, seq.shape[0] - 1)]
+            s2 = env.step(s, pwm)
+            x = state_vector(s2, score, env.cfg)
+            ended = s2.done & (s2.reason != constants.TIME_CAP)
+            stage = cost.stage(x, pwm)
+            if cost.transition is not None:
+                stage = stage + cost.transition(prev_x, x)
+            return (s2, x, acc + stage + done_penalty * ended), None
+
+        x0 = state_vector(s0, score, env.cfg)
+        init = (s0, x0, jnp.zeros(()))
+        (s, x, acc), _ = jax.lax.scan(body, init, jnp.arange(horizon))
+        return acc + cost.terminal(x)
+
+    def score_fn(s: EnvState, actions, key):
+        del key  # the sim's noise is the world's own (its key and step count)
+        costs = jax.vmap(roll, in_axes=(None, 0))(s, actions)
+        return jnp.nan_to_num(costs, nan=jnp.inf)
+
+    return score_fn
+
+
+def fly_oracle(env, planner, takeoff, key, num_flights: int, max_steps: int, chunk: int = 25):
+    """Flies ``num_flights`` flights (takeoff, then ``planner`` over the oracle score) until all
+    are done; a :class:`sim.collect.Trajectory` (step-major)."""
+    takeoff = jnp.asarray(takeoff, jnp.float32)
+    k_takeoff = int(takeoff.shape[0])
+    rest = rest_height(env.cfg)
+    v_step, v_plan = jax.vmap(env.step), jax.vmap(planner.plan)
+
+    def body(carry, _):
+        s, ps, key, t = carry
+        key, kp = jax.random.split(key)
+
+        def open_loop(ps):
+            pwm = takeoff[jnp.minimum(t, k_takeoff - 1)]
+            return ps, jnp.broadcast_to(pwm, (num_flights, 4))
+
+        def closed_loop(ps):
+            ps, res = v_plan(ps, s, jax.random.split(kp, num_flights))
+            return ps, res.action
+
+        ps, pwm = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
+        pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / PWM_GRID) * PWM_GRID
+        s2 = v_step(s, pwm)
+        return (s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
+
+    advance = jax.jit(lambda c: jax.lax.scan(body, c, None, length=chunk))
+    k_reset, k_run = jax.random.split(key)
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, num_flights))
+    ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_flights,) + x.shape), planner.init())
+    carry, outs, steps = (s, ps, k_run, jnp.int32(0)), [], 0
+    while steps < max_steps:
+        carry, out = advance(carry)
+        outs.append(jax.device_get(out))
+        steps += chunk
+        if np.asarray(carry[0].done).all():
+            break
+    cols = [np.concatenate(c, axis=0) for c in zip(*outs, strict=True)]
+    sf = carry[0]
+    return Trajectory(*cols, reason=np.asarray(sf.reason), flight_time=np.asarray(sf.flight_time),
+                      num_steps=cols[5].sum(0))  # fmt: skip
+
+
+def summarize(traj: Trajectory, cfg: SimConfig, target_height: float) -> dict:
+    """Airborne time, reasons and the true attitude and height while airborne."""
+    air = np.asarray(traj.airborne)
+    quat = np.asarray(traj.quat)  # pose after step t; airborne flag of obs_t: close enough
+    rpy = np.asarray(jax.vmap(dyn.euler_from_quat)(jnp.asarray(quat.reshape(-1, 4))))
+    rpy = rpy.reshape(quat.shape[:-1] + (3,)) * DEG
+    roll, pitch = rpy[..., 0][air], rpy[..., 1][air]
+    h = np.asarray(traj.height)[air]
+    xy = np.linalg.norm(np.asarray(traj.pos)[..., :2], axis=-1)[air]
+    z_sensor = h + rest_height(cfg) + cfg.leg_z + cfg.leg_radius  # level-body slant range
+    ft = np.asarray(traj.flight_time)
+    reasons = [constants.REASONS[int(r)] for r in np.asarray(traj.reason)]
+    counts = {r: reasons.count(r) for r in sorted(set(reasons))}
+    return dict(
+        flight_s=[round(float(x), 2) for x in ft],
+        mean_flight_s=float(ft.mean()),
+        at_cap=float(np.mean(np.asarray(traj.reason) == constants.TIME_CAP)),
+        reasons=counts,
+        rms_pitch_deg=float(np.sqrt(np.mean(pitch**2))) if pitch.size else float("nan"),
+        rms_roll_deg=float(np.sqrt(np.mean(roll**2))) if roll.size else float("nan"),
+        mean_height_m=float(h.mean()) if h.size else float("nan"),
+        max_xy_m=float(xy.max()) if xy.size else float("nan"),
+        mean_abs_h_err_m=float(np.abs(z_sensor - target_height).mean()) if h.size else float("nan"),
+    )
+
+
+def parse_sim(overrides: list[str]) -> SimConfig:
+    """``SimConfig`` with ``name=value`` overrides (floats, ints or bools)."""
+    cfg = SimConfig()
+    kw = {}
+    for o in overrides:
+        name, _, val = o.partition("=")
+        if not hasattr(cfg, name):
+            raise SystemExit(f"--sim {o}: SimConfig has no field {name!r}")
+        old = getattr(cfg, name)
+        kw[name] = (val.lower() in ("1", "true")) if isinstance(old, bool) else type(old)(val)
+    return dataclasses.replace(cfg, **kw)
+
+
+def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
+    sim_cfg = parse_sim(args.sim)
+    env = make_env(sim_cfg, hz)
+    pc = PLANNER_CONFIGS[args.planner](num_samples=n, horizon=horizon)
+    if args.sigma is not None:
+        pc.sigma = args.sigma
+    p_eq = np.asarray(pc.p_eq, np.float32)
+    cost_cfg = CostConfig(name=cost_name, control_hz=hz, target_height=args.target_height,
+                          rate_weight=args.rate_weight, height_weight=args.height_weight,
+                          vz_weight=args.vz_weight)  # fmt: skip
+    cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
+    planner = make_planner(pc, make_oracle_score(env, horizon, cost, args.score, args.done_penalty))
+    takeoff = takeoff_schedule(TakeoffProfile(), p_eq, hz)
+    max_steps = min(episode_steps(sim_cfg, hz), int(math.ceil(args.max_s * hz)))
+    chunk = max(1, int(round(0.5 * hz)))
+    t0 = time.perf_counter()
+    traj = fly_oracle(env, planner, takeoff, jax.random.PRNGKey(args.seed), args.flights,
+                      max_steps, chunk)  # fmt: skip
+    wall = time.perf_counter() - t0
+    row = dict(bench="oracle_mpc", planner=args.planner, N=n, T=horizon, hz=hz)
+    row.update(cost=cost_name, score=args.score, sigma=pc.sigma, rate_weight=args.rate_weight)
+    row.update(height_weight=args.height_weight, vz_weight=args.vz_weight)
+    row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
+    row.update(wall_s=round(wall, 1))
+    row.update(summarize(traj, sim_cfg, args.target_height))
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--flights", type=int, default=5)
+    ap.add_argument("--num-samples", type=int, nargs="+", default=[400])
+    ap.add_argument("--horizon", type=int, nargs="+", default=[12])
+    ap.add_argument("--hz", type=float, nargs="+", default=[50.0])
+    ap.add_argument("--cost", nargs="+", default=["hover"], choices=["hover", "hover_height"])
+    ap.add_argument("--score", default="obs", choices=["obs", "true"])
+    ap.add_argument("--planner", default="random_shooter", choices=sorted(PLANNER_CONFIGS))
+    ap.add_argument("--sigma", type=float, default=None, help="default: the planner's")
+    ap.add_argument("--rate-weight", type=float, default=1.0)
+    ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
+    ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
+    ap.add_argument("--target-height", type=float, default=0.5)
+    ap.add_argument("--done-penalty", type=float, default=1e5)
+    ap.add_argument("--max-s", type=float, default=11.0, help="cap on simulated seconds")
+    ap.add_argument("--sim", nargs="*", default=[], help="SimConfig overrides name=value")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rows = []
+    for cost_name in args.cost:
+        for hz in args.hz:
+            for horizon in args.horizon:
+                for n in args.num_samples:
+                    row = run_one(args, n, horizon, hz, cost_name)
+                    print(json.dumps(row), flush=True)
+                    rows.append(row)
+    head = ("planner", "sigma", "w_rate", "w_h", "cost", "Hz", "T", "N", "mean s", "cap", "pitch",
+            "roll", "h m", "xy max", "reasons")  # fmt: skip
+    print("\n" + " | ".join(head))
+    for r in rows:
+        cells = (r["planner"], f"{r['sigma']:.0f}", f"{r['rate_weight']:g}",
+                 f"{r['height_weight']:g}", r["cost"],
+                 f"{r['hz']:.0f}", r["T"], r["N"], f"{r['mean_flight_s']:.2f}",
+                 f"{r['at_cap']:.0%}", f"{r['rms_pitch_deg']:.1f}", f"{r['rms_roll_deg']:.1f}",
+                 f"{r['mean_height_m']:.2f}", f"{r['max_xy_m']:.2f}", r["reasons"])  # fmt: skip
+        print(" | ".join(str(c) for c in cells))
+
+
+if __name__ == "__main__":
+    main()
