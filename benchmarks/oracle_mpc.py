@@ -68,9 +68,14 @@ def state_vector(s: EnvState, score: str, cfg: SimConfig) -> jax.Array:
     return jnp.concatenate([s.omega * DEG, rpy * DEG, zeros, h[..., None]], axis=-1)
 
 
-def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float):
+def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
+                      vel_weight: float = 0.0):  # fmt: skip
     """``score(state, actions [N, T | 1, A], key) -> [N]``: each candidate's cost when rolled
-    through ``env.step`` from ONE world's true ``state`` (a ``[N, 1, A]`` block is constant)."""
+    through ``env.step`` from ONE world's true ``state`` (a ``[N, 1, A]`` block is constant).
+
+    ``vel_weight``: a diagnostic term no logged state allows, ``w |v_xy|²`` (m/s) of the true
+    horizontal velocity: how the oracle does when the cost can see drift.
+    """
 
     def roll(s0: EnvState, seq):
         def body(c, t):
@@ -79,7 +84,7 @@ def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float):
             s2 = env.step(s, pwm)
             x = state_vector(s2, score, env.cfg)
             ended = s2.done & (s2.reason != constants.TIME_CAP)
-            stage = cost.stage(x, pwm)
+            stage = cost.stage(x, pwm) + vel_weight * jnp.sum(s2.vel[:2] ** 2)
             if cost.transition is not None:
                 stage = stage + cost.transition(prev_x, x)
             return (s2, x, acc + stage + done_penalty * ended), None
@@ -166,7 +171,7 @@ def summarize(traj: Trajectory, cfg: SimConfig, target_height: float) -> dict:
 
 
 def parse_sim(overrides: list[str]) -> SimConfig:
-    """``SimConfig`` with ``name=value`` overrides (floats, ints or bools)."""
+    """``SimConfig`` with ``name=value`` overrides (numbers, bools, ``a,b,c`` tuples)."""
     cfg = SimConfig()
     kw = {}
     for o in overrides:
@@ -174,7 +179,12 @@ def parse_sim(overrides: list[str]) -> SimConfig:
         if not hasattr(cfg, name):
             raise SystemExit(f"--sim {o}: SimConfig has no field {name!r}")
         old = getattr(cfg, name)
-        kw[name] = (val.lower() in ("1", "true")) if isinstance(old, bool) else type(old)(val)
+        if isinstance(old, bool):
+            kw[name] = val.lower() in ("1", "true")
+        elif isinstance(old, tuple | list):
+            kw[name] = type(old)(float(v) for v in val.split(","))
+        else:
+            kw[name] = type(old)(val)
     return dataclasses.replace(cfg, **kw)
 
 
@@ -189,7 +199,9 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
                           rate_weight=args.rate_weight, height_weight=args.height_weight,
                           vz_weight=args.vz_weight)  # fmt: skip
     cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
-    planner = make_planner(pc, make_oracle_score(env, horizon, cost, args.score, args.done_penalty))
+    planner = make_planner(
+        pc, make_oracle_score(env, horizon, cost, args.score, args.done_penalty, args.vel_weight)
+    )
     takeoff = takeoff_schedule(TakeoffProfile(), p_eq, hz)
     max_steps = min(episode_steps(sim_cfg, hz), int(math.ceil(args.max_s * hz)))
     chunk = max(1, int(round(0.5 * hz)))
@@ -199,7 +211,9 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     wall = time.perf_counter() - t0
     row = dict(bench="oracle_mpc", planner=args.planner, N=n, T=horizon, hz=hz)
     row.update(cost=cost_name, score=args.score, sigma=pc.sigma, rate_weight=args.rate_weight)
-    row.update(height_weight=args.height_weight, vz_weight=args.vz_weight)
+    row.update(
+        height_weight=args.height_weight, vz_weight=args.vz_weight, vel_weight=args.vel_weight
+    )
     row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
     row.update(wall_s=round(wall, 1))
     row.update(summarize(traj, sim_cfg, args.target_height))
@@ -217,6 +231,7 @@ def main() -> None:
     ap.add_argument("--planner", default="random_shooter", choices=sorted(PLANNER_CONFIGS))
     ap.add_argument("--sigma", type=float, default=None, help="default: the planner's")
     ap.add_argument("--rate-weight", type=float, default=1.0)
+    ap.add_argument("--vel-weight", type=float, default=0.0, help="true |v_xy|^2 (diagnostic)")
     ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
     ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
     ap.add_argument("--target-height", type=float, default=0.5)
