@@ -69,12 +69,14 @@ def state_vector(s: EnvState, score: str, cfg: SimConfig) -> jax.Array:
 
 
 def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
-                      vel_weight: float = 0.0):  # fmt: skip
+                      vel_weight: float = 0.0, acc_weight: float = 0.0):  # fmt: skip
     """``score(state, actions [N, T | 1, A], key) -> [N]``: each candidate's cost when rolled
     through ``env.step`` from ONE world's true ``state`` (a ``[N, 1, A]`` block is constant).
 
     ``vel_weight``: a diagnostic term no logged state allows, ``w |v_xy|²`` (m/s) of the true
-    horizontal velocity: how the oracle does when the cost can see drift.
+    horizontal velocity: how the oracle does when the cost can see drift. ``acc_weight``:
+    ``w (ax² + ay²)`` of the scored state's body-frame specific force (m/s², logged: rotor drag
+    makes it a drift signal).
     """
 
     def roll(s0: EnvState, seq):
@@ -85,6 +87,7 @@ def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
             x = state_vector(s2, score, env.cfg)
             ended = s2.done & (s2.reason != constants.TIME_CAP)
             stage = cost.stage(x, pwm) + vel_weight * jnp.sum(s2.vel[:2] ** 2)
+            stage = stage + acc_weight * jnp.sum(x[6:8] ** 2)
             if cost.transition is not None:
                 stage = stage + cost.transition(prev_x, x)
             return (s2, x, acc + stage + done_penalty * ended), None
@@ -200,7 +203,10 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
                           vz_weight=args.vz_weight)  # fmt: skip
     cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
     planner = make_planner(
-        pc, make_oracle_score(env, horizon, cost, args.score, args.done_penalty, args.vel_weight)
+        pc,
+        make_oracle_score(
+            env, horizon, cost, args.score, args.done_penalty, args.vel_weight, args.acc_weight
+        ),
     )
     takeoff = takeoff_schedule(TakeoffProfile(), p_eq, hz)
     max_steps = min(episode_steps(sim_cfg, hz), int(math.ceil(args.max_s * hz)))
@@ -215,7 +221,7 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
         height_weight=args.height_weight, vz_weight=args.vz_weight, vel_weight=args.vel_weight
     )
     row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
-    row.update(wall_s=round(wall, 1))
+    row.update(acc_weight=args.acc_weight, wall_s=round(wall, 1))
     row.update(summarize(traj, sim_cfg, args.target_height))
     return row
 
@@ -232,6 +238,7 @@ def main() -> None:
     ap.add_argument("--sigma", type=float, default=None, help="default: the planner's")
     ap.add_argument("--rate-weight", type=float, default=1.0)
     ap.add_argument("--vel-weight", type=float, default=0.0, help="true |v_xy|^2 (diagnostic)")
+    ap.add_argument("--acc-weight", type=float, default=0.0, help="logged ax^2 + ay^2")
     ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
     ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
     ap.add_argument("--target-height", type=float, default=0.5)
