@@ -9,7 +9,10 @@ defaults:
 
 name: hover_height
 angle_weight: 10.0
-rate_weight: 1.0
+# 0.1, not the paper's 1: with 1 the rate term makes any correction of the takeoff's hand-over
+# (p50 10 deg tilt, 125 deg/s) cost more than it saves within a constant-PWM horizon, and even a
+# planner scored by the true simulator tips to 12-13 deg RMS (benchmarks/oracle_mpc.py)
+rate_weight: 0.1
 yaw_weight: 0.0
 action_weight: 0.0
 action_scale: 1000.0

@@ -103,3 +103,19 @@ def test_hover_height_needs_the_height_channel():
     hover = make_cost(CostConfig(), _height_spec())
     s = jnp.zeros(10).at[9].set(3.0)
     assert float(hover.stage(s, jnp.zeros(4))) == 0.0
+
+
+def test_shipped_costs_weigh_rates_as_configured():
+    """The composed configs reach the cost: the paper's ``hover`` weighs each squared rate 1,
+    ``experiment=hover_height`` 0.1 (benchmarks/oracle_mpc.py: at 1 even a planner scored by the
+    true sim cannot level the takeoff's hand-over)."""
+    from mbrl_jax import config as config_lib
+
+    s = jnp.zeros(10).at[0].set(10.0).at[9].set(0.5)  # 10 deg/s roll rate, at the target height
+    stages = {}
+    for exp in ("learn_hover", "hover_height"):
+        cfg = config_lib.freeze(config_lib.compose([f"experiment={exp}"]))
+        stages[exp] = float(
+            make_cost(cfg.cost, _height_spec()).stage(s, jnp.asarray(cfg.cost.p_eq))
+        )
+    assert stages == pytest.approx({"learn_hover": 100.0, "hover_height": 10.0}, rel=1e-5)
