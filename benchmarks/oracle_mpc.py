@@ -22,6 +22,8 @@ true state of the sim (airborne time, reasons, RMS pitch & roll and height while
 
     python benchmarks/oracle_mpc.py --flights 5 --num-samples 400 --horizon 12
     python benchmarks/oracle_mpc.py --cost hover_height --sim obs_latency_s=0 cmd_delay_s=0
+    python benchmarks/oracle_mpc.py --cost hover_height --planner mppi --num-samples 300 \
+        --rate-weight 0.1 --flights 3     # the configuration that reached the 10 s cap
 
 Prints one JSON line per configuration, then a short table.
 """
