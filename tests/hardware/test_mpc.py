@@ -24,7 +24,7 @@ def test_fly_mpc_with_a_model_trained_on_logged_flights(sim, tmp_path):
         set_faults(link)
         rand = RandomActions(cfg.equilibrium_pwm, cfg.sigma, np.random.default_rng(0))
         # random actions tip over a few tenths of a second after the takeoff burst
-        random_flights = run_flights(cfg, rand, 8, link=link, verbose=False)
+        random_flights = run_flights(cfg, rand, 12, link=link, verbose=False)
         data = flightlog.load_flights(cfg.log_dir)
         model = make_dynamics(dynamics_spec(ModelConfig(num_members=2, hidden=[32, 32])))
         fitted = fit(model, data, TrainConfig(epochs=5, progress=False), jax.random.key(0))
