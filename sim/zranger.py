@@ -17,7 +17,7 @@ Model (per control step, pure ``jnp``, one world; ``vmap`` for batches):
 * **quantisation**: whole millimetres, as logged.
 
 The reading lives in :class:`sim.fast_env.EnvState` as ``zrange`` (m); the C backend
-(:class:`sim.c_env.CrazyflieC`, ``zrange()``) runs the same model in Python floats
+(:class:`sim.c_env.CrazyflieC`, ``.zrange``) runs the same model in Python floats
 (:func:`zrange_step_np`, its own noise stream). It is an observation channel for height-aware
 control; the paper's state does not have it.
 """
@@ -31,6 +31,8 @@ import numpy as np
 
 from sim.config import SimConfig
 from sim.sensors import normals_from_words, random_pairs, uniform_from_words
+
+COS_MAX_TILT = math.cos(math.radians(60.0))  # tilted further, the beam misses: no sample
 
 
 def slant_range(pos_z, r22, cfg: SimConfig):
@@ -59,11 +61,7 @@ def zrange_step(prev, pos_z, r22, t0, t1, key, counter, index: int, cfg: SimConf
     true = slant_range(pos_z, r22, cfg)
     std = cfg.zrange_noise_m + cfg.zrange_noise_frac * jnp.abs(true)
     reading = jnp.round((true + std * z) * 1000.0) / 1000.0
-    valid = (
-        (true <= cfg.zrange_max_m)
-        & (r22 > math.cos(math.radians(60.0)))
-        & (u >= cfg.zrange_drop_prob)
-    )
+    valid = (true <= cfg.zrange_max_m) & (r22 > COS_MAX_TILT) & (u >= cfg.zrange_drop_prob)
     return jnp.where(sample_due(t0, t1, cfg) & valid, jnp.maximum(reading, 0.0), prev)
 
 
@@ -75,7 +73,7 @@ def zrange_step_np(prev, pos_z, r22, t0, t1, z, u, cfg: SimConfig) -> float:
     cos_t = max(float(r22), 1e-3)
     true = (float(pos_z) + cfg.leg_z * cos_t) / cos_t
     std = cfg.zrange_noise_m + cfg.zrange_noise_frac * abs(true)
-    valid = true <= cfg.zrange_max_m and r22 > math.cos(math.radians(60.0))
+    valid = true <= cfg.zrange_max_m and r22 > COS_MAX_TILT
     if not (valid and u >= cfg.zrange_drop_prob):
         return prev
     return max(float(np.round(np.float32((true + std * z) * 1000.0)) / np.float32(1000.0)), 0.0)
