@@ -19,7 +19,6 @@ channel (the height ``zrange``, m) at :meth:`~mbrl_jax.models.dynamics.DynamicsS
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -67,13 +66,10 @@ def action_deviation_cost(action, p_eq, scale=1000.0):
     return jnp.sum(((action - jnp.asarray(p_eq, action.dtype)) / scale) ** 2, axis=-1)
 
 
-def make_hover_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
-    """The paper's hover cost, with the optional action and terminal terms of ``cfg``.
-
-    Its state weights cover the 9 logged dims; a model predicting more (``zrange``) has them
-    at weight 0."""
-    del spec  # reads the logged dims only
-    w = dict(angle_weight=cfg.angle_weight, rate_weight=cfg.rate_weight, yaw_weight=cfg.yaw_weight)
+def _attitude_cost(cfg: CostConfig, rate_weight: float) -> Cost:
+    """``λ (roll² + pitch²) + rate_weight Σ ω² + w_ψ yaw²`` (+ the action and terminal terms of
+    ``cfg``), with the rate weight given apart so a cost can set it without editing ``cfg``."""
+    w = dict(angle_weight=cfg.angle_weight, rate_weight=rate_weight, yaw_weight=cfg.yaw_weight)
     p_eq = tuple(float(v) for v in cfg.p_eq)
 
     def action_cost(action):
@@ -91,7 +87,7 @@ def make_hover_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
         return cfg.terminal_weight * hover_state_cost(state, **w)
 
     weights = [0.0] * STATE_DIM
-    weights[RATES] = [cfg.rate_weight] * 3
+    weights[RATES] = [rate_weight] * 3
     weights[ROLL] = weights[PITCH] = cfg.angle_weight
     weights[YAW] = cfg.yaw_weight
     return Cost(
@@ -103,9 +99,20 @@ def make_hover_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
     )
 
 
+def make_hover_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
+    """The paper's hover cost, with the optional action and terminal terms of ``cfg``.
+
+    Its state weights cover the 9 logged dims; a model predicting more (``zrange``) has them
+    at weight 0."""
+    del spec  # reads the logged dims only
+    return _attitude_cost(cfg, float(cfg.rate_weight))
+
+
 def make_level_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
-    """Attitude only: ``λ (roll² + pitch²)`` (+ terms of ``cfg``), no rate penalty."""
-    return make_hover_cost(dataclasses.replace(cfg, rate_weight=0.0), spec)
+    """Attitude only: ``λ (roll² + pitch²)`` (+ terms of ``cfg``), no rate penalty whatever
+    ``cfg.rate_weight`` says (``cfg`` may be a frozen config: it is read, never copied)."""
+    del spec  # reads the logged dims only
+    return _attitude_cost(cfg, 0.0)
 
 
 def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:

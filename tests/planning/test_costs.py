@@ -39,6 +39,34 @@ def test_level_cost_ignores_rates():
     assert float(cost.stage(s, jnp.zeros(4))) == 0.0
 
 
+def test_level_cost_builds_from_the_frozen_config():
+    """``learn.py cost.name=level``: the cost is built from the frozen config as learn.py makes
+    it, the config is left as it was, and the cost weighs attitude only."""
+    from mbrl_jax import config as config_lib
+
+    cfg = config_lib.freeze(config_lib.compose(["cost.name=level"]))
+    cost = make_cost(cfg.cost)
+    assert cfg.cost.rate_weight == 1.0  # read, not edited
+    s = jnp.zeros(9).at[0].set(10.0).at[3].set(2.0)  # 10 deg/s roll rate, 2 deg roll
+    assert float(cost.stage(s, jnp.asarray(cfg.cost.p_eq))) == pytest.approx(40.0)
+    assert cost.state_weights[:3] == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("name", sorted(COSTS))
+def test_every_registered_cost_builds_from_the_frozen_config(name):
+    from mbrl_jax import config as config_lib
+    from mbrl_jax.planning.config import COST_CHANNELS
+    from mbrl_jax.training import dynamics_spec
+
+    extra = COST_CHANNELS.get(name, ())
+    overrides = [f"cost.name={name}"] + [f"model.extra_channels=[{','.join(extra)}]"] * bool(extra)
+    cfg = config_lib.freeze(config_lib.compose(overrides))
+    spec = dynamics_spec(cfg.model)  # as learn.py's Experiment builds it
+    cost = make_cost(cfg.cost, spec)
+    s = jnp.zeros(spec.state_dim)
+    assert np.isfinite(float(cost.stage(s, jnp.asarray(cfg.cost.p_eq))))
+
+
 def test_unknown_cost_lists_known():
     with pytest.raises(ValueError, match="known") as err:
         make_cost(CostConfig(name="nope"))
