@@ -159,8 +159,13 @@ class CrazyflieC:
     def advance(self, seconds: float, sensors: bool = True) -> None:
         """Runs physics for ``seconds`` (rounded to substeps). No-op once ``done``.
 
-        ``sensors=False`` skips the IMU and runs ``mj_step(m, d, n)`` between command changes
-        (battery and drag held per segment): the physics-only fast path for benchmarks.
+        ``sensors=False`` skips every sensor and runs ``mj_step(m, d, n)`` between command
+        changes (battery and drag held per segment): the physics-only fast path for benchmarks.
+        Physics, the battery's charge and the termination rules advance; the readings do not:
+        :meth:`observe` (IMU, battery reading) and :attr:`zrange` keep the values of the last
+        advance that ran the sensors, and no sensor noise is drawn, so the readings of a call
+        never mix two times. The next ``sensors=True`` call resumes them from the pose at its
+        start (a height sample completing in it reads that pose, not a skipped one).
         """
         n = int(round(seconds * self.cfg.physics_hz))
         if self.done or n <= 0:
@@ -188,13 +193,15 @@ class CrazyflieC:
         self._airborne, self._t_liftoff, self.reason = bool(air), float(t_lift), int(reason)
         self.done = self.reason != constants.RUNNING
         if sensors:  # the height sensor: a sample completing in (t0, t] reads the pose at t0
+            # (skipped with the IMU when sensors=False: the reading holds, see the docstring)
             z, u = self._zrng.standard_normal(), self._zrng.uniform()
             self._zrange = zrange_step_np(self._zrange, z0, r22, t0, self.time, z, u, self.cfg)
 
     @property
     def zrange(self) -> float:
         """The height sensor's reading now (m, whole mm; :mod:`sim.zranger`): a new sample every
-        ``1 / zrange_hz``, taken at the start of the :meth:`advance` it completes in."""
+        ``1 / zrange_hz``, taken at the start of the :meth:`advance` it completes in; held, like
+        :meth:`observe`, through an ``advance(..., sensors=False)``."""
         return self._zrange
 
     def _pose(self):
