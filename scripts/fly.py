@@ -155,6 +155,7 @@ def learn(cfg: FlyConfig) -> list:
     Each retrained model is checkpointed in ``<hardware.log_dir>/checkpoints/<rollout>``."""
     import jax
 
+    from mbrl_jax.data.history import ordered_channels
     from mbrl_jax.experiment import report
     from mbrl_jax.models.dynamics import make_dynamics
     from mbrl_jax.planning.controller import MPCController
@@ -162,8 +163,9 @@ def learn(cfg: FlyConfig) -> list:
     from mbrl_jax.training.fit import fit
 
     hw = cfg.hardware
+    # the model's extra channels: a height model and no deck stop here, before arming
+    link = session.open_link(hw, channels=ordered_channels(cfg.model.extra_channels))
     ckpt = CheckpointManager(os.path.join(hw.log_dir, "checkpoints"))
-    link = session.open_link(hw)
     rows, results = [], []
     try:
         rng = np.random.default_rng(cfg.seed)

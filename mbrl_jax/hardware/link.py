@@ -16,8 +16,9 @@ The height channel (``height_sensor``): at open, the firmware params ``deck.bcZR
 ``off``), a second log block carries ``range.zrange`` (:data:`~.packets.HEIGHT_BLOCK`) and every
 state sample carries the newest reading in metres (NaN when it is older than
 :data:`HEIGHT_STALE_S` or out of range). ``required`` without a deck raises :class:`LinkError`
-before arming. :attr:`height_deck` names the deck found, :attr:`height_on` says whether the
-channel is logged.
+before arming, and so does a link opened for a controller whose model observes the height
+(``channels`` holding ``zrange``, :mod:`.channels`; with ``off`` it raises before connecting).
+:attr:`height_deck` names the deck found, :attr:`height_on` says whether the channel is logged.
 
 A log sample that does not decode (:class:`~.packets.PacketError`: a NaN, a missing variable)
 is dropped in cflib's receive thread, never raised there: :attr:`bad_samples` counts them and
@@ -39,6 +40,7 @@ import time
 import numpy as np
 
 from mbrl_jax.hardware import packets
+from mbrl_jax.hardware.channels import missing_channel
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +82,8 @@ class CrazyflieLink:
       connect_timeout_s: :meth:`open` raises :class:`LinkError` after this long.
       toc_cache_dir: cflib's TOC cache (empty: none).
       height_sensor: ``auto`` | ``required`` | ``off`` (see :class:`~.config.HardwareConfig`).
+      channels: the extra channels the controller will observe (:mod:`.channels`); one the
+        link cannot deliver raises :class:`LinkError` in :meth:`open`, before arming.
     """
 
     def __init__(
@@ -90,9 +94,11 @@ class CrazyflieLink:
         connect_timeout_s: float = 20.0,
         toc_cache_dir: str = "",
         height_sensor: str = "auto",
+        channels: tuple[str, ...] = (),
     ):
         self.uri, self.mode, self.arm_mode = uri, command_mode, arm
         self.height_sensor = height_sensor
+        self.channels = tuple(channels)
         self.height_deck = ""
         self.height_on = False
         self._zrange, self._t_zrange = math.nan, -math.inf
@@ -114,6 +120,10 @@ class CrazyflieLink:
 
     # ---- connection ------------------------------------------------------------------------
     def open(self) -> CrazyflieLink:
+        if self.height_sensor == "off":  # no height block will be logged: say so before connecting
+            msg = missing_channel(self.channels, False, "off", self.uri)
+            if msg:
+                raise LinkError(msg)
         crtp, Crazyflie, LogConfig, _ = _cflib()
         crtp.init_drivers()
         self.cf = cf = Crazyflie(rw_cache=self.toc_cache_dir or None)
@@ -200,6 +210,11 @@ class CrazyflieLink:
                 f"{self.uri}: hardware.height_sensor=required, but no Z-ranger v2 or Flow v2 "
                 f"deck ({', '.join(found)}): attach one, or set hardware.height_sensor=auto|off"
             )
+        where, got = self.uri, ", ".join(found)
+        msg = missing_channel(self.channels, self.height_on, self.height_sensor, where, got)
+        if msg:
+            self._close_cf()
+            raise LinkError(msg)
 
     def _maybe_arm(self) -> None:
         if self.arm_mode == "never" or self.cf.platform.get_protocol_version() < 12:

@@ -5,7 +5,8 @@ Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. At each deadlin
 1. waits (at most ``pair_wait_frac`` of a period) for a log sample echoing the previous command's
    id, so that the state it plans from is the answer to the command it sent (``app`` mode);
 2. takes the newest sample and checks it (:class:`~.safety.StateMonitor`: link, staleness,
-   40 deg angle limit, battery);
+   40 deg angle limit, battery) and builds the controller's observation from it: the 9 logged
+   dims plus the extra channels the controller's model observes (:mod:`.channels`);
 3. during the first steps flies the open-loop takeoff (:func:`sim.episode.takeoff_schedule` of the
    equilibrium PWMs, the same profile as the simulated flights; fed to the controller's
    ``record`` if it has one), afterwards asks ``controller.act(state)``;
@@ -43,6 +44,7 @@ import numpy as np
 
 from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.airborne import LiftoffDetector
+from mbrl_jax.hardware.channels import Observer, controller_channels, missing_channel
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
 from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
@@ -50,9 +52,11 @@ from sim.episode import TakeoffProfile, takeoff_schedule
 
 
 class Controller(Protocol):
-    """What the loop flies: ``reset()`` before a flight, ``act(obs [9]) -> pwm [4]``.
+    """What the loop flies: ``reset()`` before a flight, ``act(obs [9 + C]) -> pwm [4]``.
 
-    ``obs`` is the dataset state layout (deg/s, deg, m/s^2). An optional ``record(obs, pwm)`` is
+    ``obs`` is the dataset state layout (deg/s, deg, m/s^2), followed by the readings of the
+    ``C`` extra channels named by an optional ``channels`` attribute (``('zrange',)``: the
+    height in m; see :mod:`.channels`; absent: ``C = 0``). An optional ``record(obs, pwm)`` is
     called for the open-loop ramp steps (the MPC controller keeps them in its history).
     """
 
@@ -131,7 +135,17 @@ def fly(
 
     Returns:
       :class:`FlightResult`: why it ended (a clear message), timing, the journal path.
+
+    Raises:
+      ValueError: the controller observes a channel the link does not deliver (one line; before
+        anything is sent).
     """
+    channels = controller_channels(controller)
+    height_on = bool(getattr(link, "height_on", False))
+    msg = missing_channel(channels, height_on, cfg.height_sensor, getattr(link, "uri", cfg.uri))
+    if msg:
+        raise ValueError(msg)
+    observe = Observer(channels, cfg.link_timeout_s)
     period = 1.0 / cfg.control_hz
     monitor = StateMonitor(
         cfg.angle_limit_deg,
@@ -142,7 +156,6 @@ def fly(
     )
     ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm, cfg.control_hz)
     liftoff = LiftoffDetector(cfg.liftoff_height)
-    height_on = bool(getattr(link, "height_on", False))
     echo_mode = cfg.command_mode == "app"
     record = getattr(controller, "record", None)
     lat: list[float] = []
@@ -175,6 +188,7 @@ def fly(
                 raise fault
             t_flight = now - t0
             obs = np.array(sample.state, np.float32)
+            ctrl_obs = observe(sample, now) if channels else obs  # [9 + C]: + extra channels
             zrange = float(sample.zrange) if height_on else math.nan
             if not height_on:
                 airborne = liftoff.update(obs, now)
@@ -201,13 +215,13 @@ def fly(
             if k < len(ramp):
                 phase, raw = 0, ramp[k].astype(np.float64)
             else:
-                phase, raw = 1, controller.act(obs)
+                phase, raw = 1, controller.act(ctrl_obs)
             pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)
             if fault is not None:
                 raise fault
             pwm = quantize(pwm)
             if phase == 0 and record is not None:
-                record(obs, pwm.astype(np.float32))
+                record(ctrl_obs, pwm.astype(np.float32))
             seq = (seq + 1) & 0xFFFF or 1
             link.send_pwm(pwm, seq)
             t_send = time.monotonic()

@@ -5,7 +5,10 @@ runs a :class:`~.safety.Guardian` around all flights (SIGINT/SIGTERM and a stuck
 motors at once), resets the simulated robot between flights where ``cfg.reset_param`` names a
 parameter (a human does it for a real one: ``between_flights``), writes one journal per flight
 (``flight_XXXX.mbrlog``) and its dataset export (``flight_XXXX.npz``), and stops the session on a
-fault that is not a normal end of a learning flight (only the angle limit is one).
+fault that is not a normal end of a learning flight (only the angle limit is one). A controller
+whose model observes extra channels (:mod:`.channels`: the height ``zrange``) is flown with them;
+one the link cannot deliver stops the session with one line before arming (a link it opens) or
+before the first command (a link it is given).
 
 :func:`rollout_row` gives a rollout's row of the paper's appendix table (as the sim experiment).
 """
@@ -20,8 +23,9 @@ from collections.abc import Callable
 import numpy as np
 
 from mbrl_jax.hardware import flightlog, packets
+from mbrl_jax.hardware.channels import controller_channels, missing_channel, resting_observation
 from mbrl_jax.hardware.config import HardwareConfig, validate
-from mbrl_jax.hardware.link import CrazyflieLink
+from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.loop import Controller, FlightResult, fly
 from mbrl_jax.hardware.safety import Guardian, StopReason
 from sim.episode import TakeoffProfile
@@ -52,9 +56,10 @@ def height_line(link: CrazyflieLink, cfg: HardwareConfig) -> str:
     )
 
 
-def open_link(cfg: HardwareConfig, verbose: bool = True) -> CrazyflieLink:
+def open_link(cfg: HardwareConfig, verbose: bool = True, channels=()) -> CrazyflieLink:
     """Opens the link ``cfg`` names (TOC cache, arming, log blocks; a required height deck that
-    is missing raises :class:`~.link.LinkError` before arming) and prints :func:`height_line`."""
+    is missing raises :class:`~.link.LinkError` before arming, and so does one that the extra
+    ``channels`` a controller observes need) and prints :func:`height_line`."""
     logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
     link = CrazyflieLink(
         cfg.uri,
@@ -63,6 +68,7 @@ def open_link(cfg: HardwareConfig, verbose: bool = True) -> CrazyflieLink:
         cfg.connect_timeout_s,
         cfg.toc_cache_dir,
         cfg.height_sensor,
+        tuple(channels),
     )
     link.open()
     if verbose:
@@ -80,9 +86,9 @@ def warm_up(controller: Controller, rounds: int = 3) -> None:
     """Runs ``reset`` + ``rounds`` x (``record``, ``act``) on a level resting state, then
     ``reset``: jitted controllers compile here, not inside a flight's deadlines. Several rounds,
     because a jitted call can compile again on its second call (arguments that were fresh
-    arrays the first time are jit outputs the second; seen with the MPC: ~3 s on this CPU)."""
-    obs = np.zeros(9, np.float32)
-    obs[8] = 9.81
+    arrays the first time are jit outputs the second; seen with the MPC: ~3 s on this CPU).
+    The state has the controller's extra channels (:func:`~.channels.resting_observation`)."""
+    obs = resting_observation(controller_channels(controller))
     controller.reset()
     record = getattr(controller, "record", None)
     for _ in range(rounds):
@@ -105,17 +111,27 @@ def run_flights(
 
     Args:
       cfg: hardware config (validated here).
-      controller: anything with ``reset()`` / ``act(obs[9]) -> pwm[4]``.
+      controller: anything with ``reset()`` / ``act(obs[9 + C]) -> pwm[4]`` (``C`` extra
+        channels named by its ``channels``, :mod:`.channels`).
       link: an open link to reuse (closed by the caller), else one is opened and closed here.
       between_flights: called with the next flight id before each flight (e.g. wait for Enter).
       takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
 
     Returns:
       One :class:`~.loop.FlightResult` per flown flight; the last one says why a session ended.
+
+    Raises:
+      LinkError: the link cannot be opened, or does not deliver a channel the controller
+        observes (one line; before arming, or before any command on a given link).
     """
     validate(cfg)
+    channels = controller_channels(controller)
     own = link is None
-    link = open_link(cfg, verbose) if own else link
+    if not own:
+        msg = missing_channel(channels, link.height_on, link.height_sensor, link.uri)
+        if msg:
+            raise LinkError(msg)
+    link = open_link(cfg, verbose, channels) if own else link
     results: list[FlightResult] = []
     watchdog = cfg.max_missed_deadlines / cfg.control_hz
     try:

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.models.dynamics import DynamicsModel, Normalizer
 from mbrl_jax.planning.base import PlannerState, PlanResult, batch_planner, p_eq_array
 from mbrl_jax.planning.config import CostConfig
@@ -163,6 +164,9 @@ class MPCController:
         ctrl.reset()
         pwm = ctrl.act(obs)  # np.ndarray [4], float32 PWMs on the 256 grid
 
+    :attr:`channels` names the model's extra channels (``zrange``, ``vbat``) that follow the 9
+    logged dims of ``obs``, in state-vector order; the hardware loop builds ``obs`` from them.
+
     Every call is one device dispatch (traced once, on the first ``act``; see
     :attr:`trace_count`): the observation goes in as a host array, the history update, candidate
     sampling, rollout, cost, argmin and warm start run in one jitted function on the donated
@@ -184,6 +188,7 @@ class MPCController:
         self._policy = make_policy(model, params, norm, planner_cfg, cost_cfg)
         self._planner_cfg = planner_cfg
         self._obs_dim = model.spec.in_state_dim
+        self.channels = ordered_channels(model.spec.extra_channels)
         self.trace_count = 0
         self._seed = seed
 

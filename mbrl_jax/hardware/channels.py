@@ -1,0 +1,130 @@
+"""The controller's observation on hardware: the 9 logged dims plus the model's extra channels.
+
+A model trained with ``model.extra_channels`` (:data:`mbrl_jax.data.history.CHANNELS`) observes
+``[9 logged dims, predicted channels, input channels]`` (:func:`~mbrl_jax.data.history.
+ordered_channels`), as the simulated flights hand it (:func:`mbrl_jax.experiment.flights.
+observation`): ``zrange`` the height sensor's range (m), ``vbat`` the battery (V). A controller
+says which it observes with a ``channels`` attribute (:class:`~mbrl_jax.planning.controller.
+MPCController` has its model's); one without it observes the 9 dims, unchanged.
+
+Where each comes from on the link (:data:`SOURCES`): ``zrange`` is ``range.zrange`` of the height
+log block, only with a Z-ranger v2 / Flow v2 deck (:attr:`~.link.CrazyflieLink.height_on`), so
+:func:`missing_channel` names a model that asks for it on a link without one (the link refuses
+before arming, :class:`~.link.CrazyflieLink`'s ``channels``); ``vbat`` is ``pm.vbat``, logged in
+both command modes.
+
+:class:`Observer` builds each step's observation. A channel's reading that is invalid this step
+(NaN: a stale or out-of-range height, no battery sample yet) holds the last valid one of the
+flight, as the simulated height sensor holds through a dropout, for at most ``max_hold_s``;
+past that, or before the flight's first valid one, the flight stops (``STALE_STATE``): the
+controller is never handed a NaN, nor a reading older than the state's own staleness bound.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mbrl_jax.data.dataset import STATE_DIM
+from mbrl_jax.data.history import ordered_channels
+from mbrl_jax.hardware.packets import StateSample
+from mbrl_jax.hardware.safety import SafetyStop, StopReason
+
+# extra channel -> (the StateSample field that carries it, the firmware's log variable)
+SOURCES: dict[str, tuple[str, str]] = {
+    "zrange": ("zrange", "range.zrange"),
+    "vbat": ("vbat", "pm.vbat"),
+}
+# a resting reading of each channel, for compiling a controller before the flights (any finite
+# value would do: only the shapes are traced)
+RESTING: dict[str, float] = {"zrange": 0.003, "vbat": 3.9}
+
+
+def controller_channels(controller) -> tuple[str, ...]:
+    """The extra channels ``controller`` observes after the 9 logged dims, in state-vector order
+    (its ``channels`` attribute; none: ``()``). ``ValueError`` names an unknown one."""
+    return ordered_channels(tuple(getattr(controller, "channels", ()) or ()))
+
+
+def observation_dim(channels) -> int:
+    return STATE_DIM + len(tuple(channels))
+
+
+def resting_observation(channels=()) -> np.ndarray:
+    """``[9 + C]`` float32: a level body at rest (1 g on z) with resting channel readings."""
+    obs = np.zeros(observation_dim(channels), np.float32)
+    obs[8] = 9.81
+    obs[STATE_DIM:] = [RESTING[c] for c in channels]
+    return obs
+
+
+def missing_channel(
+    channels, height_on: bool, height_sensor: str, where: str, found: str = ""
+) -> str | None:
+    """A one-line error when the model observes a channel the link does not deliver, else None.
+
+    Args:
+      channels: the controller's extra channels (:func:`controller_channels`).
+      height_on: whether the link logs ``range.zrange`` (a height deck, ``height_sensor`` not off).
+      height_sensor: ``hardware.height_sensor`` (names the fix).
+      where: the URI (starts the message).
+      found: what the link found instead (``deck.bcZRanger2 = 0, ...``), if known.
+    """
+    if "zrange" not in tuple(channels) or height_on:
+        return None
+    head = f"{where}: the model observes the height (zrange in its extra_channels)"
+    if height_sensor == "off":
+        return f"{head}, but hardware.height_sensor=off: set it to auto or required"
+    return (
+        f"{head}, but no Z-ranger v2 or Flow v2 deck logs range.zrange"
+        + (f" ({found})" if found else "")
+        + ": attach one, or fly a model without zrange"
+    )
+
+
+class Observer:
+    """Builds the controller's observation ``[9 + C]`` of each step of one flight.
+
+    Args:
+      channels: the extra channels, in state-vector order (:func:`controller_channels`).
+      max_hold_s: how long an invalid reading may hold the last valid one (the loop passes
+        ``hardware.link_timeout_s``, the state's own staleness bound).
+    """
+
+    def __init__(self, channels=(), max_hold_s: float = 0.1):
+        self.channels = tuple(channels)
+        self.max_hold_s = float(max_hold_s)
+        self._last = [math.nan] * len(self.channels)
+        self._t_last = [-math.inf] * len(self.channels)
+
+    def __call__(self, sample: StateSample, now: float) -> np.ndarray:
+        """The observation of ``sample`` at host time ``now`` (s, monotonic).
+
+        Raises:
+          SafetyStop: ``STALE_STATE`` when a channel has had no valid reading for longer than
+            ``max_hold_s`` (or none yet in this flight).
+        """
+        state = np.asarray(sample.state, np.float32).reshape(STATE_DIM)
+        if not self.channels:
+            return state.copy()
+        out = np.empty(observation_dim(self.channels), np.float32)
+        out[:STATE_DIM] = state
+        for i, name in enumerate(self.channels):
+            field, var = SOURCES[name]
+            v = float(getattr(sample, field))
+            if math.isfinite(v):
+                self._last[i], self._t_last[i] = v, now
+            elif now - self._t_last[i] > self.max_hold_s:
+                since = (
+                    "none yet in this flight"
+                    if self._t_last[i] == -math.inf
+                    else f"none for {now - self._t_last[i]:.2f} s"
+                )
+                raise SafetyStop(
+                    StopReason.STALE_STATE,
+                    f"{var}: {since} (the model observes {name}; holds at most "
+                    f"{self.max_hold_s:g} s)",
+                )
+            out[STATE_DIM + i] = self._last[i]
+        return out

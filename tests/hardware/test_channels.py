@@ -1,0 +1,187 @@
+"""The controller's observation on hardware (:mod:`mbrl_jax.hardware.channels`): a model with
+extra channels flies the simulated Crazyflie through real cflib with the height deck
+(``--deck zranger2``), and is refused before arming without one; the hold rule of a reading
+that is invalid for a step."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware.channels import Observer, controller_channels, missing_channel
+from mbrl_jax.hardware.link import CrazyflieLink, LinkError
+from mbrl_jax.hardware.packets import StateSample
+from mbrl_jax.hardware.pd import RandomActions
+from mbrl_jax.hardware.safety import SafetyStop, StopReason
+from mbrl_jax.hardware.session import FLIGHT_ENDINGS, run_flights
+from tests.hardware.conftest import SimServer, make_cfg, open_link, require_c_core, set_faults
+
+CHANNELS = ["vbat", "zrange"]  # named out of state-vector order on purpose: zrange comes first
+TINY = dict(num_members=2, hidden=[32, 32])
+
+
+def _sample(zrange=math.nan, vbat=3.9, k=0):
+    state = np.arange(9, dtype=np.float32) + k
+    return StateSample(state, vbat, -1, np.zeros(4, np.float32), 0, 0.0, zrange)
+
+
+# ---- the hold rule, on decoded samples --------------------------------------------------------
+def test_the_nine_dim_observation_is_the_logged_state():
+    obs = Observer(())(_sample(zrange=0.5), 0.0)
+    np.testing.assert_array_equal(obs, np.arange(9, dtype=np.float32))
+
+
+def test_channels_follow_the_state_in_state_vector_order_and_hold_through_a_dropout():
+    ob = Observer(("zrange", "vbat"), max_hold_s=0.1)
+    np.testing.assert_allclose(ob(_sample(0.42, 3.8), 0.0)[9:], [0.42, 3.8], rtol=1e-6)
+    held = ob(_sample(math.nan, 3.7, k=1), 0.08)  # a stale height: the last one, 80 ms old
+    np.testing.assert_array_equal(held[:9], np.arange(9, dtype=np.float32) + 1)
+    np.testing.assert_allclose(held[9:], [0.42, 3.7], rtol=1e-6)
+    with pytest.raises(SafetyStop, match=r"range.zrange: none for 0.12 s") as e:
+        ob(_sample(math.nan, 3.7), 0.12)  # past the hold: the flight stops
+    assert e.value.reason is StopReason.STALE_STATE
+
+
+def test_a_channel_with_no_reading_yet_stops_the_flight():
+    with pytest.raises(SafetyStop, match="pm.vbat: none yet in this flight"):
+        Observer(("vbat",))(_sample(vbat=math.nan), 5.0)
+
+
+def test_missing_channel_names_the_fix():
+    assert missing_channel(("vbat",), False, "auto", "u") is None  # pm.vbat: every link has it
+    assert missing_channel(("zrange",), True, "auto", "u") is None
+    off = missing_channel(("zrange",), False, "off", "udp://x")
+    assert off.startswith("udp://x: the model observes the height") and "height_sensor=off" in off
+    assert "attach one" in missing_channel(("zrange",), False, "auto", "udp://x", "d = 0")
+
+
+# ---- flights through cflib --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def deck_sim(tmp_path_factory):
+    """A simulated Crazyflie with a Z-ranger v2 deck, shared by this module."""
+    server = SimServer(str(tmp_path_factory.mktemp("deck_sim")), "--deck", "zranger2")
+    require_c_core(server)
+    yield server
+    server.stop()
+
+
+class Recorded:
+    """A controller as the loop sees it, with every observation it was handed kept in order
+    (``record`` for the takeoff steps, ``act`` after them)."""
+
+    def __init__(self, inner):
+        self.inner, self.channels, self.seen = inner, inner.channels, []
+
+    def reset(self):
+        self.inner.reset()
+        self.seen = []
+
+    def record(self, obs, pwm):
+        self.seen.append(np.array(obs))
+        self.inner.record(obs, pwm)
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return self.inner.act(obs)
+
+
+def _mpc(model_cfg, data, cfg):
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
+    from mbrl_jax.planning.controller import MPCController
+    from mbrl_jax.training.config import TrainConfig, dynamics_spec
+    from mbrl_jax.training.fit import fit
+
+    model = make_dynamics(dynamics_spec(model_cfg))
+    fitted = fit(model, data, TrainConfig(epochs=3, progress=False), jax.random.key(0))
+    planner = RandomShooterConfig(
+        num_samples=128, horizon=5, p_eq=cfg.equilibrium_pwm, sigma=cfg.sigma
+    )
+    return MPCController(model, fitted.params, fitted.normalizer, planner, CostConfig())
+
+
+def test_a_height_model_flies_with_the_height_and_battery_it_was_trained_on(deck_sim, tmp_path):
+    """Random flights with the deck -> a model with ``extra_channels=[vbat, zrange]`` trained on
+    them -> an MPC flight: the controller is handed ``[9 logged dims, zrange m, vbat V]`` of
+    every step, the readings the journal holds for that step."""
+    from mbrl_jax.training.config import ModelConfig
+
+    cfg = make_cfg(deck_sim, tmp_path, max_flight_s=1.0, sigma=3000.0)
+    link = open_link(cfg)
+    try:
+        assert link.height_on
+        set_faults(link)
+        rand = RandomActions(cfg.equilibrium_pwm, cfg.sigma, np.random.default_rng(0))
+        random_flights = run_flights(cfg, rand, 4, link=link, verbose=False)
+        data = flightlog.load_flights(cfg.log_dir)
+        # the trainer refuses a height model rows without a reading (NaN zrange, see below):
+        # they are left out here (the flight loop, not the trainer, is the subject)
+        train = data.select(np.isfinite(data.zrange))
+        inner = _mpc(ModelConfig(extra_channels=CHANNELS, **TINY), train, cfg)
+        ctrl = Recorded(inner)
+        assert controller_channels(ctrl) == ("zrange", "vbat")
+        (result,) = run_flights(cfg, ctrl, 1, link=link, verbose=False)
+    finally:
+        link.close()
+    assert all(r.reason in FLIGHT_ENDINGS for r in random_flights)
+    # a step now and then has no valid reading (stale by the link's 0.1 s, e.g. right after
+    # the robot's reset); the controller is handed the held one there
+    assert np.isfinite(data.zrange).mean() > 0.9 and len(data) > 20
+    assert result.reason in FLIGHT_ENDINGS, result.message
+    st = flightlog.read_flight(result.journal).steps
+    n = len(st["step"])
+    assert (st["phase"] == 1).sum() >= 1  # the MPC flew after the takeoff ramp
+    seen = np.stack(ctrl.seen)
+    assert seen.shape[1] == 11 and len(seen) >= n  # an act() whose PWMs stopped it: no step
+    np.testing.assert_array_equal(seen[:n, :9], st["state"])
+    z = st["zrange"]
+    assert np.isfinite(seen[:, 9]).all() and np.isfinite(z).sum() > 0.9 * n
+    np.testing.assert_allclose(seen[:n, 9][np.isfinite(z)], z[np.isfinite(z)], atol=1e-6)
+    np.testing.assert_allclose(seen[:n, 10], st["vbat"], rtol=1e-6)
+    assert 3.0 < seen[0, 10] < 4.3 and 0.0 <= seen[0, 9] < 0.02  # volts; metres, on its legs
+    assert result.airborne_s > 0 and seen[:, 9].max() > 0.05  # and the height as it flew
+    assert inner.trace_count == 1  # compiled in the warm-up, at the width of the model
+
+
+def test_a_height_model_without_a_deck_is_refused_before_arming(sim, tmp_path):
+    """The deck-less simulated Crazyflie: the session stops with one line naming the fix, on a
+    link it opens (before arming) and on one it is given (before any command); with
+    ``height_sensor=off`` before connecting at all."""
+    from mbrl_jax.experiment.learn_hover import identity_normalizer
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.planning.config import RandomShooterConfig
+    from mbrl_jax.planning.controller import MPCController
+    from mbrl_jax.training.config import ModelConfig, dynamics_spec
+
+    cfg = make_cfg(sim, tmp_path, max_flight_s=1.0)
+    # an untrained height model: it is refused before it would fly
+    model = make_dynamics(dynamics_spec(ModelConfig(extra_channels=["zrange"], **TINY)))
+    planner = RandomShooterConfig(num_samples=16, horizon=3, p_eq=cfg.equilibrium_pwm)
+    ctrl = MPCController(
+        model, model.init(jax.random.key(0)), identity_normalizer(model.spec), planner
+    )
+    t0 = time.monotonic()
+    with pytest.raises(LinkError) as own:
+        run_flights(cfg, ctrl, 1, verbose=False)
+    msg = str(own.value)
+    assert "\n" not in msg and msg.startswith(f"{sim.uri}: the model observes the height")
+    assert "deck.bcZRanger2 = 0" in msg and "attach one, or fly a model without zrange" in msg
+    link = open_link(cfg)
+    try:
+        assert not link.height_on
+        with pytest.raises(LinkError, match="no Z-ranger v2 or Flow v2 deck"):
+            run_flights(cfg, ctrl, 1, link=link, verbose=False)
+    finally:
+        link.close()
+    assert not [r for r in sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
+    assert not flightlog.journals(cfg.log_dir)  # no flight was started
+    t1 = time.monotonic()
+    off = CrazyflieLink("udp://127.0.0.1:9", height_sensor="off", channels=("zrange",))
+    with pytest.raises(LinkError, match="hardware.height_sensor=off: set it to auto or required"):
+        off.open()
+    assert time.monotonic() - t1 < 1.0  # refused before connecting (nothing answers there)
