@@ -183,6 +183,9 @@ def learn(cfg: FlyConfig) -> list:
             data = flightlog.load_flights(hw.log_dir)
             key, k = jax.random.split(key)
             fitted = fit(model, data, cfg.train, k)
+            gaps = {c: n for c, n in fitted.prune_removed.items() if c.startswith("no_")}
+            if gaps:  # e.g. steps before the height sensor's first reading
+                print(f"fly.py: rollout {r}: rows the model skips as gaps: {gaps}", flush=True)
             ckpt.save_result(r, fitted, cfg.train, rollout=r)
             if ctrl is None:
                 ctrl = MPCController(

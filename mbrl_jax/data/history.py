@@ -12,6 +12,11 @@ without that successor has no target and is skipped. An *input* channel (``vbat`
 only, carried forward constant in rollouts. Whatever order they are named in, the state vector
 holds ``[9 logged dims, predicted channels, input channels]`` (:func:`ordered_channels`), so the
 first ``S`` dims of every input slot are the predicted state.
+
+A row without a reading of a channel the model observes (NaN: hardware steps before the height
+sensor's first valid reading or past the hold of :mod:`mbrl_jax.hardware.channels`) is a gap
+for that model, as a pruned row is: it is neither an input's history step nor a target
+(:func:`channel_readings`); a model without that channel keeps the row.
 """
 
 from __future__ import annotations
@@ -89,6 +94,34 @@ def state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) 
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
+def channel_readings(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) -> np.ndarray:
+    """``[n]`` bool: rows with a finite reading of every channel of ``extra_channels``.
+
+    Raises ``ValueError`` for an unknown channel or one with no reading in any row (not logged).
+    """
+    keep = np.ones(len(ds), bool)
+    for name in ordered_channels(extra_channels):
+        finite = np.isfinite(_channel(ds, name))
+        if len(ds) and not finite.any():
+            raise ValueError(
+                f"extra channel '{name}' requested but the dataset has no {name} reading"
+                + (" (no height sensor logged)" if name == "zrange" else "")
+            )
+        keep &= finite
+    return keep
+
+
+def unread_rows(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) -> dict[str, int]:
+    """``{'no_<channel>': rows without a reading of it}`` for each of ``extra_channels`` that
+    has such rows (the rows :func:`stack_history` treats as gaps)."""
+    out = {}
+    for name in ordered_channels(extra_channels):
+        missing = int(np.sum(~np.isfinite(_channel(ds, name))))
+        if missing:
+            out[f"no_{name}"] = missing
+    return out
+
+
 def next_rows(ds: TransitionDataset) -> np.ndarray:
     """``[n]`` int64: the row one control step later in the same flight, or -1."""
     prev = previous_rows(ds)
@@ -144,11 +177,16 @@ def stack_history(
       ds: transitions (any row order; steps consecutive within a flight).
       history: H, number of past (state, action) pairs in the input, the newest included.
       extra_channels: names of extra per-step channels appended to the state (see the module
-        docstring); with a predicted channel, rows without a next row are skipped too.
+        docstring); with a predicted channel, rows without a next row are skipped too, and a
+        row without a reading of a channel is a gap (:func:`channel_readings`).
 
     Returns:
-      :class:`Stacked` with ``m <= n`` rows.
+      :class:`Stacked` with ``m <= n`` rows (``rows`` index ``ds``).
     """
+    read = channel_readings(ds, extra_channels)
+    if not read.all():
+        st = stack_history(ds.select(read), history, extra_channels)
+        return st._replace(rows=np.flatnonzero(read)[st.rows])
     s = state_channels(ds, extra_channels)
     lag = history_rows(ds, history)
     keep = np.all(lag >= 0, axis=1)

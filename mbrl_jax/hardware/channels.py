@@ -15,9 +15,14 @@ both command modes.
 
 :class:`Observer` builds each step's observation. A channel's reading that is invalid this step
 (NaN: a stale or out-of-range height, no battery sample yet) holds the last valid one of the
-flight, as the simulated height sensor holds through a dropout, for at most ``max_hold_s``;
-past that, or before the flight's first valid one, the flight stops (``STALE_STATE``): the
-controller is never handed a NaN, nor a reading older than the state's own staleness bound.
+flight, as the simulated height sensor holds through a dropout, for at most ``max_hold_s``
+(:class:`Hold`); past that, or before the flight's first valid one, the flight stops
+(``STALE_STATE``): the controller is never handed a NaN, nor a reading older than the state's
+own staleness bound. The hold is timed on the steps' deadlines, which the journal records
+(``t_deadline``), so the dataset export applies the same rule to a journal's readings
+(:func:`held_readings`, :func:`mbrl_jax.hardware.flightlog.flight_to_dataset`): a row's channel
+value is what a controller observing it would have been handed at that step, NaN where it would
+have stopped the flight.
 """
 
 from __future__ import annotations
@@ -83,6 +88,35 @@ def missing_channel(
     )
 
 
+class Hold:
+    """The hold rule of one channel over one flight.
+
+    Called with each step's reading ``v`` and time ``now`` (s, monotonic, non-decreasing): a
+    finite reading is returned and becomes the held one; a NaN gives the held one while it is at
+    most ``max_hold_s`` old, else NaN (no valid reading yet in this flight, or held too long).
+    ``t`` is the time of the held reading (``-inf``: none yet).
+    """
+
+    def __init__(self, max_hold_s: float):
+        self.max_hold_s = float(max_hold_s)
+        self.value, self.t = math.nan, -math.inf
+
+    def __call__(self, v: float, now: float) -> float:
+        if math.isfinite(v):
+            self.value, self.t = v, now
+            return v
+        return self.value if now - self.t <= self.max_hold_s else math.nan
+
+
+def held_readings(values, times, max_hold_s: float) -> np.ndarray:
+    """``[n]`` float32: :class:`Hold` applied to one flight's readings ``values [n]`` at
+    ``times [n]`` (step order), NaN where the loop's :class:`Observer` would stop the flight."""
+    hold = Hold(max_hold_s)
+    return np.array(
+        [hold(float(v), float(t)) for v, t in zip(values, times, strict=True)], np.float32
+    )
+
+
 class Observer:
     """Builds the controller's observation ``[9 + C]`` of each step of one flight.
 
@@ -95,11 +129,11 @@ class Observer:
     def __init__(self, channels=(), max_hold_s: float = 0.1):
         self.channels = tuple(channels)
         self.max_hold_s = float(max_hold_s)
-        self._last = [math.nan] * len(self.channels)
-        self._t_last = [-math.inf] * len(self.channels)
+        self._holds = [Hold(max_hold_s) for _ in self.channels]
 
     def __call__(self, sample: StateSample, now: float) -> np.ndarray:
-        """The observation of ``sample`` at host time ``now`` (s, monotonic).
+        """The observation of ``sample`` at step time ``now`` (s, monotonic; the loop passes the
+        step's deadline).
 
         Raises:
           SafetyStop: ``STALE_STATE`` when a channel has had no valid reading for longer than
@@ -110,21 +144,19 @@ class Observer:
             return state.copy()
         out = np.empty(observation_dim(self.channels), np.float32)
         out[:STATE_DIM] = state
-        for i, name in enumerate(self.channels):
+        for i, (name, hold) in enumerate(zip(self.channels, self._holds, strict=True)):
             field, var = SOURCES[name]
-            v = float(getattr(sample, field))
-            if math.isfinite(v):
-                self._last[i], self._t_last[i] = v, now
-            elif now - self._t_last[i] > self.max_hold_s:
+            v = hold(float(getattr(sample, field)), now)
+            if math.isnan(v):
                 since = (
                     "none yet in this flight"
-                    if self._t_last[i] == -math.inf
-                    else f"none for {now - self._t_last[i]:.2f} s"
+                    if hold.t == -math.inf
+                    else f"none for {now - hold.t:.2f} s"
                 )
                 raise SafetyStop(
                     StopReason.STALE_STATE,
                     f"{var}: {since} (the model observes {name}; holds at most "
                     f"{self.max_hold_s:g} s)",
                 )
-            out[STATE_DIM + i] = self._last[i]
+            out[STATE_DIM + i] = v
         return out

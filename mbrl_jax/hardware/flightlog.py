@@ -26,7 +26,13 @@ File layout (little endian)::
 :func:`flight_to_dataset` turns a journal into a :class:`~mbrl_jax.data.dataset.TransitionDataset`
 row per pair of consecutive steps ``(s_k, a_k, s_{k+1})`` whose state at ``k+1`` is a new sample
 that answers command ``k``: it echoes ``seq_k`` (``app`` mode), or its logged PWMs equal
-``a_k`` (``motor_power_param`` mode, no echo).
+``a_k`` (``motor_power_param`` mode, no echo). A row's ``zrange`` and ``vbat`` are the readings
+a controller observing them is handed at step ``k`` (:class:`~.channels.Observer`): a NaN
+reading holds the flight's last valid one for at most the header's ``link_timeout_s``
+(:func:`~.channels.held_readings`, timed on ``t_deadline`` as the loop does), and stays NaN
+before the first valid reading and past the hold. The row is kept either way: a model that
+observes the channel skips it (:func:`mbrl_jax.data.history.stack_history`), an IMU-only model
+trains on it.
 
 The header names its ``step_format``; journals written before the height channel (format
 :data:`STEP_FORMAT_V1`, 124-byte steps without ``zrange``) read with ``zrange`` NaN, and a format
@@ -46,6 +52,8 @@ from typing import NamedTuple
 import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
+from mbrl_jax.hardware.channels import SOURCES, held_readings
+from mbrl_jax.hardware.config import HardwareConfig
 
 MAGIC = b"MBRLLOG1"
 KIND_STEP, KIND_EVENT = 1, 2
@@ -259,7 +267,9 @@ def read_flight(path: str) -> Flight:
 def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.TransitionDataset:
     """Dataset rows ``(s_k, a_k, s_{k+1})`` of one journal (see the module docstring).
 
-    ``require_pairing=False`` keeps every consecutive pair with finite states.
+    ``require_pairing=False`` keeps every consecutive pair with finite states. The channels'
+    hold lasts the header's ``link_timeout_s`` (a journal without one: the default of
+    :class:`~.config.HardwareConfig`).
     """
     st = flight.steps
     n = len(st["step"])
@@ -275,6 +285,11 @@ def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.Tr
         pwm_ok = np.all(st["pwm_logged"][k1] == st["pwm_sent"][k], axis=1)
         ok &= np.where(has_echo, echo_ok, pwm_ok)
     i, j = k[ok], k1[ok]
+    max_hold_s = float(flight.header.get("link_timeout_s", HardwareConfig.link_timeout_s))
+    held = {
+        name: held_readings(st[field], st["t_deadline"], max_hold_s)
+        for name, (field, _) in SOURCES.items()
+    }
     return ds_lib.make_dataset(
         states=st["state"][i],
         actions=st["pwm_sent"][i],
@@ -283,8 +298,8 @@ def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.Tr
         steps=st["step"][i],
         seq_ids=st["seq"][i],
         timestamps=st["t_state"][i],
-        vbat=st["vbat"][i],
-        zrange=st["zrange"][i],
+        vbat=held["vbat"][i],
+        zrange=held["zrange"][i],
     )
 
 

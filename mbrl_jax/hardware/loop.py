@@ -6,7 +6,8 @@ Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. At each deadlin
    id, so that the state it plans from is the answer to the command it sent (``app`` mode);
 2. takes the newest sample and checks it (:class:`~.safety.StateMonitor`: link, staleness,
    40 deg angle limit, battery) and builds the controller's observation from it: the 9 logged
-   dims plus the extra channels the controller's model observes (:mod:`.channels`);
+   dims plus the extra channels the controller's model observes (:mod:`.channels`; a NaN
+   reading holds the last valid one for at most ``link_timeout_s`` of step deadlines);
 3. during the first steps flies the open-loop takeoff (:func:`sim.episode.takeoff_schedule` of the
    equilibrium PWMs, the same profile as the simulated flights; fed to the controller's
    ``record`` if it has one), afterwards asks ``controller.act(state)``;
@@ -188,7 +189,9 @@ def fly(
                 raise fault
             t_flight = now - t0
             obs = np.array(sample.state, np.float32)
-            ctrl_obs = observe(sample, now) if channels else obs  # [9 + C]: + extra channels
+            # [9 + C]: + extra channels, their hold timed on the deadline (journaled, so the
+            # dataset export applies the same hold)
+            ctrl_obs = observe(sample, deadline) if channels else obs
             zrange = float(sample.zrange) if height_on else math.nan
             if not height_on:
                 airborne = liftoff.update(obs, now)

@@ -150,6 +150,7 @@ def run_flights(
                     t_wall=time.time(),
                     equilibrium_pwm=list(cfg.equilibrium_pwm),
                     height_deck=link.height_deck if link.height_on else "",
+                    link_timeout_s=cfg.link_timeout_s,  # the channels' hold (.channels.Hold)
                 )
                 writer = flightlog.FlightLogWriter(
                     flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s

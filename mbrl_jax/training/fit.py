@@ -4,7 +4,8 @@
 
 1. prune the logged rows with the rules named in ``cfg.prune`` (:mod:`mbrl_jax.data.prune`);
 2. stack each surviving row with its ``H-1`` predecessors of the same flight into ξ_t
-   (``model.spec.history``, ``model.spec.extra_channels``), never across flights or pruned gaps;
+   (``model.spec.history``, ``model.spec.extra_channels``), never across flights or pruned gaps
+   (a row without a reading of one of the model's channels is such a gap);
 3. hold out whole flights (``cfg.val_split='flights'``, default) or random stacked (s, a, s')
    tuples (``'rows'``, the paper's) for validation;
 4. compute the normaliser once, from the training split (or keep the one passed in, see
@@ -26,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mbrl_jax.data.dataset import TransitionDataset
-from mbrl_jax.data.history import Stacked, stack_history
+from mbrl_jax.data.history import Stacked, stack_history, unread_rows
 from mbrl_jax.data.prune import prune
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
 from mbrl_jax.models.ensemble import Params
@@ -57,7 +58,8 @@ class TrainResult(NamedTuple):
       best_epoch: 1-based epoch the returned parameters come from.
       epochs_run: epochs trained (fewer than ``cfg.epochs`` when stopped early).
       num_train / num_val: stacked rows in each split.
-      prune_removed: ``{rule: rows it removed}`` (``{}`` for :func:`fit_stacked`).
+      prune_removed: ``{rule: rows it removed}``, and ``{'no_<channel>': rows}`` without a
+        reading of a channel the model observes, gaps for it (``{}`` for :func:`fit_stacked`).
       fingerprint: the input dataset's :meth:`TransitionDataset.fingerprint` (``''`` for stacked
         input).
       spec: the model's spec.
@@ -263,6 +265,7 @@ def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
             f"{stacked.next_states.shape[-1]} (9 logged + predicted channels "
             f"{list(spec.predicted_channels)}): build the spec with training.dynamics_spec"
         )
+    removed |= unread_rows(pruned, tuple(spec.extra_channels))
     return stacked, removed, pruned.flight_ids[stacked.rows]
 
 

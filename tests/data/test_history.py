@@ -5,12 +5,14 @@ import pytest
 
 from mbrl_jax.data import dataset as D
 from mbrl_jax.data.history import (
+    channel_readings,
     flatten_input,
     history_rows,
     next_state_channels,
     ordered_channels,
     stack_history,
     state_channels,
+    unread_rows,
     valid_history_mask,
 )
 
@@ -147,3 +149,28 @@ def test_zrange_is_a_predicted_channel_with_the_next_rows_reading():
     with pytest.raises(ValueError, match="NaN zrange rows \\(no height sensor logged\\)"):
         state_channels(ds._replace(zrange=np.full(8, np.nan, np.float32)), ("zrange",))
     assert ordered_channels(("vbat", "zrange")) == ("zrange", "vbat")
+
+
+def test_a_row_without_a_channel_reading_is_a_gap_for_a_model_of_that_channel_only():
+    ds = _flights([8, 6])  # rows 0..7 and 8..13
+    z = np.arange(14, dtype=np.float32) / 10.0
+    z[[0, 4, 11]] = np.nan  # no height at flight 0 steps 0 and 4, flight 1 step 3
+    ds = ds._replace(zrange=z, vbat=np.full(14, 3.9, np.float32))
+    st = stack_history(ds, history=2, extra_channels=("zrange",))
+    # rows with a predecessor and a successor, none of the three without a height: the same as
+    # removing the rows without one (a pruned gap)
+    np.testing.assert_array_equal(st.rows, [2, 6, 9])
+    ref = stack_history(ds.select(np.isfinite(z)), history=2, extra_channels=("zrange",))
+    np.testing.assert_array_equal(st.states, ref.states)
+    np.testing.assert_array_equal(st.next_states, ref.next_states)
+    np.testing.assert_allclose(st.states[:, 0, 9], z[st.rows])
+    np.testing.assert_allclose(st.next_states[:, 9], z[st.rows + 1])
+    assert np.isfinite(st.states).all() and np.isfinite(st.next_states).all()
+    assert unread_rows(ds, ("vbat", "zrange")) == {"no_zrange": 3}
+    np.testing.assert_array_equal(channel_readings(ds, ("zrange",)), np.isfinite(z))
+    # a model without the channel keeps every row
+    assert len(stack_history(ds, history=2).rows) == 12
+    assert len(stack_history(ds, history=2, extra_channels=("vbat",)).rows) == 12
+    assert unread_rows(ds) == {} and channel_readings(ds).all()
+    with pytest.raises(ValueError, match="no zrange reading \\(no height sensor logged\\)"):
+        stack_history(ds._replace(zrange=np.full(14, np.nan, np.float32)), 2, ("zrange",))

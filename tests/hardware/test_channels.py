@@ -118,11 +118,8 @@ def test_a_height_model_flies_with_the_height_and_battery_it_was_trained_on(deck
         set_faults(link)
         rand = RandomActions(cfg.equilibrium_pwm, cfg.sigma, np.random.default_rng(0))
         random_flights = run_flights(cfg, rand, 4, link=link, verbose=False)
-        data = flightlog.load_flights(cfg.log_dir)
-        # the trainer refuses a height model rows without a reading (NaN zrange, see below):
-        # they are left out here (the flight loop, not the trainer, is the subject)
-        train = data.select(np.isfinite(data.zrange))
-        inner = _mpc(ModelConfig(extra_channels=CHANNELS, **TINY), train, cfg)
+        data = flightlog.load_flights(cfg.log_dir)  # rows without a height: gaps for the model
+        inner = _mpc(ModelConfig(extra_channels=CHANNELS, **TINY), data, cfg)
         ctrl = Recorded(inner)
         assert controller_channels(ctrl) == ("zrange", "vbat")
         (result,) = run_flights(cfg, ctrl, 1, link=link, verbose=False)
@@ -145,6 +142,11 @@ def test_a_height_model_flies_with_the_height_and_battery_it_was_trained_on(deck
     np.testing.assert_allclose(seen[:n, 10], st["vbat"], rtol=1e-6)
     assert 3.0 < seen[0, 10] < 4.3 and 0.0 <= seen[0, 9] < 0.02  # volts; metres, on its legs
     assert result.airborne_s > 0 and seen[:, 9].max() > 0.05  # and the height as it flew
+    # the flight's dataset rows hold what the controller was handed at their steps
+    rows = flightlog.flight_to_dataset(flightlog.read_flight(result.journal))
+    at = np.searchsorted(st["step"], rows.steps)
+    np.testing.assert_array_equal(rows.zrange, seen[at, 9])
+    np.testing.assert_array_equal(rows.vbat, seen[at, 10])
     assert inner.trace_count == 1  # compiled in the warm-up, at the width of the model
 
 

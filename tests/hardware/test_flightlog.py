@@ -96,7 +96,99 @@ def test_zrange_is_journaled_and_exported(tmp_path):
     fl = flightlog.read_flight(path)
     np.testing.assert_allclose(fl.steps["zrange"], [0.0, 0.01, np.nan, 0.03], rtol=1e-6)
     ds = flightlog.flight_to_dataset(fl)  # rows (s_k, a_k, s_k+1): zrange of s_k
-    np.testing.assert_allclose(ds.zrange, [0.0, 0.01, np.nan], rtol=1e-6)
+    # step 2's NaN holds step 1's reading (20 ms old; the default hold is 0.1 s)
+    np.testing.assert_allclose(ds.zrange, [0.0, 0.01, 0.01], rtol=1e-6)
+
+
+HZ, HOLD_S, T0 = 100.0, 0.045, 1234.5  # the hold: 4 steps of 10 ms, not 5
+NAN_STEPS = [0, 1, *range(10, 13), *range(20, 28)]  # before the first reading; 3; 8 in a row
+
+
+def _height_journal(path, flight_id, rng, n=40, header=None):
+    """A flight of ``n`` paired steps at 100 Hz (deadlines from ``T0``) with a valid height
+    except at :data:`NAN_STEPS`, random PWMs on the 256 grid and a slowly moving state."""
+    w = flightlog.FlightLogWriter(path, {"flight_id": flight_id, **(header or {})})
+    state = np.zeros(9, np.float32)
+    for k in range(n):
+        state = (state + rng.normal(0, 0.05, 9)).astype(np.float32)
+        pwm = (rng.integers(120, 160, 4) * 256).astype(np.float32)
+        t = T0 + k / HZ
+        w.step(
+            flightlog.StepRecord(
+                k, k + 1, k, 1, flightlog.FLAG_NEW_SAMPLE, t, t - 0.002, t + 0.001, state, 3.9,
+                pwm, pwm, pwm, np.nan if k in NAN_STEPS else 0.1 + 0.01 * k,
+            )
+        )  # fmt: skip
+    w.close()
+
+
+def _observed(steps, max_hold_s):
+    """What the loop's Observer of a height model hands the controller at each journaled step
+    (NaN: it stops the flight there)."""
+    from mbrl_jax.hardware.channels import Observer
+    from mbrl_jax.hardware.packets import StateSample
+    from mbrl_jax.hardware.safety import SafetyStop
+
+    ob, out = Observer(("zrange",), max_hold_s), []
+    for z, t, s in zip(steps["zrange"], steps["t_deadline"], steps["state"], strict=True):
+        try:
+            out.append(ob(StateSample(s, 3.9, -1, np.zeros(4, np.float32), 0, t, z), t)[9])
+        except SafetyStop:
+            out.append(np.nan)
+    return np.array(out, np.float32)
+
+
+def test_missing_heights_hold_as_the_loop_holds_them_and_a_height_model_trains(tmp_path):
+    """NaN heights in a journal: the export holds each as the loop's Observer does (the header's
+    ``link_timeout_s``, on the deadlines); rows still without a height are gaps for a zrange
+    model (counted in ``prune_removed``) and training rows of an IMU-only model."""
+    import jax
+
+    from mbrl_jax.data.history import history_rows, stack_history
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.training.config import ModelConfig, TrainConfig, dynamics_spec
+    from mbrl_jax.training.fit import fit
+
+    rng, d = np.random.default_rng(0), str(tmp_path)
+    for fid in (0, 1):
+        _height_journal(flightlog.journal_path(d, fid), fid, rng, header={"link_timeout_s": HOLD_S})
+    fl = flightlog.read_flight(flightlog.journal_path(d, 0))
+    ds = flightlog.flight_to_dataset(fl)
+    assert len(ds) == 39 and np.array_equal(ds.steps, np.arange(39))
+    z = fl.steps["zrange"]
+    expect = z.astype(np.float32).copy()
+    expect[10:13] = z[9]  # held, 10-30 ms old
+    expect[20:24] = z[19]  # held up to 40 ms; 50 ms is past the 45 ms hold
+    np.testing.assert_array_equal(ds.zrange, expect[:39])
+    np.testing.assert_array_equal(ds.zrange, _observed(fl.steps, HOLD_S)[:39])
+    no_height = np.flatnonzero(np.isnan(ds.zrange))
+    np.testing.assert_array_equal(no_height, [0, 1, 24, 25, 26, 27])
+    # a journal without link_timeout_s holds for the default 0.1 s: all 8 steps of 20..27
+    _height_journal(str(tmp_path / "old" / "flight_0000.mbrlog"), 0, np.random.default_rng(0))
+    old = flightlog.read_flight(str(tmp_path / "old" / "flight_0000.mbrlog"))
+    np.testing.assert_array_equal(
+        flightlog.flight_to_dataset(old).zrange, _observed(old.steps, 0.1)[:39]
+    )
+
+    data = flightlog.load_flights(d)
+    cfg = TrainConfig(epochs=2, progress=False)
+    tiny = dict(num_members=2, hidden=[16, 16])
+    height = make_dynamics(dynamics_spec(ModelConfig(extra_channels=["zrange"], **tiny)))
+    fitted = fit(height, data, cfg, jax.random.key(0))
+    assert fitted.prune_removed["no_zrange"] == 12 and sum(fitted.prune_removed.values()) == 12
+    st = stack_history(data, 4, ("zrange",))
+    assert np.isfinite(st.states).all() and np.isfinite(st.next_states).all()
+    assert fitted.num_train + fitted.num_val == len(st.rows)
+    # no input of the height model has a row without a height as a history step or target
+    lag = history_rows(data, 4)[st.rows]
+    gaps = np.isnan(data.zrange)
+    assert not gaps[lag].any() and not gaps[st.rows + 1].any()
+    imu = make_dynamics(dynamics_spec(ModelConfig(**tiny)))
+    imu_fit = fit(imu, data, cfg, jax.random.key(0))
+    assert imu_fit.num_train + imu_fit.num_val == len(stack_history(data, 4).rows) == 2 * 36
+    assert imu_fit.prune_removed == {k: 0 for k in imu_fit.prune_removed}
+    # per flight: rows 3..37 have a full history and a target; 23..30 touch the gap 24..27
+    assert len(st.rows) == 2 * (35 - 8)
 
 
 def _v1_journal(path, n):
