@@ -5,7 +5,7 @@ Usage::
 
     python scripts/import_flights.py benchmarks/data/crazyflie_real_flights_train.csv real.npz
     python scripts/import_flights.py IN.csv OUT.npz --explain          # + the pruning report
-    python scripts/import_flights.py IN.csv --explain --paper-rules    # report only, old rules
+    python scripts/import_flights.py IN.csv --explain --paper-rules    # report only, paper rules
 
 The written file trains like any other (``mbrl_jax.data.dataset.load``, then ``fit``).
 """

@@ -130,7 +130,7 @@ class TransitionDataset(NamedTuple):
 
 def _make_rows(cls, iterable) -> TransitionDataset:
     # NamedTuple's own _make checks len(result) against the field count, which __len__ (rows)
-    # breaks: _replace failed for every dataset whose row count was not 8.
+    # breaks: with it, _replace raises for every dataset whose row count is not the field count.
     result = tuple.__new__(cls, iterable)
     if tuple.__len__(result) != len(cls._fields):
         raise TypeError(f"Expected {len(cls._fields)} fields, got {tuple.__len__(result)}")

@@ -12,8 +12,8 @@ needs the rate (``euler_jumps``) takes ``control_hz``; :func:`prune` fills it fr
 timestamps (:func:`control_rate`) unless given.
 
 The defaults (:data:`DEFAULT_RULES`) keep every physically possible transition of the real
-Crazyflie flights of the authors (``benchmarks/data/``; see :data:`PAPER_RULES` for the old
-per-step thresholds, which dropped 29% of those rows at 25 Hz).
+Crazyflie flights of the authors (``benchmarks/data/``; :data:`PAPER_RULES` are the authors'
+per-step thresholds, which drop 29% of those rows at 25 Hz).
 """
 
 from __future__ import annotations

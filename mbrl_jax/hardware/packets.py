@@ -64,7 +64,8 @@ import numpy as np
 
 G = 9.81  # firmware GRAVITY_MAGNITUDE: acc.* is logged in g
 
-# CRTP addressing (REFERENCE.md "Radio and firmware")
+# CRTP addressing (cflib 0.1.34, crazyflie-firmware 2026.08): port 13 platform, channel 2 the app
+# channel; payloads of at most 30 bytes, log blocks of at most 26
 PORT_PLATFORM = 13
 CHANNEL_APP = 2
 CRTP_MAX_PAYLOAD = 30

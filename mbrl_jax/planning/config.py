@@ -6,7 +6,7 @@ from YAML (``conf/planner/*.yaml``) or from hydra overrides. Nothing here import
 read a config once, at factory time; the values are static under ``jit`` (changing one recompiles).
 
 The default equilibrium PWM is the analytic hover point of a 27 g Crazyflie 2.x from Förster's
-thrust curve (REFERENCE.md, "Crazyflie 2.x physics"):
+thrust curve (Förster 2015, "System Identification of the Crazyflie 2.0 Nano Quadrocopter"):
 ``F(u) = 2.130295e-11 u² + 1.032633e-6 u + 5.484560e-4`` [N], solved for ``4 F(u) = m g``.
 """
 
@@ -60,8 +60,9 @@ class PlannerConfig:
       precision: ``float32``, ``tf32`` (GPU TensorCore fp32 inputs) or ``bfloat16`` matmuls.
       backend: rollout implementation: ``xla``, ``pallas`` (the fused GPU kernel of
         :mod:`mbrl_jax.planning.fused`; propagation ``mean`` and quadratic costs only) or ``auto``
-        (``pallas`` where it applies on a GPU, else ``xla``). Default ``xla`` until the kernel
-        has been timed and checked on a GPU (it is verified in interpret mode and lowers to Triton).
+        (``pallas`` where it applies on a GPU, else ``xla``). Default ``xla``, which runs every
+        propagation and cost; the kernel is chosen explicitly (its timings against ``xla`` on an
+        H100: benchmarks/RESULTS.md).
       chunk: candidates per sequential chunk of the XLA rollout (cache blocking); ``0``: none;
         ``-1``: ``5000 / (P·devices)`` candidates per chunk on a CPU, none on a GPU.
       devices: split each plan's candidates over this many local devices of the default backend

@@ -40,9 +40,9 @@ from mbrl_jax.planning.costs import Cost
 
 KERNEL_PRECISIONS = ("bfloat16", "tf32", "float32")
 # launch shape: rows per program, Triton warps and pipeline stages, blocks and loop: the lowest
-# device time of ``benchmarks/fused_tune.py --breakdown`` on one H100 in bf16 (session 3:
-# 64x4x1x2xbloop 0.442 ms, 64x4x1x4xnloop 0.488 ms; the resident-weight ``fori`` shape did not
-# compile within 45 s). A dict so a benchmark can retune it for a run.
+# device time of ``benchmarks/fused_tune.py --breakdown`` on one H100 in bf16 (W's score:
+# 64x4x1x2xbloop 0.442 ms, 64x4x1x4xnloop 0.488 ms; the resident-weight ``fori`` shape does not
+# compile within 45 s; benchmarks/RESULTS.md). A dict so a benchmark can retune it for a run.
 LOOPS = ("fori", "stream", "unroll", "nloop", "bloop", "cat")
 # how the kernel evaluates swish: ``exp`` as ``x / (1 + exp(-x))`` (two MUFU ops an element:
 # ex2 and rcp), ``tanh`` as ``h + h·tanh(h)``, ``h = x/2``, with PTX ``tanh.approx.f32`` (one),

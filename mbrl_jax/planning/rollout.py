@@ -43,8 +43,8 @@ from mbrl_jax.models.propagation import (
 from mbrl_jax.planning import fused
 from mbrl_jax.planning.costs import Cost
 
-# hidden widths are zero-padded to a multiple of this inside the rollout (exact; 250 -> 256 made
-# W's plan 11% faster in bf16 and 4% in fp32 on the 2-core CPU)
+# hidden widths are zero-padded to a multiple of this inside the rollout (exact; W padded from
+# 250 to 256 plans 11% faster in bf16 and 4% in fp32 on the 2-core CPU, benchmarks/RESULTS.md)
 HIDDEN_MULTIPLE = 64
 
 
@@ -137,8 +137,9 @@ def make_rollout(
         default backend with ``shard_map`` (``0``: all; ``1``: no split); the model and history
         are replicated, each device scores ``ceil(N / devices)`` candidates (the last one padded)
         with its own fold of the key. On a 2-core CPU with two virtual devices
-        (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`), W in bf16 went 159 -> 110-120 ms:
-        XLA:CPU runs each elementwise fusion on one thread, one device per core runs two.
+        (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`) a plan of W in bf16 takes
+        110-120 ms against 159 ms on one device (benchmarks/RESULTS.md): XLA:CPU runs each
+        elementwise fusion on one thread, one device per core runs two.
     """
     if backend not in ("auto", "xla", "pallas"):
         raise ValueError(f"unknown backend '{backend}'; known: ['auto', 'pallas', 'xla']")
@@ -225,7 +226,8 @@ def make_rollout(
     score = score_local
     kernel = None
     # ``auto`` leaves fp32 to the scan: fp32 dots at HIGHEST are three TF32 products in Triton
-    # (the fp32 kernel of W did not compile in 600 s offline, nor fit the H100's shared memory)
+    # (the fp32 kernel of W does not compile within 600 s offline, nor fit the H100's shared
+    # memory)
     auto = backend == "auto" and jax.default_backend() == "gpu" and precision != "float32"
     use_kernel = backend == "pallas" or auto
     if use_kernel and fused.supports(spec, cost, prop.mode):
