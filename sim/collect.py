@@ -212,12 +212,3 @@ def collect_random(
 @functools.lru_cache(maxsize=16)
 def _random_policy_cached(p_eq: tuple, sigma: float) -> PolicyStep:
     return random_policy(np.array(p_eq, np.float32), sigma)
-
-
-def flight_summary(traj: Trajectory) -> dict[str, np.ndarray]:
-    """Per-flight numbers the paper's appendix tabulates: time (ms), points, reasons."""
-    return {
-        "flight_time_ms": np.asarray(traj.flight_time) * 1000.0,
-        "num_points": np.asarray(traj.num_steps),
-        "reason": np.asarray(traj.reason),
-    }

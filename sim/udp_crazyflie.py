@@ -18,14 +18,12 @@ last ``sim.reset`` or connection):
 nothing), ``--log-stop-at`` (log data stops, commands still apply), ``--freeze-sensor-at``
 (log values stop changing), ``--stuck-motor I --stuck-pwm P --stuck-at T``, ``--vbat-drop-at T
 --vbat-low V``, ``--nan-sample-at T`` (one log sample carries a NaN). The same faults can be
-set at run time through sim-only parameters (:data:`FAULT_PARAMS`: ``sim.loss`` per mille,
-``sim.latencyMs``, ``sim.linkDropAt`` ms, ...; 65535 = never), and ``sim.reset = 1`` puts the
-body back on the floor (faults are kept). The process exits by itself after ``--max-seconds``,
-or ``--idle-exit`` seconds without traffic.
+set at run time through sim-only parameters (:data:`sim.udp_firmware.FAULT_PARAMS`: ``sim.loss``
+per mille, ``sim.latencyMs``, ``sim.linkDropAt`` ms, ...; 65535 = never), and ``sim.reset = 1``
+puts the body back on the floor (faults are kept). The process exits by itself after
+``--max-seconds``, or ``--idle-exit`` seconds without traffic.
 ``--deck zranger2|flow2`` fits a height deck: ``range.zrange`` then reads the body's height
 sensor (param ``sim.deck`` 0/1/2 changes it at run time, for the next connection).
-
-The names of the server and firmware modules stay importable from here.
 """
 
 from __future__ import annotations
@@ -36,40 +34,10 @@ import importlib
 import os
 import sys
 
-from sim.udp_firmware import (
-    DECKS,
-    FAULT_PARAMS,
-    FIRMWARE_NAME,
-    LOG_STRUCT,
-    LOG_TYPES,
-    NEVER,
-    PARAM_RO,
-    PARAM_TYPES,
-    PROTOCOL_VERSION,
-    Faults,
-    Firmware,
-    LogBlock,
-)
-from sim.udp_server import Physics, SimCrazyflie, read_record
+from sim.udp_firmware import DECKS, Faults
+from sim.udp_server import Physics, SimCrazyflie
 
-__all__ = [
-    "FAULT_PARAMS",
-    "FIRMWARE_NAME",
-    "LOG_STRUCT",
-    "LOG_TYPES",
-    "NEVER",
-    "PARAM_RO",
-    "PARAM_TYPES",
-    "PROTOCOL_VERSION",
-    "Faults",
-    "Firmware",
-    "LogBlock",
-    "Physics",
-    "SimCrazyflie",
-    "main",
-    "make_physics",
-    "read_record",
-]
+__all__ = ["main", "make_physics"]
 
 
 def make_physics(spec: str, seed: int) -> Physics:
