@@ -31,9 +31,8 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.config import validate as validate_hardware
-from mbrl_jax.models.propagation import PRECISIONS
+from mbrl_jax.models.propagation import PRECISIONS, PROPAGATIONS
 from mbrl_jax.planning.config import (
-    PROPAGATIONS,
     CEMConfig,
     CostConfig,
     MPPIConfig,

@@ -26,10 +26,9 @@ import numpy as np
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
 from sim.collect import Trajectory, step_record
+from sim.constants import PWM_GRID
 from sim.episode import rest_height
 from sim.fast_env import Env, random_action
-
-PWM_GRID = 256.0
 
 
 class FlightPolicy(NamedTuple):

@@ -15,11 +15,14 @@ from __future__ import annotations
 import dataclasses
 import math
 
+# the PWM grid the planners snap to (only the high byte of each 16-bit PWM reaches the motors,
+# Lambert et al. 2019); imported from here by the planners
+from sim.constants import PWM_GRID  # noqa: F401
+
 # Förster 2015, PWM -> thrust per motor [N] (u in 0..65535); Bitcraze mass 27 g.
 THRUST_COEFFS = (2.130295e-11, 1.032633e-6, 5.484560e-4)
 CF_MASS_KG = 0.027
 GRAVITY = 9.81
-PWM_GRID = 256  # only the high byte of each 16-bit PWM reaches the motors (Lambert et al. 2019)
 PWM_MAX = 65535.0
 
 
@@ -31,7 +34,6 @@ def hover_pwm(mass_kg: float = CF_MASS_KG, coeffs=THRUST_COEFFS, g: float = GRAV
 
 
 HOVER_PWM = round(hover_pwm(), 1)  # 36344.0 for 27 g
-PROPAGATIONS = ("ts1", "tsinf", "expectation", "mean")
 
 
 def _eq() -> tuple[float, ...]:
