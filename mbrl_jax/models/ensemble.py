@@ -7,7 +7,7 @@ soft-clamped between learnable bounds (PETS appendix A.1):
 
     logvar = max_lv - softplus(max_lv - raw);  logvar = min_lv + softplus(logvar - min_lv)
 
-All arithmetic here is in the normalised space of :mod:`mbrl_jax.models.normalizer`.
+All arithmetic here is in the normalised space of :class:`mbrl_jax.models.dynamics.Normalizer`.
 """
 
 from __future__ import annotations

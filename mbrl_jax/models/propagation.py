@@ -209,8 +209,9 @@ def tanh_rational(y):
 
     Exact to ~1e-7 near 0, saturated to exactly ±1 from |y| ≈ 4.97 on (max error 9.6e-5, below
     the 3.9e-3 relative rounding of the bf16 activations it feeds). One division and seven
-    multiply-adds: 0.33 ns an element on the 2-core CPU against XLA's ``tanh`` at 0.45, which
-    made W's bf16 plan 11% faster (112 -> 101 ms, two virtual devices; the same argmin).
+    multiply-adds: 0.33 ns an element on the 2-core CPU against XLA's ``tanh`` at 0.45; W's bf16
+    plan is 11% faster with it than with ``tanh`` (101 vs 112 ms, two virtual devices, the same
+    argmin; benchmarks/RESULTS.md).
     """
     y = jnp.clip(y, -5.5, 5.5)
     y2 = y * y
@@ -270,7 +271,7 @@ def make_propagator(
         if g == 1:  # plain batched matmul over members (the common case, and workload W)
             # one K = H·(S'+A) matmul over [state, action] histories instead of adding the
             # hoisted [E, N, F] action block: reading that f32 block every step costs more than
-            # the matmul's 16 extra rows (CPU, W in bf16: 221 -> 190 ms); ``act_pre`` is unused
+            # the matmul's 16 extra rows (CPU, W in bf16: 190 vs 221 ms); ``act_pre`` is unused
             del act_pre
             xa = jnp.broadcast_to(a_hist, (e, n, a_hist.shape[-1])).astype(s_hist.dtype)
             w_in = jnp.concatenate([fm.w_s, fm.w_a], axis=1)
