@@ -13,6 +13,7 @@ import subprocess
 import sys
 
 from mbrl_jax.experiment.sharding import batch_mesh, usable_devices
+from tests.conftest import xla_flags
 
 SCRIPT = r"""
 import jax, numpy as np
@@ -78,7 +79,7 @@ def test_flights_sharded_over_four_devices_match_one_device():
     env = {
         **os.environ,
         "JAX_PLATFORMS": "cpu",
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=4"),
     }
     p = subprocess.run(
         [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300

@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from tests.conftest import xla_flags
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -80,7 +82,7 @@ def test_a_baseline_with_other_costs_fails_the_check():
 def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
     """The CLI (fresh process) makes 2 CPU devices: ``jax`` splits each plan, ``jax_1dev`` not."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    env.pop("XLA_FLAGS", None)
+    env["XLA_FLAGS"] = xla_flags()  # no inherited device count: --cpu-devices sets it
     cmd = [sys.executable, os.path.join(ROOT, "benchmarks", "mpc_throughput.py"), "--quick"]
     cmd += ["--workload", "41,3,2", "--impls", "jax,jax_1dev", "--reps", "2"]
     cmd += ["--precisions", "float32", "--cpu-devices", "2"]

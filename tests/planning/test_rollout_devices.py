@@ -18,6 +18,7 @@ import pytest
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
 from mbrl_jax.planning.costs import make_cost
 from mbrl_jax.planning.rollout import ModelProblem, make_rollout
+from tests.conftest import xla_flags
 from tests.planning.conftest import build, history
 
 SCRIPT = r"""
@@ -86,7 +87,7 @@ print("SPLIT_OK")
 def test_split_over_two_cpu_devices_matches_one_device():
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": root}
-    env.pop("XLA_FLAGS", None)
+    env["XLA_FLAGS"] = xla_flags()  # no inherited device count: the script sets its own
     p = subprocess.run(
         [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300
     )

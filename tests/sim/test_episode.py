@@ -4,6 +4,7 @@ landing as a crash, the takeoff profile."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -30,10 +31,22 @@ HZ = 50
 CFG = clean_cfg(max_time_s=1.0, liftoff_window_s=0.6)
 
 
-def _fast_and_mjx():
-    from sim.mjx_env import make_mjx_env
+@functools.cache
+def _env(backend):
+    """One env and one jitted rollout a backend for the module (every flight here is 80 steps
+    of the same shape, so each backend compiles its rollout once)."""
+    if backend == "mjx":
+        from sim.mjx_env import make_mjx_env
 
-    return {"fast": make_env(CFG, HZ), "mjx": make_mjx_env(CFG, HZ)}
+        env = make_mjx_env(CFG, HZ)
+    else:
+        env = make_env(CFG, HZ)
+    return env, jax.jit(lambda s, seq: rollout(env, s, seq))
+
+
+def _fly_backend(backend, seq):
+    env, fly = _env(backend)
+    return fly(env.reset(jax.random.key(0)), jnp.asarray(seq, jnp.float32))
 
 
 def _fly_jax(env, s0, seq):
@@ -64,8 +77,7 @@ def test_resting_on_the_floor_is_no_liftoff_with_zero_seconds(backend):
         assert cf.flight_time == 0.0 and abs(cf.time - CFG.liftoff_window_s) < 1e-6
         assert cf.true_state()["pos"][2] < rest_height(CFG) + 0.01  # it never left the floor
         return
-    env = _fast_and_mjx()[backend]
-    states = _fly_jax(env, env.reset(jax.random.key(0)), seq)
+    states = _fly_backend(backend, seq)
     reason, done = np.asarray(states.reason), np.asarray(states.done)
     assert int(np.argmax(done)) == n_window - 1  # ends at the window's step, not at the cap
     assert reason[-1] == constants.NO_LIFTOFF and not bool(states.airborne[-1])
@@ -78,7 +90,7 @@ def test_liftoff_starts_the_clock_and_a_landing_ends_the_flight(backend):
     """A climb at 1.3 x hover, then motors at 80%: the flight time counts from the step the body
     passes 5 cm above rest, and touching the floor again is a crash (a landing counts)."""
     up = np.tile(1.3 * hover_pwm(CFG), (12, 1))
-    down = np.tile(0.8 * hover_pwm(CFG), (60, 1))
+    down = np.tile(0.8 * hover_pwm(CFG), (68, 1))  # 80 steps in all, as the floor test
     seq = np.concatenate([up, down])
     if backend == "c":
         cf = CrazyflieC(CFG, seed=0)
@@ -94,8 +106,7 @@ def test_liftoff_starts_the_clock_and_a_landing_ends_the_flight(backend):
         assert cf.reason == constants.CRASH and t_lift is not None
         assert abs(cf.flight_time - (cf.time - t_lift)) < 1e-6 and cf.flight_time > 0.05
         return
-    env = _fast_and_mjx()[backend]
-    states = _fly_jax(env, env.reset(jax.random.key(0)), seq)
+    states = _fly_backend(backend, seq)
     air, h = np.asarray(states.airborne), np.asarray(states.pos[:, 2]) - rest_height(CFG)
     k = int(np.argmax(air))  # first step that ends airborne
     assert air[k] and h[k] >= CFG.liftoff_height and np.all(h[:k] < CFG.liftoff_height)
