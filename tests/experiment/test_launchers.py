@@ -1,14 +1,13 @@
 """Hydra launchers and the control-rate configs, through the real ``scripts/learn.py``.
 
-``local_parallel`` (joblib) runs a two-job sweep of a tiny experiment; the Slurm launcher is
-only composed (``--cfg hydra``, which hydra does not combine with ``-m``: no cluster here); the
-75 and 100 Hz control configs compose, validate, and fly one control step of the experiment's
-batched flights with the MPC.
+``local_parallel`` (joblib) is run by ``test_learn``'s multirun over two control rates; the
+Slurm launcher is only composed (``--cfg hydra``, which hydra does not combine with ``-m``: no
+cluster here); the 75 and 100 Hz control configs compose, validate, and fly one control step of
+the experiment's batched flights with the MPC.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
@@ -18,28 +17,7 @@ import pytest
 import yaml
 
 from mbrl_jax.config import compose, freeze
-from tests.experiment.test_learn import ENV, LEARN, _rows
-
-
-def test_local_parallel_joblib_runs_a_two_job_sweep(tmp_path):
-    sweep = tmp_path / "sweep"
-    p = subprocess.run(
-        [sys.executable, LEARN, "-m", "hydra/launcher=local_parallel", "experiment=tiny",
-         "seed=1,2", "experiment.num_rollouts=1", "experiment.flights_per_rollout=2",
-         "experiment.plots=false", f"hydra.sweep.dir={sweep}"],
-        env=ENV, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    runs = sorted(d for d in os.listdir(sweep) if (sweep / d).is_dir() and d[0].isdigit())
-    assert len(runs) == 2, os.listdir(sweep)
-    seeds = set()
-    for d in runs:
-        assert len(_rows(sweep / d)) == 2  # random rollout + one MPC rollout, each job whole
-        hydra_cfg = yaml.safe_load((sweep / d / ".hydra" / "hydra.yaml").read_text())["hydra"]
-        assert hydra_cfg["launcher"]["_target_"].endswith("JoblibLauncher"), hydra_cfg["launcher"]
-        assert hydra_cfg["launcher"]["n_jobs"] == 2
-        seeds.add(yaml.safe_load((sweep / d / ".hydra" / "config.yaml").read_text())["seed"])
-    assert seeds == {1, 2}
+from tests.experiment.test_learn import ENV, LEARN
 
 
 def test_slurm_launcher_composes(tmp_path):

@@ -2,7 +2,8 @@
 
 They run the real script in subprocesses with the ``tiny`` experiment (2 rollouts of 4 flights,
 2 s cap): once uninterrupted, once interrupted by SIGINT and resumed, and as a multirun over two
-control frequencies with the basic and the submitit_local launchers.
+control frequencies with the local_parallel (joblib) launcher and as a one-job sweep with the
+submitit_local launcher.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.training.checkpoint import CheckpointManager
@@ -147,12 +149,20 @@ def test_submitit_local_launcher_runs_a_job(tmp_path):
     assert len(_rows(tmp_path / "sweep" / runs[0])) == 2
 
 
-def test_multirun_over_two_frequencies_and_summary(tmp_path):
+def test_multirun_over_two_frequencies_in_parallel_and_summary(tmp_path):
+    """A two-job sweep over the control rate with the ``local_parallel`` (joblib) launcher: each
+    job whole, at its own rate, and the sweep summary over both."""
     sweep = tmp_path / "sweep"
-    runs = _sweep(sweep, "control=25hz,50hz")
+    runs = _sweep(sweep, "hydra/launcher=local_parallel", "control=25hz,50hz")
     assert len(runs) == 2, os.listdir(sweep)
     for d in runs:
-        assert len(_rows(sweep / d)) == 2
+        assert len(_rows(sweep / d)) == 2  # random rollout + one MPC rollout, each job whole
+        hydra_cfg = yaml.safe_load((sweep / d / ".hydra" / "hydra.yaml").read_text())["hydra"]
+        assert hydra_cfg["launcher"]["_target_"].endswith("JoblibLauncher"), hydra_cfg["launcher"]
+        assert hydra_cfg["launcher"]["n_jobs"] == 2
+    hz = {yaml.safe_load((sweep / d / ".hydra" / "config.yaml").read_text())["control"]["hz"]
+          for d in runs}  # fmt: skip
+    assert hz == {25.0, 50.0}
     s = subprocess.run(
         [sys.executable, os.path.join(ROOT, "scripts", "summarize_sweep.py"), str(sweep)],
         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120,
