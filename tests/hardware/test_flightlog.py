@@ -187,8 +187,9 @@ def test_missing_heights_hold_as_the_loop_holds_them_and_a_height_model_trains(t
     imu_fit = fit(imu, data, cfg, jax.random.key(0))
     assert imu_fit.num_train + imu_fit.num_val == len(stack_history(data, 4).rows) == 2 * 36
     assert imu_fit.prune_removed == {k: 0 for k in imu_fit.prune_removed}
-    # per flight: rows 3..37 have a full history and a target; 23..30 touch the gap 24..27
-    assert len(st.rows) == 2 * (35 - 8)
+    # per flight: rows 5..37 have a full history with heights (rows 0 and 1 have none) and a
+    # target; 23..30 touch the gap 24..27
+    assert len(st.rows) == 2 * (33 - 8)
 
 
 def _v1_journal(path, n):
