@@ -195,6 +195,21 @@ def fly_mpc(cfg, model, params, norm, num: int, seed: int) -> dict:
         if h.size
         else None,
         "fly_max_h_m": float(h.max()) if h.size else None,
+        # per flight, the time-mean of the true and of the logged roll and pitch while airborne:
+        # a mean tilt is what drifts the body out of the room
+        "fly_mean_true_rp_deg": [
+            [round(float(x), 2) for x in rpy[air[:, b], b, :2].mean(0)] for b in range(num)
+        ],
+        "fly_mean_logged_rp_deg": [
+            [round(float(x), 2) for x in np.asarray(traj.obs)[air[:, b], b, 3:5].mean(0)]
+            for b in range(num)
+        ],
+        "fly_max_v_xy_m_s": float(
+            np.max(np.linalg.norm(np.diff(np.asarray(traj.pos)[..., :2], axis=0), axis=-1)[air[1:]])
+            * hz
+        )
+        if h.size
+        else None,
         "fly_reasons": {r: reasons.count(r) for r in sorted(set(reasons))},
     }
 
@@ -208,6 +223,7 @@ def main() -> None:
     ap.add_argument("--random-flights", type=int, default=20)
     ap.add_argument("--levers", nargs="*", default=None, help="NAME=overrides;overrides ...")
     ap.add_argument("--fly", type=int, default=0, help="MPC flights per lever (all the data)")
+    ap.add_argument("--refly", type=int, default=None, help="fly --fly flights with checkpoint R")
     ap.add_argument("--fly-only", action="store_true", help="levers: skip the error scoring")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -219,7 +235,9 @@ def main() -> None:
     hz = float(base.control.hz)
     k_to = int(takeoff_schedule(base.takeoff, np.asarray(p_eq_array(base.planner)), hz).shape[0])
     phases = {"handover": (0, 5), "mpc_1s": (5, int(hz)), "later": (int(hz), 10**9)}
-    rand = random_flights(base, args.random_flights, args.seed + 777)
+    rand = (
+        random_flights(base, args.random_flights, args.seed + 777) if args.refly is None else None
+    )
     rollouts = args.rollout or sorted(set(r_of_row.tolist()) - {0, -1})
     rows = []
 
@@ -236,6 +254,11 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             rows.append(row)
 
+    if args.refly is not None:  # the run's own model, re-flown: the simulator's true state
+        ck = CheckpointManager(os.path.join(args.run_dir, "checkpoints")).restore(args.refly)
+        flown = fly_mpc(base, make_dynamics(ck.spec), ck.params, ck.normalizer, args.fly, args.seed)
+        print(json.dumps(dict(bench="model_error_refly", checkpoint=args.refly, **flown)))
+        return
     if args.levers is None:  # the checkpoints the planner flew
         mgr = CheckpointManager(os.path.join(args.run_dir, "checkpoints"))
         for r in rollouts:
