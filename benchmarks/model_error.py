@@ -17,11 +17,15 @@ ones (an optimistic model predicts far less cost than the flight then pays).
 hydra overrides (``;``-separated, e.g. ``"ep300=train.epochs=300"``) and score it on rollout
 ``r``'s flights as above; with ``--fly F`` the variant (trained on all the run's data) also flies
 ``F`` MPC flights from the floor and the table reports their airborne time, read from the
-simulator's true state.
+simulator's true state. ``--refly R --fly F`` flies ``F`` flights with the run's checkpoint
+``R`` as it is (``--overrides`` may change the sim, cost or planner): airborne time, the true
+attitude, how far and fast the body drifted and each flight's mean true and logged tilt.
 
     python benchmarks/model_error.py /tmp/run --overrides experiment=hover_height
     python benchmarks/model_error.py /tmp/run --rollout 3 --fly 5 \
         --levers base= ep300=train.epochs=300 "big=model.hidden=[250,250]"
+    python benchmarks/model_error.py /tmp/run --refly 5 --fly 5 --overrides \
+        experiment=hover_height sim.thrust_scale_std=0
 
 Prints one JSON line per (model, phase), then a short table.
 """
