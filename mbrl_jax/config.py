@@ -188,6 +188,14 @@ def validate_planner(p: Any, group: str = "planner") -> None:
     _need(p.backend in backends, f"{group}.backend", p.backend, f"in {backends}")
     _need(p.chunk == -1 or p.chunk >= 1, f"{group}.chunk", p.chunk, "-1 (no chunking) or >= 1")
     _need(p.devices >= 0, f"{group}.devices", p.devices, ">= 0 (0: every device)")
+    rate = p.offset_rate
+    _need(_finite(rate) and 0 <= rate <= 1, f"{group}.offset_rate", rate, "in [0, 1] (0: off)")
+    _need(
+        rate == 0 or p.backend != "pallas",
+        f"{group}.offset_rate",
+        rate,
+        "0 with backend pallas (the fused kernel adds no offset)",
+    )
     if hasattr(p, "num_elites"):  # CEM
         _at_least_one(group, p, ("iterations",))
         _need(

@@ -268,6 +268,8 @@ OUT_OF_RANGE = [
     ("planner=mppi planner.beta=0", "planner.beta"),
     ("cost.angle_weight=-1", "cost.angle_weight"),
     ("cost.action_scale=0", "cost.action_scale"),
+    ("planner.offset_rate=1.5", "planner.offset_rate"),
+    ("planner.offset_rate=0.2 planner.backend=pallas", "planner.offset_rate"),
     ("control.hz=0", "control.hz"),
     ("control.hz=60", "control.hz / sim.physics_hz"),
     ("sim.mass=0", "sim.mass"),

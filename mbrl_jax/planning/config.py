@@ -69,6 +69,10 @@ class PlannerConfig:
         (:func:`mbrl_jax.experiment.sharding.use_cpu_devices`) this puts every core to work on
         its share (XLA:CPU runs the activations on one thread); for batches of states, shard the
         batch instead (:mod:`mbrl_jax.experiment.sharding`).
+      offset_rate: ``a`` in [0, 1] of the MPC's online offset estimate (0: off): an exponential
+        mean ``d <- (1 - a) d + a r`` of the model's one-step residual ``r`` (observed minus
+        predicted state), per flight, added to every predicted step of the rollout
+        (:mod:`mbrl_jax.planning.controller`); needs ``backend`` ``xla`` (or ``auto`` off the GPU).
     """
 
     name: str = "random_shooter"
@@ -86,6 +90,7 @@ class PlannerConfig:
     backend: str = "xla"
     chunk: int = -1
     devices: int = 1
+    offset_rate: float = 0.0
 
 
 @dataclasses.dataclass

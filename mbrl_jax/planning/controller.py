@@ -17,6 +17,15 @@ take-off ramp), all under one ``jit`` compiled on the first call and never again
 History convention (newest first): after observing ``s_t``, ``states = [s_t .. s_{t-H+1}]`` and
 ``past_actions = [a_{t-1} .. a_{t-H+1}]``; the plan chooses ``a_t``. Before ``H`` observations the
 history is padded with the first observation and with ``p_eq``.
+
+Offset estimation (``planner.offset_rate`` = ``a`` > 0; off at 0): the model predicts the average
+robot of its data, and a robot with its own motor asymmetry settles at its own standing tilt
+under an MPC without integral action. Each step then compares the observation (its predicted
+dims) with the model's mean one-step prediction made one step before for the action planned
+then, and keeps an exponential mean of that residual, ``d <- (1 - a) d + a (s_t - ŝ_t)``
+(per flight, zero at reset; steps flown open loop, e.g. the take-off ramp, are not counted).
+Every predicted step of the plan's rollout adds ``d`` (the ``offset`` of
+:class:`~mbrl_jax.planning.rollout.ModelProblem`).
 """
 
 from __future__ import annotations
@@ -28,11 +37,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.models.dynamics import DynamicsModel, Normalizer
+from mbrl_jax.models.dynamics import DynamicsModel, Normalizer, wrap_degrees
 from mbrl_jax.planning.base import PlannerState, PlanResult, batch_planner, p_eq_array
 from mbrl_jax.planning.config import CostConfig
 from mbrl_jax.planning.registry import make_model_planner
-from mbrl_jax.planning.rollout import ModelProblem
+from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES, ModelProblem
 
 
 class PolicyState(NamedTuple):
@@ -46,6 +55,11 @@ class PolicyState(NamedTuple):
       planner: :class:`~mbrl_jax.planning.base.PlannerState` with leaves ``[B, T, A]``.
       count: ``[B]`` int32 observations seen since reset (0: the history is empty).
       last: :class:`~mbrl_jax.planning.base.PlanResult` of the last plan, leaves ``[B, ...]``.
+      offset: ``[B, S]`` the running estimate ``d`` of the model's one-step residual (raw
+        units; stays 0 with ``offset_rate = 0``).
+      pred: ``[B, S]`` the model's mean prediction of the next observation for the action the
+        last plan chose (used with ``offset_rate > 0``).
+      has_pred: ``[B]`` bool, ``pred`` belongs to the step just before this observation.
     """
 
     params: Any
@@ -55,6 +69,9 @@ class PolicyState(NamedTuple):
     planner: PlannerState
     count: jax.Array
     last: PlanResult
+    offset: jax.Array
+    pred: jax.Array
+    has_pred: jax.Array
 
 
 class Policy(NamedTuple):
@@ -91,14 +108,20 @@ def _act(ps: PolicyState, action) -> PolicyState:
 
 def record_step(ps: PolicyState, obs, action) -> PolicyState:
     """Feeds a step flown without planning (``obs [B, S']`` then ``action [B, A]`` applied)."""
-    return _act(_observe(ps, jnp.asarray(obs, jnp.float32)), jnp.asarray(action, jnp.float32))
+    ps = _act(_observe(ps, jnp.asarray(obs, jnp.float32)), jnp.asarray(action, jnp.float32))
+    return ps._replace(has_pred=jnp.zeros_like(ps.has_pred))
 
 
 def reset_where(ps: PolicyState, done, planner_init: PlannerState) -> PolicyState:
-    """Empties the history and planner state of rows where ``done [B]`` (auto-reset of flights)."""
+    """Empties the history, planner state and offset of rows where ``done [B]`` (auto-reset)."""
     count = jnp.where(done, 0, ps.count)
     sel = lambda a, b: jnp.where(done.reshape(-1, *([1] * (a.ndim - 1))), b, a)
-    return ps._replace(count=count, planner=jax.tree.map(sel, ps.planner, planner_init))
+    return ps._replace(
+        count=count,
+        planner=jax.tree.map(sel, ps.planner, planner_init),
+        offset=jnp.where(done[:, None], 0.0, ps.offset),
+        has_pred=jnp.where(done, False, ps.has_pred),
+    )
 
 
 def make_policy(
@@ -109,14 +132,21 @@ def make_policy(
     Args:
       model: the dynamics model (its spec fixes H, S', A, E).
       params / norm: defaults for ``init``; never captured by ``step``.
-      planner_cfg: a ``RandomShooterConfig`` / ``CEMConfig`` / ``MPPIConfig``.
+      planner_cfg: a ``RandomShooterConfig`` / ``CEMConfig`` / ``MPPIConfig``; its
+        ``offset_rate`` (0: off) turns on the offset estimation of the module docstring.
       cost_cfg: the cost (default: hover).
 
     Returns:
       :class:`Policy` ``(init, step)``.
     """
     spec = model.spec
+    rate = float(getattr(planner_cfg, "offset_rate", 0.0))
+    if not 0.0 <= rate <= 1.0:
+        raise ValueError(f"planner.offset_rate must be in [0, 1] (0: off), got {rate}")
     planner, rollout = make_model_planner(model, planner_cfg, cost_cfg)
+    s_dim = spec.state_dim
+    wrap = jnp.asarray(spec.wrap_mask)
+    predict = jax.vmap(rollout.predict, in_axes=(BATCHED_PROBLEM_AXES, 0))
     bplanner = batch_planner(planner)
     p_eq = p_eq_array(planner_cfg, spec.action_dim)
     h, t_len, a_dim = spec.history, planner_cfg.horizon, spec.action_dim
@@ -135,13 +165,27 @@ def make_policy(
             planner=bplanner.init(b),
             count=jnp.zeros((b,), jnp.int32),
             last=PlanResult(action=zeros[:, 0], sequence=zeros, cost=jnp.zeros((b,), jnp.float32)),
+            offset=jnp.zeros((b, s_dim), jnp.float32),
+            pred=jnp.zeros((b, s_dim), jnp.float32),
+            has_pred=jnp.zeros((b,), bool),
         )
 
     def step(ps: PolicyState, obs, key):
-        ps = _observe(ps, obs.astype(jnp.float32))
-        problem = ModelProblem(ps.params, ps.norm, ps.states, ps.past_actions)
+        obs = obs.astype(jnp.float32)
+        offset = None
+        if rate > 0.0:
+            resid = obs[:, :s_dim] - ps.pred
+            resid = jnp.where(wrap, wrap_degrees(resid), resid)
+            offset = jnp.where(
+                ps.has_pred[:, None], (1.0 - rate) * ps.offset + rate * resid, ps.offset
+            )
+        ps = _observe(ps, obs)
+        problem = ModelProblem(ps.params, ps.norm, ps.states, ps.past_actions, offset)
         keys = jax.random.split(key, obs.shape[0])
         planner_state, result = bplanner.plan(ps.planner, problem, keys)
+        if rate > 0.0:
+            pred = predict(problem._replace(offset=None), result.action)
+            ps = ps._replace(offset=offset, pred=pred, has_pred=jnp.ones_like(ps.has_pred))
         ps = _act(ps._replace(planner=planner_state, last=result), result.action)
         return ps, result.action
 

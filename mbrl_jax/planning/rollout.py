@@ -58,16 +58,20 @@ class ModelProblem(NamedTuple):
       norm: the model's :class:`~mbrl_jax.models.dynamics.Normalizer`.
       states: ``[H, S']`` raw state history, newest (``s_t``) first.
       past_actions: ``[H-1, A]`` raw PWMs ``a_{t-1} .. a_{t-H+1}``, newest first.
+      offset: ``[S]`` raw disturbance added to every predicted step's state (the controller's
+        online estimate of the model's one-step residual, ``planner.offset_rate``), or ``None``
+        (no offset: the rollout is then exactly the model's).
     """
 
     params: Any
     norm: Normalizer
     states: jax.Array
     past_actions: jax.Array
+    offset: jax.Array | None = None
 
 
 # vmap ``in_axes`` for a ModelProblem batched over states, shared model
-BATCHED_PROBLEM_AXES = ModelProblem(params=None, norm=None, states=0, past_actions=0)
+BATCHED_PROBLEM_AXES = ModelProblem(params=None, norm=None, states=0, past_actions=0, offset=0)
 
 
 class PreparedModel(NamedTuple):
@@ -95,6 +99,9 @@ class Rollout(NamedTuple):
         the normaliser, padding, blocking and casting the weights); a problem carrying its result
         as ``params`` skips that work in each plan: fewer kernels a control step. Call it again
         after retraining.
+      predict: ``(problem, action [A]) -> [S]`` the ensemble's mean one-step prediction of the
+        raw next state for ``action`` applied after the problem's history (``problem.offset``
+        is not added: this is the model's own prediction, whose residual the offset estimates).
     """
 
     score: Callable
@@ -102,6 +109,7 @@ class Rollout(NamedTuple):
     propagator: Propagator
     horizon: int
     prepare: Callable | None = None
+    predict: Callable | None = None
 
 
 def make_rollout(
@@ -165,6 +173,8 @@ def make_rollout(
         a_prev = jnp.broadcast_to(past, (n, (h - 1) * a_dim))
         a_norm = normalize_actions(fm, actions)
         keys = prop.randomness(jax.random.split(key, t_len), n)
+        # the raw offset in normalised units: (raw + d - mean) / std = normalised + d / std
+        d_n = None if problem.offset is None else problem.offset / fm.state_std[:s]
 
         def body(carry, xs, act_pre=None):
             s_hist, a_prev, acc = carry
@@ -173,6 +183,8 @@ def make_rollout(
             if act_pre is None and prop.uses_action_block:
                 act_pre = prop.action_block(fm, a_hist)
             nxt = prop.step(fm, s_hist, a_hist, act_pre, k)
+            if d_n is not None:
+                nxt = nxt.at[..., :s].add(d_n.astype(nxt.dtype))
             raw = denormalize_states(fm, nxt[..., :s])
             acc = acc + cost.stage(raw, a_raw)
             if cost.transition is not None:
@@ -240,6 +252,9 @@ def make_rollout(
                     raise ValueError("this PreparedModel has no kernel operands: make it with the"
                                      " prepare of the rollout that scores it")  # fmt: skip
                 problem = problem._replace(params=given.kernel)
+            if problem.offset is not None:
+                raise ValueError("the fused kernel (backend 'pallas') adds no offset: set "
+                                 "planner.backend=xla with planner.offset_rate > 0")  # fmt: skip
             return kernel(problem, actions, key)
 
     elif backend == "pallas":
@@ -257,7 +272,20 @@ def make_rollout(
         km = kernel.prepare_model(params, norm) if kernel is not None else None
         return PreparedModel(xla=xla_model(params, norm), kernel=km)
 
-    return Rollout(score, trajectories, prop, t_len, prepare)
+    mean_prop = make_propagator(spec, "mean", precision=precision)
+
+    def predict(problem: ModelProblem, action):
+        given = problem.params
+        fm = given.xla if isinstance(given, PreparedModel) else xla_model(given, problem.norm)
+        s_n = normalize_states(fm, problem.states).reshape(-1)
+        s_hist = jnp.broadcast_to(s_n, (mean_prop.particles, 1, h * sx))
+        a_all = jnp.concatenate([action[None], problem.past_actions], axis=0)
+        a_hist = normalize_actions(fm, a_all).reshape(1, -1)
+        pre = mean_prop.action_block(fm, a_hist) if mean_prop.uses_action_block else None
+        nxt = mean_prop.step(fm, s_hist, a_hist, pre, None)  # [E, 1, S']
+        return denormalize_states(fm, nxt[:, 0, :s]).mean(0)
+
+    return Rollout(score, trajectories, prop, t_len, prepare, predict)
 
 
 AXIS = "candidates"

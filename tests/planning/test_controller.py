@@ -3,8 +3,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from mbrl_jax.planning.config import CEMConfig, RandomShooterConfig
+from mbrl_jax.planning.config import CEMConfig, MPPIConfig, RandomShooterConfig
 from mbrl_jax.planning.controller import MPCController, make_policy, record_step
 
 from .conftest import build
@@ -69,3 +70,61 @@ def test_policy_inside_jitted_scan():
     _, pwms2 = fly(ps2, jnp.zeros((b, 9)), jax.random.key(0))
     assert len(traces) == 1
     assert not np.array_equal(pwms, pwms2)
+
+
+def test_offset_rate_zero_plans_exactly_as_without_offset():
+    from mbrl_jax.planning.base import batch_planner
+    from mbrl_jax.planning.registry import make_model_planner
+    from mbrl_jax.planning.rollout import ModelProblem
+
+    model, params, norm = build()
+    cfg = MPPIConfig(num_samples=16, horizon=3, iterations=1)
+    policy = make_policy(model, params, norm, cfg)
+    bplanner = batch_planner(make_model_planner(model, cfg)[0])
+    b, rng = 2, np.random.default_rng(0)
+    ps = policy.init(b)
+    states = jnp.zeros((b, 4, 9))
+    past = jnp.broadcast_to(ps.past_actions, ps.past_actions.shape)
+    pstate = ps.planner
+    for i in range(3):
+        obs = jnp.asarray(rng.normal(size=(b, 9)), jnp.float32)
+        key = jax.random.key(i)
+        ps, pwm = jax.jit(policy.step)(ps, obs, key)
+        # the step as it was before the offset existed: observe, plan the plain problem, act
+        states = jnp.broadcast_to(obs[:, None], states.shape) if i == 0 else states
+        states = jnp.concatenate([obs[:, None], states[:, :-1]], 1)
+        problem = ModelProblem(params, norm, states, past)
+        pstate, ref = bplanner.plan(pstate, problem, jax.random.split(key, b))
+        past = jnp.concatenate([ref.action[:, None], past[:, :-1]], 1)
+        np.testing.assert_array_equal(pwm, ref.action)
+    np.testing.assert_array_equal(ps.offset, 0.0)
+
+
+def test_offset_estimates_a_constant_model_bias():
+    model, params, norm = build()
+    cfg = RandomShooterConfig(num_samples=16, horizon=3, offset_rate=0.3)
+    policy = make_policy(model, params, norm, cfg)
+    step = jax.jit(policy.step)
+    b = 2
+    bias = jnp.asarray([[0.5, -0.3, 0.2, 2.0, -1.5, 0.1, 8.0, -6.0, 4.0]])
+    bias = jnp.concatenate([bias, -2.0 * bias])  # each flight its own disturbance
+    ps = policy.init(b)
+    ps = record_step(ps, jnp.zeros((b, 9)), jnp.full((b, 4), 36000.0))  # open loop: not counted
+    assert not bool(ps.has_pred.any())
+    obs = jnp.zeros((b, 9))
+    for i in range(25):
+        prev = ps.past_actions  # [a_{t-1} .. a_{t-3}]
+        ps, pwm = step(ps, obs, jax.random.key(i))
+        acts = jnp.concatenate([pwm[:, None], prev], 1)  # [a_t .. a_{t-3}], as applied
+        # the "robot": the model's mean prediction for the applied PWMs, plus its own bias
+        mean, _ = model.predict(params, norm, ps.states, acts)
+        obs = mean.mean(0) + bias
+    np.testing.assert_allclose(ps.offset, bias, rtol=1e-2, atol=1e-2)
+    assert bool(ps.has_pred.all())
+    assert not bool(record_step(ps, obs, pwm).has_pred.any())
+
+
+def test_offset_rate_out_of_range_is_refused():
+    model, params, norm = build()
+    with pytest.raises(ValueError, match="offset_rate must be in"):
+        make_policy(model, params, norm, RandomShooterConfig(offset_rate=1.5))
