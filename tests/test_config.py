@@ -31,6 +31,7 @@ def test_hover_height_preset_plans_with_mppi_on_more_random_data():
         "mppi", 400, 1600,
     )  # fmt: skip
     assert cfg.model.extra_channels == ("zrange",) and cfg.cost.name == "hover_height"
+    assert cfg.planner.offset_rate == 0.2  # the MPC's offset estimate: this preset only
     old = ["experiment=hover_height", "planner=random_shooter", "experiment.initial_points=394"]
     old = freeze(compose(old))
     assert (old.planner.name, old.planner.num_samples, old.experiment.initial_points) == (
@@ -42,6 +43,7 @@ def test_hover_height_preset_plans_with_mppi_on_more_random_data():
     )  # fmt: skip
     paper = freeze(compose(["experiment=hover_height_paper"]))
     assert (paper.planner.name, paper.planner.num_samples) == ("random_shooter", 5000)
+    assert main.planner.offset_rate == paper.planner.offset_rate == 0.0
 
 
 def test_frozen_config_refuses_writes_and_hashes():

@@ -8,6 +8,10 @@
 # 0.1-0.6 s; with 1600 the last rollout holds 2-3 deg RMS and the flights end by drifting out of
 # the 4x4 m room after ~3 s. The paper's planner and data: planner=random_shooter
 # experiment.initial_points=394. For the paper's sizes on a GPU: experiment=hover_height_paper.
+# planner.offset_rate: each simulated robot has its own motor asymmetry (sim.thrust_scale_std)
+# that the model of the average robot cannot know; the MPC's online estimate of the model's
+# one-step residual (an exponential mean at rate 0.2, added to the rollout's predictions) removes
+# the per-flight standing tilt that drifted the flights out of the room (0 turns it off).
 defaults:
   - learn_hover
   - override /cost: hover_height
@@ -15,6 +19,8 @@ defaults:
 experiment:
   name: hover_height
   initial_points: 1600
-  note: "height hold: CPU default sizes (E=3 of 2x128), MPPI N=400, 1600 random-action points, height channel zrange, cost=hover_height"
+  note: "height hold: CPU default sizes (E=3 of 2x128), MPPI N=400, 1600 random-action points, height channel zrange, cost=hover_height, MPC offset estimate 0.2"
 model:
   extra_channels: [zrange]
+planner:
+  offset_rate: 0.2
