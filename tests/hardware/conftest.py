@@ -34,6 +34,7 @@ __all__ = [
     "open_link",
     "require_c_core",
     "set_faults",
+    "deck_sim",
     "sim",
     "zero_since",
 ]
@@ -76,3 +77,12 @@ def zero_since(rows, t_from: float) -> float:
             break
         t_zero = t
     return t_zero
+
+
+@pytest.fixture(scope="module")
+def deck_sim(tmp_path_factory):
+    """A simulated Crazyflie with a Z-ranger v2 deck, shared by the module that uses it."""
+    server = SimServer(str(tmp_path_factory.mktemp("deck_sim")), "--deck", "zranger2")
+    require_c_core(server)
+    yield server
+    server.stop()

@@ -19,7 +19,7 @@ from mbrl_jax.hardware.packets import StateSample
 from mbrl_jax.hardware.pd import RandomActions
 from mbrl_jax.hardware.safety import SafetyStop, StopReason
 from mbrl_jax.hardware.session import FLIGHT_ENDINGS, run_flights
-from tests.hardware.conftest import SimServer, make_cfg, open_link, require_c_core, set_faults
+from tests.hardware.conftest import make_cfg, open_link, set_faults
 
 CHANNELS = ["vbat", "zrange"]  # named out of state-vector order on purpose: zrange comes first
 TINY = dict(num_members=2, hidden=[32, 32])
@@ -61,15 +61,6 @@ def test_missing_channel_names_the_fix():
 
 
 # ---- flights through cflib --------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def deck_sim(tmp_path_factory):
-    """A simulated Crazyflie with a Z-ranger v2 deck, shared by this module."""
-    server = SimServer(str(tmp_path_factory.mktemp("deck_sim")), "--deck", "zranger2")
-    require_c_core(server)
-    yield server
-    server.stop()
-
-
 class Recorded:
     """A controller as the loop sees it, with every observation it was handed kept in order
     (``record`` for the takeoff steps, ``act`` after them)."""

@@ -13,25 +13,15 @@ import re
 import time
 
 import numpy as np
-import pytest
 
 from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import height_line, run_flights
 from sim.config import SimConfig
-from tests.hardware.conftest import SimServer, make_cfg, open_link, require_c_core, set_faults
+from tests.hardware.conftest import make_cfg, open_link, set_faults
 
 LEG_Z = SimConfig().leg_z  # the sensor sits this far below the COM (m, negative)
-
-
-@pytest.fixture(scope="module")
-def deck_sim(tmp_path_factory):
-    """A simulated Crazyflie with a Z-ranger v2 deck, shared by this module."""
-    server = SimServer(str(tmp_path_factory.mktemp("deck_sim")), "--deck", "zranger2")
-    require_c_core(server)
-    yield server
-    server.stop()
 
 
 class HopAndLand:
