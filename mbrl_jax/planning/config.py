@@ -16,14 +16,13 @@ import dataclasses
 import math
 
 # the PWM grid the planners snap to (only the high byte of each 16-bit PWM reaches the motors,
-# Lambert et al. 2019); imported from here by the planners
-from sim.constants import PWM_GRID  # noqa: F401
+# Lambert et al. 2019; imported from here by the planners) and the largest 16-bit PWM
+from sim.constants import PWM_GRID, PWM_MAX  # noqa: F401
 
 # Förster 2015, PWM -> thrust per motor [N] (u in 0..65535); Bitcraze mass 27 g.
 THRUST_COEFFS = (2.130295e-11, 1.032633e-6, 5.484560e-4)
 CF_MASS_KG = 0.027
 GRAVITY = 9.81
-PWM_MAX = 65535.0
 
 
 def hover_pwm(mass_kg: float = CF_MASS_KG, coeffs=THRUST_COEFFS, g: float = GRAVITY) -> float:
@@ -84,7 +83,7 @@ class PlannerConfig:
     sigma: float = 5000.0
     p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
     pwm_min: float = 20000.0
-    pwm_max: float = PWM_MAX
+    pwm_max: float = float(PWM_MAX)
     propagation: str = "mean"
     num_particles: int = 5
     deterministic: bool = False
