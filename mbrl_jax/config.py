@@ -66,8 +66,10 @@ class ExperimentConfig:
 
     Attributes:
       name: label printed and saved with the results.
-      num_rollouts: R, rollouts after the initial random-action data.
-      flights_per_rollout: F, flights flown at once (batched sim and planner) per rollout.
+      num_rollouts: R, rollouts after the initial random-action data (also ``scripts/fly.py``'s
+        learning loop on a robot, ``fly.learn=true``).
+      flights_per_rollout: F, flights flown at once (batched sim and planner) per rollout (on a
+        robot: one after the other).
       initial_points: transitions of random-action data for the initial model (paper: 124 at
         25 Hz, 394 at 50 Hz).
       retrain_from_scratch: re-initialise the ensemble before each retraining (the paper did);
@@ -96,6 +98,35 @@ class ExperimentConfig:
     note: str = ""
 
 
+FLY_CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
+
+
+@dataclasses.dataclass
+class FlyConfig:
+    """``scripts/fly.py``'s own fields (the root ``fly`` node); the rest of its config is the
+    root's groups (``conf/fly.yaml``: the planner's and cost's action box from ``hardware``).
+
+    Attributes:
+      flights: flights to fly (``learn=false``; the learning loop flies
+        ``experiment.flights_per_rollout`` per rollout, ``experiment.num_rollouts`` rollouts).
+      controller: ``auto`` (``mpc`` if a checkpoint is given, else ``pd``), ``mpc`` (needs
+        ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant equilibrium PWMs) or ``random``
+        (uniform PWMs in ``hardware.equilibrium_pwm +- hardware.sigma``, the paper's initial data).
+      checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint`` (its newest
+        step is flown), or a directory holding one as ``checkpoints/``: a ``scripts/learn.py``
+        run directory or the ``hardware.log_dir`` of a ``learn=true`` run.
+      learn: run the paper's learning loop on the robot instead (random-action flights, then per
+        rollout: retrain on all flights so far, fly the MPC).
+      initial_flights: random-action flights before the first model.
+    """
+
+    flights: int = 10
+    controller: str = "auto"
+    checkpoint: str = ""
+    learn: bool = False
+    initial_flights: int = 5
+
+
 @dataclasses.dataclass
 class Config:
     """The whole configuration; group fields are filled by the defaults list of config.yaml."""
@@ -109,6 +140,7 @@ class Config:
     hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
     takeoff: TakeoffProfile = dataclasses.field(default_factory=TakeoffProfile)
     experiment: ExperimentConfig = MISSING
+    fly: FlyConfig = dataclasses.field(default_factory=FlyConfig)
     seed: int = 0
     resume: bool = False
     resume_dir: str | None = None
@@ -262,9 +294,14 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
         raise ConfigError(f"{group}: {e}") from None
 
 
+def validate_fly(f: Any, group: str = "fly") -> None:
+    _need(f.controller in FLY_CONTROLLERS, f"{group}.controller", f.controller,
+          f"in {FLY_CONTROLLERS}")  # fmt: skip
+    _at_least_one(group, f, ("flights", "initial_flights"))
+
+
 def validate_model_train(model: Any, train: Any) -> None:
-    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``),
-    for entry points whose config is not a :class:`Config` (``scripts/fly.py``)."""
+    """The model and train groups (their own checks, fields named ``model.x`` / ``train.x``)."""
     try:
         dynamics_spec(model)
         validate_train_config(train)
@@ -279,7 +316,7 @@ def validate(cfg: Any) -> Any:
 
     Returns ``cfg``; raises :class:`ConfigError` naming the first out-of-range field. Types and
     unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
-    fit together (``control.hz`` divides ``sim.physics_hz``; the hardware's 25..100 Hz).
+    fit together (``control.hz`` divides ``sim.physics_hz`` and is the hardware's rate, 25..100 Hz).
     """
     validate_model_train(cfg.model, cfg.train)
     validate_planner(cfg.planner)
@@ -295,7 +332,14 @@ def validate(cfg: Any) -> Any:
         validate_takeoff(cfg.takeoff)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    _need(
+        cfg.hardware.control_hz == cfg.control.hz,
+        "hardware.control_hz",
+        cfg.hardware.control_hz,
+        f"control.hz ({cfg.control.hz:g}): set the rate with control=25hz|50hz|75hz|100hz",
+    )
     validate_experiment(cfg.experiment)
+    validate_fly(cfg.fly)
     _need(cfg.seed >= 0, "seed", cfg.seed, ">= 0")
     return cfg
 

@@ -10,7 +10,7 @@ equilibrium_pwm: [36334, 36847, 39682, 33483]   # the authors' robot; measure yo
 sigma: 5000
 pwm_min: 0
 pwm_max: 60000
-control_hz: 50
+control_hz: ${control.hz}     # the root control rate: set it with control=25hz|50hz|75hz|100hz
 max_flight_s: 6.0            # airborne time
 liftoff_height: 0.05         # liftoff: this far above rest (mbrl_jax/hardware/airborne.py)
 liftoff_window_s: 1.0        # no liftoff by then: NO_LIFTOFF, motors off

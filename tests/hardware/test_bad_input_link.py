@@ -67,7 +67,7 @@ def test_unreachable_uris_are_one_line_errors(uri, words):
 def test_fly_py_reports_a_silent_uri_in_one_line(tmp_path, silent_port):
     proc = subprocess.run(
         [sys.executable, os.path.join(ROOT, "scripts", "fly.py"), "hardware=sim_udp",
-         f"hardware.uri=udp://127.0.0.1:{silent_port}", "controller=hover",
+         f"hardware.uri=udp://127.0.0.1:{silent_port}", "fly.controller=hover",
          f"hardware.log_dir={tmp_path}/logs", f"hydra.run.dir={tmp_path}/hydra"],
         capture_output=True, text=True, timeout=180, cwd=tmp_path,
         env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": ROOT},

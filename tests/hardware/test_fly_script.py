@@ -1,6 +1,6 @@
-"""``scripts/fly.py``'s learning loop and checkpointed MPC flights, as a user runs them, against
-the simulated Crazyflie through the real cflib stack (tiny model and planner: the wiring, not the
-model's quality)."""
+"""``scripts/fly.py``'s config (the root config through ``conf/fly.yaml``), its learning loop and
+checkpointed MPC flights, as a user runs them, against the simulated Crazyflie through the real
+cflib stack (tiny model and planner: the wiring, not the model's quality)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ import time
 import numpy as np
 import pytest
 
+from mbrl_jax.config import compose, freeze
 from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM
 from tests.hardware.conftest import ROOT
 
 TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
@@ -33,9 +35,11 @@ def _fly(sim, tmp_path, *overrides):
 
 @pytest.fixture(scope="module")
 def learned(sim, tmp_path_factory):
-    """``learn=true``: 2 random-action flights, one retrain, one MPC flight."""
+    """``fly.learn=true``: 2 random-action flights, one retrain, one MPC flight."""
     tmp = tmp_path_factory.mktemp("learn")
-    p = _fly(sim, tmp, "learn=true", "rollouts=1", "initial_flights=2", "flights=1", *TINY)
+    loop = ["fly.learn=true", "fly.initial_flights=2", "experiment.num_rollouts=1",
+            "experiment.flights_per_rollout=1"]  # fmt: skip
+    p = _fly(sim, tmp, *loop, *TINY)
     return tmp, p
 
 
@@ -50,13 +54,22 @@ def test_learning_loop_logs_flights_checkpoints_and_prints_the_table(learned):
     assert "[absl]" not in p.stdout + p.stderr  # orbax's INFO lines are silenced
 
 
-def test_flies_mpc_from_the_run_directory_of_a_learning_run(sim, learned, tmp_path):
-    tmp, _ = learned
-    # checkpoint= names the run's log_dir: its checkpoints/ is found, the newest step flown
-    p = _fly(sim, tmp_path, f"checkpoint={tmp / 'logs'}", "flights=1", *TINY[3:])
+def test_flies_mpc_from_the_run_directory_of_a_learning_run_with_another_planner(
+    sim, learned, tmp_path
+):
+    """The model the random shooter learnt with is flown by MPPI (one refit: 50 Hz on 2 cores),
+    centred on the simulated robot's equilibrium PWMs."""
+    tmp, p = learned
+    assert "planner: random_shooter N=256 T=5 sigma=5000 p_eq=[37376, 37376, 37376, 37376]" in (
+        p.stdout
+    )
+    # fly.checkpoint= names the run's log_dir: its checkpoints/ is found, the newest step flown
+    mppi = ["planner=mppi", "planner.iterations=1", *TINY[3:]]
+    p = _fly(sim, tmp_path, f"fly.checkpoint={tmp / 'logs'}", "fly.flights=1", *mppi)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "controller=mpc" in p.stdout
     assert f"model: {tmp / 'logs' / 'checkpoints'} step 1 (rollout 1)" in p.stdout
+    assert "planner: mppi N=256 T=5 sigma=5000 p_eq=[37376, 37376, 37376, 37376]" in p.stdout
     (journal,) = [f for f in os.listdir(tmp_path / "logs") if f.endswith(".mbrlog")]
     fl = flightlog.read_flight(str(tmp_path / "logs" / journal))
     assert (fl.steps["phase"] == 1).sum() > 0  # the MPC flew after the takeoff ramp
@@ -65,7 +78,9 @@ def test_flies_mpc_from_the_run_directory_of_a_learning_run(sim, learned, tmp_pa
 def test_a_required_height_deck_that_is_missing_stops_before_arming(sim, tmp_path):
     """(Right after a flight: the module's simulated Crazyflie exits after 30 s idle.)"""
     t0 = time.monotonic()
-    p = _fly(sim, tmp_path, "controller=hover", "flights=1", "hardware.height_sensor=required")
+    p = _fly(
+        sim, tmp_path, "fly.controller=hover", "fly.flights=1", "hardware.height_sensor=required"
+    )
     assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("fly.py:")]
     assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
@@ -82,7 +97,7 @@ def test_a_missing_or_foreign_checkpoint_is_a_config_error_before_takeoff(sim, t
     if what == "foreign":
         (path / "0").mkdir(parents=True)
         (path / "0" / "weights.txt").write_text("not an orbax checkpoint")
-    p = _fly(sim, tmp_path, f"checkpoint={path}", "flights=1")
+    p = _fly(sim, tmp_path, f"fly.checkpoint={path}", "fly.flights=1")
     assert p.returncode == 2, p.stdout[-3000:] + p.stderr[-3000:]
     assert "fly.py: config error:" in p.stderr and "Traceback" not in p.stderr
     assert ("no such checkpoint directory" if what == "missing" else str(path)) in p.stderr
@@ -102,7 +117,9 @@ def test_auto_without_a_height_deck_flies_imu_only_and_says_so(learned):
     "override,words",
     [
         ("planner.horizon=0", "planner.horizon=0: must be >= 1"),
-        ("flights=0", "flights=0: must be >= 1"),
+        ("fly.flights=0", "fly.flights=0: must be >= 1"),
+        ("fly.controller=lqr", "fly.controller='lqr': must be in"),
+        ("hardware.control_hz=25", "hardware.control_hz=25.0: must be control.hz (50)"),
         ("hardware.height_sensor=maybe", "hardware.height_sensor: 'maybe'"),
     ],
 )
@@ -123,3 +140,32 @@ class _Silent:
     """Stands for a server in :func:`_fly`: a loopback URI nobody listens on."""
 
     uri = "udp://127.0.0.1:9"
+
+
+# ---- the config, composed in-process ----------------------------------------------------------
+@pytest.mark.parametrize("planner", ["random_shooter", "cem", "mppi"])
+def test_every_planner_is_centred_on_the_robots_equilibrium(planner):
+    """``conf/fly.yaml``: the planner's and cost's p_eq are ``hardware.equilibrium_pwm`` and the
+    planner's sigma is ``hardware.sigma``, interpolated (nothing is replaced at run time)."""
+    over = ["hardware=sim_udp", f"planner={planner}", "hardware.sigma=3000"]
+    cfg = freeze(compose(over, config_name="fly"))
+    assert cfg.planner.name == planner and cfg.planner.sigma == 3000.0
+    assert cfg.planner.p_eq == cfg.cost.p_eq == cfg.hardware.equilibrium_pwm == (37376.0,) * 4
+    real = freeze(compose([f"planner={planner}"], config_name="fly"))
+    assert real.planner.p_eq == real.cost.p_eq == AUTHORS_EQUILIBRIUM_PWM
+    assert real.planner.sigma == real.hardware.sigma == 5000.0
+
+
+def test_fly_config_is_the_root_config_at_the_papers_sizes():
+    """The groups of ``scripts/learn.py``; the paper's model and planner sizes; the hardware's
+    rate follows ``control``; learn.py's simulated robot keeps its own action box."""
+    cfg = freeze(compose([], config_name="fly"))
+    assert (cfg.model.num_members, cfg.model.hidden, cfg.planner.num_samples) == (
+        5, (250, 250), 5000,
+    )  # fmt: skip
+    assert (cfg.experiment.num_rollouts, cfg.experiment.flights_per_rollout) == (12, 10)
+    assert cfg.fly.controller == "auto" and cfg.hardware.control_hz == cfg.control.hz == 50.0
+    slow = freeze(compose(["control=25hz"], config_name="fly"))
+    assert slow.hardware.control_hz == 25.0 and slow.planner.horizon == 12
+    sim = freeze(compose([]))
+    assert sim.planner.p_eq == sim.cost.p_eq == (36344.1,) * 4 and sim.planner.sigma == 5000.0
