@@ -18,11 +18,14 @@ both command modes.
 flight, as the simulated height sensor holds through a dropout, for at most ``max_hold_s``
 (:class:`Hold`); past that, or before the flight's first valid one, the flight stops
 (``STALE_STATE``): the controller is never handed a NaN, nor a reading older than the state's
-own staleness bound. The hold is timed on the steps' deadlines, which the journal records
-(``t_deadline``), so the dataset export applies the same rule to a journal's readings
-(:func:`held_readings`, :func:`mbrl_jax.hardware.flightlog.flight_to_dataset`): a row's channel
-value is what a controller observing it would have been handed at that step, NaN where it would
-have stopped the flight.
+own staleness bound. So that the first step has one, the loop waits before a flight's first
+deadline until the link's newest sample holds a valid reading of every channel
+(:func:`missing_readings`, ``hardware.first_reading_s``). The hold is timed on the steps'
+deadlines, which the journal records (``t_deadline``), so the dataset export applies the same
+rule to a journal's readings (:func:`held_readings`,
+:func:`mbrl_jax.hardware.flightlog.flight_to_dataset`): a row's channel value is what a
+controller observing it would have been handed at that step, NaN where it would have stopped
+the flight.
 """
 
 from __future__ import annotations
@@ -85,6 +88,16 @@ def missing_channel(
         f"{head}, but no Z-ranger v2 or Flow v2 deck logs range.zrange"
         + (f" ({found})" if found else "")
         + ": attach one, or fly a model without zrange"
+    )
+
+
+def missing_readings(sample: StateSample | None, channels) -> tuple[str, ...]:
+    """The log variables (``range.zrange``, ``pm.vbat``) of ``channels`` that ``sample`` holds
+    no valid (finite) reading of, in the order of ``channels``; all of them without a sample."""
+    return tuple(
+        SOURCES[c][1]
+        for c in channels
+        if sample is None or not math.isfinite(float(getattr(sample, SOURCES[c][0])))
     )
 
 

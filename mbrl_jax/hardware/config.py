@@ -36,6 +36,11 @@ class HardwareConfig:
         (``NO_LIFTOFF``, 0 s of flight). The open-loop takeoff is the root ``takeoff`` node.
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg).
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
+      first_reading_s: before the first step of a flight whose controller observes extra
+        channels (the height, the battery), wait at most this long for the link's first valid
+        reading of each (a deck's first height comes ~10 ms after the link opens, the battery
+        of ``motor_power_param`` mode up to 100 ms after); none by then: ``STALE_STATE``,
+        before any command.
       max_frozen_samples: stop after this many consecutive bit-identical samples (0: off).
       max_missed_deadlines: stop after this many consecutive missed control deadlines.
       low_battery_v: stop when ``low_battery_samples`` consecutive samples are below this.
@@ -70,6 +75,7 @@ class HardwareConfig:
     liftoff_window_s: float = 1.0
     angle_limit_deg: float = 40.0
     link_timeout_s: float = 0.1
+    first_reading_s: float = 1.0
     max_frozen_samples: int = 10
     max_missed_deadlines: int = 5
     low_battery_v: float = 3.1
@@ -114,7 +120,7 @@ def validate(cfg: HardwareConfig) -> HardwareConfig:
     if not 0 < cfg.flush_interval_s <= 0.1:
         raise ValueError(f"hardware.flush_interval_s: {cfg.flush_interval_s} must be in (0, 0.1]")
     for name in ("link_timeout_s", "max_flight_s", "connect_timeout_s", "angle_limit_deg",
-                 "liftoff_height", "liftoff_window_s"):  # fmt: skip
+                 "liftoff_height", "liftoff_window_s", "first_reading_s"):  # fmt: skip
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"hardware.{name}: {v} must be > 0")

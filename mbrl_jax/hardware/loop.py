@@ -1,6 +1,10 @@
 """The real-time host loop of one flight: newest state -> plan -> send, on a monotonic clock.
 
-Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. At each deadline the loop
+Step ``k`` of a flight has the deadline ``t0 + k / control_hz``. Before the first (and before
+the motor latch is cleared), a controller that observes extra channels waits until the link's
+newest sample holds a valid reading of each (:func:`wait_for_readings`: a deck's first height
+arrives ~10 ms after the link opens), at most ``hardware.first_reading_s``. At each deadline the
+loop
 
 1. waits (at most ``pair_wait_frac`` of a period) for a log sample echoing the previous command's
    id, so that the state it plans from is the answer to the command it sent (``app`` mode);
@@ -45,7 +49,12 @@ import numpy as np
 
 from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.airborne import LiftoffDetector
-from mbrl_jax.hardware.channels import Observer, controller_channels, missing_channel
+from mbrl_jax.hardware.channels import (
+    Observer,
+    controller_channels,
+    missing_channel,
+    missing_readings,
+)
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
 from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
@@ -115,6 +124,46 @@ def _stats(lat, late, missed, paired, n_pair) -> DeadlineStats:
     )
 
 
+def _check_guardian(guardian: Guardian) -> None:
+    """Raises the stop of a fired guardian or a received signal."""
+    if guardian.fired is not None:
+        raise guardian.fired
+    if guardian.signal_received is not None:
+        raise SafetyStop(StopReason.SIGNAL, signal.Signals(guardian.signal_received).name)
+
+
+def wait_for_readings(
+    link, channels, timeout_s: float, guardian: Guardian
+) -> tuple[float, tuple[str, ...]]:
+    """Waits until the link's newest sample holds a valid reading of every extra channel.
+
+    Returns:
+      ``(seconds waited, the log variables that had no valid reading when it began)``; returns
+      at once on a lost link (the first step's state check stops the flight).
+
+    Raises:
+      SafetyStop: ``STALE_STATE`` naming the variables still without a reading after
+        ``timeout_s``; the guardian's stop or ``SIGNAL`` when it fires.
+    """
+    t_start = time.monotonic()
+    sample, count = link.newest()
+    first = missing = missing_readings(sample, channels)
+    while missing and not link.lost_message:
+        _check_guardian(guardian)
+        left = t_start + timeout_s - time.monotonic()
+        if left <= 0:
+            raise SafetyStop(
+                StopReason.STALE_STATE,
+                f"{', '.join(missing)}: no valid reading {timeout_s:g} s after the flight's "
+                f"start, before any command (the model observes {', '.join(channels)}; "
+                "hardware.first_reading_s)",
+            )
+        link.wait_newer(count, min(left, 0.05))
+        sample, count = link.newest()
+        missing = missing_readings(sample, channels)
+    return time.monotonic() - t_start, first
+
+
 def fly(
     link,
     controller: Controller,
@@ -167,6 +216,9 @@ def fly(
     t0 = time.monotonic()
     try:
         controller.reset()
+        if channels:  # the first step observes them: wait for their first valid readings
+            waited, missing = wait_for_readings(link, channels, cfg.first_reading_s, guardian)
+            writer.event(event="first_readings", waited_s=waited, missing=list(missing))
         link.begin_flight()
         t0 = time.monotonic()
         k = 0
@@ -175,11 +227,7 @@ def fly(
             _sleep_until(deadline)
             wake = time.monotonic()
             late.append(wake - deadline)
-            if guardian.fired is not None:
-                raise guardian.fired
-            if guardian.signal_received is not None:
-                name = signal.Signals(guardian.signal_received).name
-                raise SafetyStop(StopReason.SIGNAL, name)
+            _check_guardian(guardian)
             if echo_mode and seq and cfg.pair_wait_frac > 0:
                 link.wait_for_seq(seq, deadline + cfg.pair_wait_frac * period - time.monotonic())
             sample, count = link.newest()

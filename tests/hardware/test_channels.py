@@ -1,7 +1,7 @@
 """The controller's observation on hardware (:mod:`mbrl_jax.hardware.channels`): a model with
 extra channels flies the simulated Crazyflie through real cflib with the height deck
 (``--deck zranger2``), and is refused before arming without one; the hold rule of a reading
-that is invalid for a step."""
+that is invalid for a step; the wait for the first readings before a flight's first step."""
 
 from __future__ import annotations
 
@@ -13,10 +13,15 @@ import numpy as np
 import pytest
 
 from mbrl_jax.hardware import flightlog
-from mbrl_jax.hardware.channels import Observer, controller_channels, missing_channel
+from mbrl_jax.hardware.channels import (
+    Observer,
+    controller_channels,
+    missing_channel,
+    missing_readings,
+)
 from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.packets import StateSample
-from mbrl_jax.hardware.pd import RandomActions
+from mbrl_jax.hardware.pd import AttitudePD, RandomActions
 from mbrl_jax.hardware.safety import SafetyStop, StopReason
 from mbrl_jax.hardware.session import FLIGHT_ENDINGS, run_flights
 from tests.hardware.conftest import make_cfg, open_link, set_faults
@@ -52,12 +57,103 @@ def test_a_channel_with_no_reading_yet_stops_the_flight():
         Observer(("vbat",))(_sample(vbat=math.nan), 5.0)
 
 
+def test_missing_readings_names_the_log_variables_without_a_valid_reading():
+    both = ("zrange", "vbat")
+    assert missing_readings(_sample(0.42, 3.8), both) == ()
+    assert missing_readings(_sample(math.nan, math.nan), both) == ("range.zrange", "pm.vbat")
+    assert missing_readings(_sample(0.42, math.nan), both) == ("pm.vbat",)
+    assert missing_readings(None, ("vbat",)) == ("pm.vbat",) and missing_readings(None, ()) == ()
+
+
 def test_missing_channel_names_the_fix():
     assert missing_channel(("vbat",), False, "auto", "u") is None  # pm.vbat: every link has it
     assert missing_channel(("zrange",), True, "auto", "u") is None
     off = missing_channel(("zrange",), False, "off", "udp://x")
     assert off.startswith("udp://x: the model observes the height") and "height_sensor=off" in off
     assert "attach one" in missing_channel(("zrange",), False, "auto", "udp://x", "d = 0")
+
+
+# ---- the first readings of a flight -----------------------------------------------------------
+class HeightPD:
+    """The attitude PD, observing the height and the battery after the 9 logged dims (nothing to
+    compile: a flight starts as soon as the link is open); keeps what it is handed."""
+
+    channels = ("zrange", "vbat")
+
+    def __init__(self, equilibrium_pwm):
+        self.pd, self.seen = AttitudePD(equilibrium_pwm), []
+
+    def reset(self):
+        self.pd.reset()
+        self.seen = []
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return self.pd.act(obs[:9])
+
+
+def _reset_body(cfg):
+    link = open_link(cfg)
+    try:
+        link.set_param("sim.reset", 1)
+        time.sleep(0.1)
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("mode", ["app", "motor_power_param"])
+def test_a_flight_right_after_the_link_opens_waits_for_the_first_height_and_battery(
+    deck_sim, tmp_path, mode
+):
+    """A link just opened has no height yet (the deck's log block sends its first ~10 ms
+    later) and, in ``motor_power_param`` mode, no battery (its own 100 ms block): a flight
+    started at once (no reset between, a controller with nothing to compile) waits for both
+    before its first deadline instead of stopping there (``STALE_STATE``, "none yet in this
+    flight"). (These come before the slow tests: the module's deck_sim exits after 30 s idle.)
+    """
+    cfg = make_cfg(deck_sim, tmp_path, command_mode=mode, reset_param="", max_flight_s=0.5)
+    _reset_body(cfg)
+    ctrl = HeightPD(cfg.equilibrium_pwm)
+    (result,) = run_flights(cfg, ctrl, 1, verbose=False)  # opens its own link
+    assert result.reason in FLIGHT_ENDINGS, result.message
+    fl = flightlog.read_flight(result.journal)
+    (first,) = [e for e in fl.events if e["event"] == "first_readings"]
+    assert set(first["missing"]) <= {"range.zrange", "pm.vbat"}
+    assert 0 <= first["waited_s"] < cfg.first_reading_s
+    if mode == "motor_power_param":  # the battery's first sample comes ~100 ms after the open
+        assert "pm.vbat" in first["missing"] and first["waited_s"] > 0.02, first
+    assert np.isfinite(fl.steps["zrange"][0]) and np.isfinite(fl.steps["vbat"][0])
+    seen = np.stack(ctrl.seen)
+    assert len(seen) > 5 and np.isfinite(seen[:, 9:]).all()
+
+
+def test_a_height_that_never_comes_stops_the_flight_before_any_command(deck_sim, tmp_path):
+    """The deck's log block stopped on the robot (cflib's stop of that block): the link keeps its
+    height channel but its samples carry no height; the flight waits ``first_reading_s``, then
+    stops with one line naming the variable, before any command."""
+    cfg = make_cfg(deck_sim, tmp_path, first_reading_s=0.3)
+    link = open_link(cfg)
+    try:
+        (block,) = [
+            lc
+            for lc in link.cf.log.log_blocks
+            if any(v.name == "range.zrange" for v in lc.variables)
+        ]
+        block.stop()
+        time.sleep(0.3)  # the last height is now stale (> 0.1 s): samples carry NaN
+        assert link.height_on and math.isnan(link.newest()[0].zrange)
+        t0 = time.monotonic()
+        (result,) = run_flights(cfg, HeightPD(cfg.equilibrium_pwm), 1, link=link, verbose=False)
+    finally:
+        link.close()
+    assert result.reason is StopReason.STALE_STATE, result.message
+    assert "range.zrange: no valid reading 0.3 s after the flight's start, before any command" in (
+        result.message
+    )
+    assert "pm.vbat" not in result.message and "\n" not in result.message
+    fl = flightlog.read_flight(result.journal)
+    assert len(fl.steps["step"]) == 0 and fl.stop["reason"] == "STALE_STATE"
+    assert not [r for r in deck_sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
 
 
 # ---- flights through cflib --------------------------------------------------------------------
