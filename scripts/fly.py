@@ -51,6 +51,7 @@ def checkpoint_dir(path: str) -> str:
 
 
 def planner_line(cfg: Config) -> str:
+    """One line naming the MPC's planner, its sizes and its action box (as composed)."""
     p = cfg.planner
     return (
         f"planner: {p.name} N={p.num_samples} T={p.horizon} sigma={p.sigma:g} "
