@@ -61,7 +61,7 @@ import numpy as np  # noqa: E402
 from mbrl_jax.experiment.sharding import use_cpu_devices  # noqa: E402
 from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics  # noqa: E402
 from mbrl_jax.models.ensemble import member_weights  # noqa: E402
-from mbrl_jax.planning.base import batch_planner, grid_bounds  # noqa: E402
+from mbrl_jax.planning.base import batch_planner  # noqa: E402
 from mbrl_jax.planning.config import (  # noqa: E402
     PLANNER_CONFIGS,
     CostConfig,
@@ -71,6 +71,7 @@ from mbrl_jax.planning.costs import make_cost  # noqa: E402
 from mbrl_jax.planning.random_shooter import sample_candidates  # noqa: E402
 from mbrl_jax.planning.registry import make_model_planner  # noqa: E402
 from mbrl_jax.planning.rollout import ModelProblem, make_rollout  # noqa: E402
+from sim.pwm import grid_bounds  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbrl_jax.models.dynamics import DynamicsSpec
-from mbrl_jax.planning.config import PLANNER_CONFIGS, PWM_GRID, CostConfig
+from mbrl_jax.planning.config import PLANNER_CONFIGS, CostConfig
 from mbrl_jax.planning.costs import make_cost
 from mbrl_jax.planning.registry import make_planner
 from sim import constants
@@ -50,6 +50,7 @@ from sim.collect import Trajectory, step_record
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import EnvState, make_env
+from sim.pwm import quantize
 from sim.sensors import DEG
 from sim.zranger import slant_range
 
@@ -128,7 +129,7 @@ def fly_oracle(env, planner, takeoff, key, num_flights: int, max_steps: int, chu
             return ps, res.action
 
         ps, pwm = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
-        pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / PWM_GRID) * PWM_GRID
+        pwm = quantize(pwm)
         s2 = v_step(s, pwm)
         return (s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
 

@@ -167,7 +167,8 @@ def bench_jax_env(
 
     from sim.config import SimConfig
     from sim.episode import TakeoffProfile, takeoff_schedule
-    from sim.fast_env import hover_pwm, make_env
+    from sim.fast_env import make_env
+    from sim.pwm import hover_pwm
 
     # endless flights: no cap, and a world that has not lifted off keeps flying
     cfg = SimConfig(max_time_s=1e6, liftoff_window_s=1e6, cmd_drop_prob=0.02,
@@ -252,7 +253,7 @@ def bench_c(control_hz: int, seconds: float, rows):
 
     from sim.c_env import CrazyflieC
     from sim.config import SimConfig
-    from sim.fast_env import hover_pwm
+    from sim.pwm import hover_pwm
 
     cfg = SimConfig(max_time_s=1e6, thrust_scale_std=0.0)
     cf = CrazyflieC(cfg, seed=0)

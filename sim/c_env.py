@@ -42,6 +42,7 @@ from sim import dynamics as dyn
 from sim.config import SimConfig, validate
 from sim.episode import check_termination, check_termination_np, rest_height
 from sim.mujoco_model import load_model
+from sim.pwm import quantize
 from sim.sensors import SensorModel
 from sim.zranger import zrange_at_rest, zrange_step_np
 
@@ -145,8 +146,8 @@ class CrazyflieC:
     # -------------------------------------------------------------------------------- control
     def set_pwm(self, pwm) -> None:
         """Commands PWMs ``[4]`` (0..65535; low byte dropped); they apply after ``cmd_delay_s``."""
-        u = np.floor(np.clip(np.asarray(pwm, np.float64), 0, constants.PWM_MAX) / self._p.pwm_step)
-        self._pending.append((self._step_i + self._delay, u * self._p.pwm_step))
+        u = quantize(np.asarray(pwm, np.float64), step=self._p.pwm_step)
+        self._pending.append((self._step_i + self._delay, u))
 
     def kill_motors(self) -> None:
         """Emergency stop: PWMs 0 now, pending commands dropped."""

@@ -26,7 +26,8 @@ import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
-from sim.fast_env import Env, hover_pwm, random_action
+from sim.fast_env import Env
+from sim.pwm import hover_pwm, quantize, sample
 
 PolicyStep = Callable[[Any, jax.Array, jax.Array], tuple[Any, jax.Array]]
 
@@ -106,7 +107,7 @@ def make_run_flights(
             if k_takeoff:
                 ramp = takeoff[jnp.minimum(t, k_takeoff - 1)]
                 pwm = jnp.where(t < k_takeoff, jnp.broadcast_to(ramp, pwm.shape), pwm)
-            pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / 256.0) * 256.0
+            pwm = quantize(pwm)
             s2 = v_step(s, pwm)
             return (s2, ps, k), step_record(s, s2, pwm, rest)
 
@@ -173,7 +174,7 @@ def random_policy(p_eq, sigma: float) -> PolicyStep:
     p_eq = jnp.asarray(p_eq, jnp.float32)
 
     def policy_step(state, obs, key):
-        return state, random_action(key, jnp.broadcast_to(p_eq, (obs.shape[0], 4)), sigma)
+        return state, sample(key, jnp.broadcast_to(p_eq, (obs.shape[0], 4)), sigma)
 
     return policy_step
 

@@ -31,10 +31,6 @@ HOME_KEY = "home"
 ROTOR_SIGNS_XY = np.array([[1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
 YAW_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])
 
-PWM_MAX = 65535
-PWM_GRID = 256  # only the high byte of the PWM is effective
-PWM_GRID_MAX = 65280  # 255 * 256, the largest PWM on the grid
-
 # termination reasons, EnvState.reason indexes this tuple
 REASONS = ("running", "angle_limit", "crash", "left_room", "time_cap", "no_liftoff")
 RUNNING, ANGLE_LIMIT, CRASH, LEFT_ROOM, TIME_CAP, NO_LIFTOFF = range(len(REASONS))

@@ -177,12 +177,6 @@ def quat_from_euler(rpy):
 # --- rotors and battery ------------------------------------------------------------------------
 
 
-def quantise_pwm(pwm, p: Params):
-    """Effective PWM ``[..., 4]``: clipped to 0..65535, low byte dropped (float32)."""
-    pwm = jnp.clip(jnp.asarray(pwm, jnp.float32), 0.0, constants.PWM_MAX)
-    return jnp.floor(pwm / p.pwm_step) * p.pwm_step
-
-
 def thrust_command(u, vbat, scale, p: Params):
     """Steady-state thrust (N) ``[..., 4]`` of PWM ``u`` at ``vbat`` (broadcastable, volts).
 

@@ -29,6 +29,7 @@ import numpy as np
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig
+from sim.pwm import quantize
 
 TAKEOFF_SHAPES = ("trapezoid", "linear")
 
@@ -170,8 +171,8 @@ def takeoff_schedule(p: TakeoffProfile, p_eq, control_hz: float) -> np.ndarray:
     """``[K, 4]`` float32 PWMs of the takeoff, K = ``duration_s * control_hz`` control steps.
 
     Step ``i`` (0-based) commands the profile at ``(i + 1) / K * duration_s`` (it ends exactly at
-    its last value), times ``p_eq [4]`` (or a scalar), floored to the 256 grid the firmware
-    applies (only the high byte of a PWM is effective) and clipped to ``0..65280``.
+    its last value), times ``p_eq [4]`` (or a scalar), as the firmware applies it
+    (:func:`sim.pwm.quantize`: floored to the 256 grid, inside ``0..65280``).
     """
     validate_takeoff(p)
     k = int(round(p.duration_s * control_hz))
@@ -180,5 +181,4 @@ def takeoff_schedule(p: TakeoffProfile, p_eq, control_hz: float) -> np.ndarray:
     p_eq = np.broadcast_to(np.asarray(p_eq, np.float64), (4,))
     frac = takeoff_fraction(p, np.arange(1, k + 1) / k * p.duration_s)
     pwm = frac[:, None] * p_eq[None]
-    grid = constants.PWM_GRID
-    return np.clip(np.floor(pwm / grid) * grid, 0, constants.PWM_GRID_MAX).astype(np.float32)
+    return quantize(pwm).astype(np.float32)

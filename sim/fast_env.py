@@ -21,13 +21,13 @@ from statistics import NormalDist
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from sim import constants
 from sim import dynamics as dyn
-from sim.config import SimConfig, hover_thrust, latency_split, pwm_for_thrust, substeps, validate
+from sim.config import SimConfig, latency_split, substeps, validate
 from sim.episode import check_termination
+from sim.pwm import quantize
 from sim.sensors import (
     DEG,
     SensorModel,
@@ -100,28 +100,6 @@ class Env:
     control_hz: float
     n_substeps: int
     dt: float
-
-
-def hover_pwm(cfg: SimConfig, vbat: float | None = None) -> np.ndarray:
-    """Analytic hover PWM ``[4]`` per motor from mass and the [F15] thrust curve (off the grid).
-
-    ``vbat`` defaults to the curve's reference voltage; per-motor ``thrust_scale`` is honoured.
-    """
-    f = hover_thrust(cfg)
-    return np.array([pwm_for_thrust(cfg, f / s, vbat) for s in cfg.thrust_scale], np.float32)
-
-
-def random_action(key, p_eq, sigma) -> jax.Array:
-    """Uniform PWMs on the 256 grid in ``[p_eq - sigma, p_eq + sigma]``, clipped to 0..65280.
-
-    Shapes broadcast: ``p_eq [..., 4]`` gives ``[..., 4]`` float32.
-    """
-    p_eq = jnp.asarray(p_eq, jnp.float32)
-    lo = jnp.clip(jnp.ceil((p_eq - sigma) / constants.PWM_GRID), 0, 255).astype(jnp.int32)
-    hi = jnp.clip(jnp.floor((p_eq + sigma) / constants.PWM_GRID), 0, 255).astype(jnp.int32)
-    hi = jnp.maximum(hi, lo)
-    k = jax.random.randint(key, p_eq.shape, lo, hi + 1)
-    return (k * constants.PWM_GRID).astype(jnp.float32)
 
 
 def initial_pose(key, cfg: SimConfig, settle_s: float = 0.2):
@@ -292,7 +270,7 @@ def make_env(
         return c, None
 
     def step(s: EnvState, pwm) -> EnvState:
-        u_new = dyn.quantise_pwm(pwm, p)
+        u_new = quantize(jnp.asarray(pwm, jnp.float32), step=p.pwm_step)
         # One block of normals per control step, a loop input (else XLA fuses the hash into every
         # consumer): gyro + i accel noise of each substep, then (obs drop + i command drop), as
         # complex64 [3 n_sub + 1] so both normals of a pair come out of one hash evaluation.

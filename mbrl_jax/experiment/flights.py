@@ -26,9 +26,9 @@ import numpy as np
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
 from sim.collect import Trajectory, step_record
-from sim.constants import PWM_GRID
 from sim.episode import rest_height
-from sim.fast_env import Env, random_action
+from sim.fast_env import Env
+from sim.pwm import quantize, sample
 
 
 class FlightPolicy(NamedTuple):
@@ -48,7 +48,7 @@ def random_flight_policy(p_eq, sigma: float) -> FlightPolicy:
     p_eq = jnp.asarray(p_eq, jnp.float32)
 
     def step(state, obs, key):
-        return state, random_action(key, jnp.broadcast_to(p_eq, (obs.shape[0], 4)), sigma)
+        return state, sample(key, jnp.broadcast_to(p_eq, (obs.shape[0], 4)), sigma)
 
     return FlightPolicy(step=step, record=lambda state, obs, pwm: state)
 
@@ -100,7 +100,7 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, ch
             ps, pwm = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
         else:
             ps, pwm = closed_loop(ps)
-        pwm = jnp.floor(jnp.clip(pwm, 0.0, 65535.0) / PWM_GRID) * PWM_GRID
+        pwm = quantize(pwm)
         s2 = v_step(s, pwm)
         return FlightCarry(s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
 

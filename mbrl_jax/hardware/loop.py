@@ -90,7 +90,7 @@ class FlightResult(NamedTuple):
 
 
 def quantize(pwm) -> np.ndarray:
-    """PWMs as the firmware applies them: the high byte, ``round(pwm / 256) * 256``."""
+    """PWMs as the firmware applies them: the high byte, ``floor(pwm / 256) * 256``."""
     return np.asarray(packets.unpack_pwm_hi(packets.pack_pwm_hi(pwm)), np.float64)
 
 

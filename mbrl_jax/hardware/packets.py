@@ -62,6 +62,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sim.pwm import quantize
+
 G = 9.81  # firmware GRAVITY_MAGNITUDE: acc.* is logged in g
 
 # CRTP addressing (cflib 0.1.34, crazyflie-firmware 2026.08): port 13 platform, channel 2 the app
@@ -174,9 +176,9 @@ class Command:
 def pack_pwm_hi(pwm) -> int:
     """``[4]`` PWMs in 0..65535 -> uint32 of their high bytes, m1 in the lowest byte.
 
-    Values are rounded to the nearest step of 256 (halves up), then clipped to 0..255.
+    Values are snapped as the firmware applies them (:func:`sim.pwm.quantize`: floored to 256).
     """
-    hi = np.floor(np.asarray(pwm, np.float64).reshape(4) / 256.0 + 0.5)
+    hi = quantize(np.asarray(pwm, np.float64).reshape(4)) // 256
     hi = np.clip(hi, 0, 255).astype(np.uint32)
     return int(hi[0] | (hi[1] << 8) | (hi[2] << 16) | (hi[3] << 24))
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.pwm import sampling_box
+
 MIX = np.array(
     [[-1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]]
 )  # [4 motors, (r, p, y)]
@@ -70,8 +72,7 @@ class RandomActions:
     """
 
     def __init__(self, p_eq, sigma: float, rng: np.random.Generator):
-        self.lo = np.ceil((np.asarray(p_eq, np.float64) - sigma) / 256.0)
-        self.hi = np.floor((np.asarray(p_eq, np.float64) + sigma) / 256.0)
+        self.lo, self.hi = sampling_box(np.asarray(p_eq, np.float64), sigma)
         self.rng = rng
 
     def reset(self) -> None:

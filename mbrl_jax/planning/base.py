@@ -1,4 +1,4 @@
-"""Shared planner types and helpers: the ``init``/``plan`` pair, PWM grid and bounds, batching.
+"""Shared planner types and helpers: the ``init``/``plan`` pair, the returned action, batching.
 
 A planner is an optimiser of action sequences over a ``score`` function
 ``(problem, actions [N, T, A] | [N, 1, A], key) -> [N]`` costs (lower is better), such as
@@ -19,8 +19,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mbrl_jax.planning.config import PWM_GRID
 from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES
+from sim import pwm
 
 
 class PlannerState(NamedTuple):
@@ -40,7 +40,8 @@ class PlanResult(NamedTuple):
     """Outcome of one plan.
 
     Attributes:
-      action: ``[A]`` the PWMs to apply now (on the 256 grid when the config quantises).
+      action: ``[A]`` the PWMs to apply now (as the firmware applies them, on the 256 grid
+        inside ``[pwm_min, pwm_max]``, when the config quantises: :func:`sim.pwm.quantize`).
       sequence: ``[T, A]`` the chosen sequence.
       cost: ``[]`` its predicted cost.
     """
@@ -56,21 +57,6 @@ class Planner(NamedTuple):
     init: Callable[[], PlannerState]
     plan: Callable[[PlannerState, Any, jax.Array], tuple[PlannerState, PlanResult]]
     config: Any
-
-
-def grid_bounds(pwm_min: float, pwm_max: float) -> tuple[int, int]:
-    """Smallest and largest grid index ``k`` (PWM ``256 k``) inside ``[pwm_min, pwm_max]``."""
-    lo = -(-int(round(pwm_min)) // PWM_GRID)
-    hi = int(pwm_max) // PWM_GRID
-    if lo > hi:
-        raise ValueError(f"no PWM on the {PWM_GRID} grid inside [{pwm_min}, {pwm_max}]")
-    return lo, hi
-
-
-def quantize(actions, pwm_min: float, pwm_max: float):
-    """``[..., A]`` -> nearest PWMs on the 256 grid inside the bounds."""
-    lo, hi = grid_bounds(pwm_min, pwm_max)
-    return jnp.clip(jnp.round(actions / PWM_GRID), lo, hi) * PWM_GRID
 
 
 def p_eq_array(cfg, action_dim: int = 4) -> jax.Array:
@@ -95,7 +81,7 @@ def finish(cfg, state: PlannerState, seq, cost) -> tuple[PlannerState, PlanResul
     """Packs a chosen sequence ``[T, A]`` into the result (quantising the action) and state."""
     action = seq[0]
     if cfg.quantize:
-        action = quantize(action, cfg.pwm_min, cfg.pwm_max)
+        action = pwm.quantize(action, cfg.pwm_min, cfg.pwm_max)
     return state, PlanResult(action=action, sequence=seq, cost=cost)
 
 

@@ -13,27 +13,12 @@ thrust curve (Förster 2015, "System Identification of the Crazyflie 2.0 Nano Qu
 from __future__ import annotations
 
 import dataclasses
-import math
 
-# the PWM grid the planners snap to (only the high byte of each 16-bit PWM reaches the motors,
-# Lambert et al. 2019); imported from here by the planners
-from sim.constants import PWM_GRID  # noqa: F401
+from sim import pwm
+from sim.config import SimConfig
 
-# Förster 2015, PWM -> thrust per motor [N] (u in 0..65535); Bitcraze mass 27 g.
-THRUST_COEFFS = (2.130295e-11, 1.032633e-6, 5.484560e-4)
-CF_MASS_KG = 0.027
-GRAVITY = 9.81
-PWM_MAX = 65535.0
-
-
-def hover_pwm(mass_kg: float = CF_MASS_KG, coeffs=THRUST_COEFFS, g: float = GRAVITY) -> float:
-    """Per-motor PWM at which four motors carry ``mass_kg`` (positive root of the thrust curve)."""
-    a, b, c = coeffs
-    c = c - mass_kg * g / 4.0
-    return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
-
-
-HOVER_PWM = round(hover_pwm(), 1)  # 36344.0 for 27 g
+# per motor, of the default 27 g Crazyflie 2.x (Förster's thrust curve, sim.pwm.hover_pwm)
+HOVER_PWM = round(float(pwm.hover_pwm(SimConfig())[0]), 1)  # 36344.1
 
 
 def _eq() -> tuple[float, ...]:
@@ -50,15 +35,16 @@ class PlannerConfig:
       horizon: T model steps (the ``control/`` group sets it: 12 at 25/50 Hz, 9 at 75, 6 at 100).
       sigma: half-width of the uniform sampling box around ``p_eq``, in PWM counts.
       p_eq: per-motor equilibrium PWM, the centre of the box (m1..m4).
-      pwm_min / pwm_max: the valid PWM range; candidates are clipped into it (after rounding to
-        the 256 grid, so they stay on it).
+      pwm_min / pwm_max: the valid PWM range; candidates are drawn from the grid points inside it
+        (:func:`sim.pwm.sample`).
       propagation: ensemble propagation, one of ``ts1``, ``tsinf``, ``expectation``, ``mean``
         (mbrl-lib / PETS names; ``mean``: every candidate through every member, costs averaged).
       num_particles: P particles per candidate for ``ts1``/``tsinf``/``expectation``; ``mean``
         always uses one per member.
       deterministic: for ``ts1``/``tsinf``, propagate means instead of sampling the predicted
         Gaussian.
-      quantize: round the returned action to the 256 grid.
+      quantize: return the action as the firmware applies it (:func:`sim.pwm.quantize`: floored
+        to the 256 grid, inside ``[pwm_min, pwm_max]``).
       precision: ``float32``, ``tf32`` (GPU TensorCore fp32 inputs) or ``bfloat16`` matmuls.
       backend: rollout implementation: ``xla``, ``pallas`` (the fused GPU kernel of
         :mod:`mbrl_jax.planning.fused`; propagation ``mean`` and quadratic costs only) or ``auto``
@@ -84,7 +70,7 @@ class PlannerConfig:
     sigma: float = 5000.0
     p_eq: tuple[float, ...] = dataclasses.field(default_factory=_eq)
     pwm_min: float = 20000.0
-    pwm_max: float = PWM_MAX
+    pwm_max: float = float(pwm.PWM_MAX)
     propagation: str = "mean"
     num_particles: int = 5
     deterministic: bool = False

@@ -1,8 +1,8 @@
 """The paper's random shooter (Lambert et al. 2019, sec. V).
 
 Each plan draws N candidate PWM vectors, constant over the horizon: motor ``j`` of every candidate
-is uniform on the 256-grid points inside ``[p_eq_j - σ, p_eq_j + σ]``, clipped to the valid PWM
-range (the clip keeps them on the grid). The candidate of least predicted cost is applied. The
+is uniform on the 256-grid points inside ``[p_eq_j - σ, p_eq_j + σ]`` and the valid PWM range
+(:func:`sim.pwm.sample`). The candidate of least predicted cost is applied. The
 candidates go to the score function as ``[N, 1, A]`` so the rollout can hoist their action block.
 """
 
@@ -13,30 +13,16 @@ import copy
 import jax
 import jax.numpy as jnp
 
-from mbrl_jax.planning.base import (
-    Planner,
-    PlannerState,
-    finish,
-    grid_bounds,
-    initial_state,
-    p_eq_array,
-)
-from mbrl_jax.planning.config import PWM_GRID, RandomShooterConfig
+from mbrl_jax.planning.base import Planner, PlannerState, finish, initial_state, p_eq_array
+from mbrl_jax.planning.config import RandomShooterConfig
+from sim import pwm
 
 
 def sample_candidates(key: jax.Array, cfg: RandomShooterConfig, action_dim: int = 4) -> jax.Array:
-    """``[N, A]`` PWMs on the 256 grid, uniform over the grid points of the sampling box.
-
-    Each motor's box ``[p_eq_j - σ, p_eq_j + σ]`` is first intersected with the grid, then every
-    draw is clipped into ``[pwm_min, pwm_max]`` (rounded inwards to grid points).
-    """
-    p_eq = p_eq_array(cfg, action_dim)
-    lo = jnp.ceil((p_eq - cfg.sigma) / PWM_GRID).astype(jnp.int32)
-    hi = jnp.floor((p_eq + cfg.sigma) / PWM_GRID).astype(jnp.int32)
-    hi = jnp.maximum(hi, lo)
-    k = jax.random.randint(key, (cfg.num_samples, action_dim), lo, hi + 1)
-    g_lo, g_hi = grid_bounds(cfg.pwm_min, cfg.pwm_max)
-    return (jnp.clip(k, g_lo, g_hi) * PWM_GRID).astype(jnp.float32)
+    """``[N, A]`` PWMs on the 256 grid, each uniform over the grid points of its motor's box
+    ``[p_eq_j - σ, p_eq_j + σ]`` inside ``[pwm_min, pwm_max]`` (:func:`sim.pwm.sampling_box`)."""
+    shape = (cfg.num_samples, action_dim)
+    return pwm.sample(key, p_eq_array(cfg, action_dim), cfg.sigma, shape, cfg.pwm_min, cfg.pwm_max)
 
 
 def make_random_shooter(cfg: RandomShooterConfig, score, action_dim: int = 4) -> Planner:

@@ -10,7 +10,8 @@ from mbrl_jax.experiment import flights
 from sim.collect import Trajectory
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, takeoff_schedule
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 
 STEPS, B = 16, 2
 

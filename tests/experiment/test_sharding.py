@@ -23,7 +23,8 @@ from mbrl_jax.planning.config import RandomShooterConfig
 from mbrl_jax.planning.controller import make_policy
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, takeoff_schedule
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 
 assert len(jax.devices()) == 4, jax.devices()
 

@@ -10,7 +10,7 @@ from mbrl_jax.hardware.airborne import LiftoffDetector
 from sim.c_env import CrazyflieC
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
-from sim.fast_env import hover_pwm
+from sim.pwm import hover_pwm
 
 HZ = 50
 

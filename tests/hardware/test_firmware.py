@@ -97,11 +97,11 @@ def test_latch_and_watchdog(core_bin):
     )
     outs = [r[1:] for r in out if r[0] == "O"]
     assert outs[0] == ["0"] * 4
-    assert outs[1] == ["36096", "36096", "39936", "33024"] and outs[2] == outs[1]
+    assert outs[1] == ["35840", "35840", "39936", "32768"] and outs[2] == outs[1]
     assert outs[3] == ["0"] * 4
     assert outs[4] == ["0"] * 4  # the STOP latch holds against later commands
-    assert outs[5] == ["36096"] * 4
-    assert outs[6] == ["36096", "36096", "39936", "33024"]
+    assert outs[5] == ["35840"] * 4
+    assert outs[6] == ["35840", "35840", "39936", "32768"]
 
 
 def test_c_log_packing_agrees_with_python(core_bin):
@@ -112,7 +112,7 @@ def test_c_log_packing_agrees_with_python(core_bin):
     for c, row in zip(cases, out, strict=True):
         assert row[0] == "K" and int(row[1]) == packets.pack_pwm_hi(c), (c, row)
         assert packets.unpack_pwm_hi(int(row[1])) == tuple(int(x) for x in c)
-    # other values: C keeps the high byte (the host's encoder rounds before sending)
+    # other values: C keeps the high byte (the host's encoder floors the same way before sending)
     (row,) = _run(core_bin, ["K 511 65535 255 1"])
     assert int(row[1]) == 0x0000FF01
 
@@ -146,7 +146,7 @@ def test_host_built_core_is_the_firmware_core():
     pkt = packets.encode_command([36000, 36000, 40000, 33000], 9)
     assert core.output(0.0) == (0, 0, 0, 0)
     assert core.on_packet(pkt, 1.0) == 0 and core.seq == 9
-    assert core.output(1.1) == (36096, 36096, 39936, 33024)
+    assert core.output(1.1) == (35840, 35840, 39936, 32768)
     assert core.output(1.1011) == (0, 0, 0, 0)  # 101 ms: the watchdog
     assert core.on_packet(pkt[:6], 1.2) == -1 and core.n_rejected == 1
     core.on_packet(packets.encode_stop(10), 1.3)
@@ -154,7 +154,7 @@ def test_host_built_core_is_the_firmware_core():
     assert core.latched and core.output(1.32) == (0, 0, 0, 0)
     core.wd_ms = 5  # the param mbrl.wdMs writes the core's field
     core.on_packet(packets.encode_command([36000] * 4, 11, packets.FLAG_START), 2.0)
-    assert core.output(2.005) == (36096,) * 4 and core.output(2.0061) == (0,) * 4
+    assert core.output(2.005) == (35840,) * 4 and core.output(2.0061) == (0,) * 4
 
 
 def test_ctypes_layout_is_mbrl_core_t(tmp_path):

@@ -10,9 +10,9 @@ from mbrl_jax.hardware import packets
 
 
 def test_command_layout_by_hand():
-    # m1..m4 high bytes 0x8E, 0x90, 0x9B, 0x83 (the authors' equilibrium PWMs), seq 0x1234
+    # m1..m4 high bytes 0x8D, 0x8F, 0x9B, 0x82 of the authors' equilibrium PWMs, seq 0x1234
     b = packets.encode_command([36334, 36847, 39682, 33483], 0x1234)
-    assert b == bytes([0x8E, 0x90, 0x9B, 0x83, 0x34, 0x12, 0x00])
+    assert b == bytes([0x8D, 0x8F, 0x9B, 0x82, 0x34, 0x12, 0x00])
     assert len(b) == packets.COMMAND_SIZE == 7
 
 
@@ -27,7 +27,8 @@ def test_command_round_trip_on_the_256_grid():
 
 
 def test_rounding_wrap_and_clip():
-    assert packets.decode_command(packets.encode_command([127, 128, 65535, 70000], 0)).pwm == (
+    # floored as the firmware applies a 16-bit PWM (its high byte), clipped to the grid
+    assert packets.decode_command(packets.encode_command([255, 256, 65535, 70000], 0)).pwm == (
         0,
         256,
         65280,
@@ -71,7 +72,7 @@ def test_log_blocks_fit_and_round_trip():
     s = packets.decode_app_block(packets.decode_log_values(packets.APP_BLOCK, data), 99, 1.5)
     assert s.seq == 4242 and s.t_fw_ms == 99 and s.t_host == 1.5
     np.testing.assert_allclose(s.state[[0, 3, 8]], [123.4, -12.5, 9.81], rtol=1e-3)
-    np.testing.assert_array_equal(s.pwm, [36352, 0, 256, 65280])
+    np.testing.assert_array_equal(s.pwm, [36096, 0, 256, 65280])
     assert abs(s.vbat - 3.9) < 2e-3
 
 

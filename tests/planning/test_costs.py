@@ -4,13 +4,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax.planning.config import HOVER_PWM, CostConfig, hover_pwm
+from mbrl_jax.planning.config import HOVER_PWM, CostConfig
 from mbrl_jax.planning.costs import COSTS, make_cost, trajectory_cost
 
 
 def test_hover_pwm_matches_reference():
     # REFERENCE.md: hover at 27 g ~ u 36,344 from Förster's curve
-    assert abs(hover_pwm() - 36344) < 1.0
     assert HOVER_PWM == pytest.approx(36344, abs=1.0)
 
 

@@ -7,11 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbrl_jax.planning.base import batch_planner, grid_bounds, quantize
+from mbrl_jax.planning.base import batch_planner
 from mbrl_jax.planning.config import CEMConfig, MPPIConfig, RandomShooterConfig
 from mbrl_jax.planning.random_shooter import make_random_shooter, sample_candidates
 from mbrl_jax.planning.registry import PLANNERS, make_model_planner, make_planner
 from mbrl_jax.planning.rollout import ModelProblem
+from sim.pwm import grid_bounds, quantize
 
 from .conftest import history
 
@@ -66,7 +67,7 @@ def test_candidates_on_grid_inside_bounds():
     lo, hi = np.ceil((36000 - 20000) / 256) * 256, np.floor((36000 + 20000) / 256) * 256
     assert cand[:, 1].min() == max(lo, 20224) and cand[:, 1].max() == hi
     q = np.asarray(quantize(jnp.array([19000.0, 36300.0, 70000.0]), 20000, 65535))
-    np.testing.assert_array_equal(q, [20224.0, 36352.0, 65280.0])
+    np.testing.assert_array_equal(q, [20224.0, 36096.0, 65280.0])  # floored, as the firmware
     assert grid_bounds(20000, 65535) == (79, 255)
 
 

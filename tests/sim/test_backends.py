@@ -10,7 +10,8 @@ import pytest
 from sim import constants
 from sim.c_env import CrazyflieC
 from sim.config import hover_thrust
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 from tests.sim.conftest import clean_cfg, in_air, rollout
 
 HZ = 50

@@ -11,7 +11,7 @@ import pytest
 
 from sim.c_env import CrazyflieC
 from sim.config import SimConfig
-from sim.fast_env import hover_pwm
+from sim.pwm import hover_pwm
 from sim.sensors import normals_from_words, random_pairs, uniform_from_words
 from sim.zranger import slant_range, zrange_step, zrange_step_np
 from tests.sim.conftest import clean_cfg

@@ -10,7 +10,8 @@ from mbrl_jax.data import dataset as ds_lib
 from sim import collect, constants
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, takeoff_schedule
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 
 
 def test_random_collection_has_exact_points_and_schema():

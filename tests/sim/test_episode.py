@@ -24,7 +24,8 @@ from sim.episode import (
     takeoff_fraction,
     takeoff_schedule,
 )
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 from tests.sim.conftest import clean_cfg, in_air, rollout
 
 HZ = 50

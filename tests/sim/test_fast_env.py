@@ -14,7 +14,8 @@ from omegaconf import OmegaConf
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, hover_thrust
-from sim.fast_env import hover_pwm, make_env, random_action
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 from tests.sim.conftest import clean_cfg, in_air, rollout
 
 HZ = 50
@@ -218,16 +219,6 @@ def test_unrolled_substep_loop_flies_the_same():
     np.testing.assert_allclose(np.asarray(b.pos), np.asarray(a.pos), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs), rtol=1e-3, atol=1e-3)
     np.testing.assert_array_equal(np.asarray(b.reason), np.asarray(a.reason))
-
-
-def test_helpers_random_action():
-    p_eq = jnp.array([36334.0, 36847.0, 39682.0, 33483.0])
-    a = np.asarray(random_action(jax.random.key(0), jnp.tile(p_eq, (2000, 1)), 5000.0))
-    assert np.all(a % 256 == 0) and np.all(a >= 0) and np.all(a <= 65280)
-    assert np.all(np.abs(a - np.asarray(p_eq)) <= 5000.0)
-    assert len(np.unique(a[:, 0])) == 39  # every grid point in the +-5000 window appears
-    edge = np.asarray(random_action(jax.random.key(1), jnp.full((500, 4), 64000.0), 5000.0))
-    assert edge.max() == 65280
 
 
 def test_hover_is_flyable_not_instantly_unstable():

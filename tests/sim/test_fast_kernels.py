@@ -11,7 +11,8 @@ from jax.extend.random import threefry_2x32
 from sim import dynamics as dyn
 from sim.c_env import CrazyflieC
 from sim.config import SimConfig, hover_thrust
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 from sim.sensors import normals_from_words, random_pairs, threefry2x32
 from tests.sim.conftest import clean_cfg, in_air, rollout
 

@@ -10,7 +10,8 @@ import numpy as np
 
 from sim.config import SimConfig
 from sim.episode import rest_height
-from sim.fast_env import hover_pwm, make_env
+from sim.fast_env import make_env
+from sim.pwm import hover_pwm
 from sim.zranger import sample_due, slant_range, zrange_at_rest, zrange_step
 from tests.sim.conftest import rollout
 
