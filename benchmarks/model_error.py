@@ -48,7 +48,12 @@ import numpy as np  # noqa: E402
 from mbrl_jax import config as C  # noqa: E402
 from mbrl_jax.data import dataset as ds_lib  # noqa: E402
 from mbrl_jax.data.history import next_state_channels, stack_history  # noqa: E402
-from mbrl_jax.experiment.flights import fly, mpc_flight_policy, random_flight_policy  # noqa: E402
+from mbrl_jax.experiment.flights import (  # noqa: E402
+    fly,
+    mpc_flight_policy,
+    random_flight_policy,
+    trajectory_to_dataset,
+)
 from mbrl_jax.models.dynamics import make_dynamics  # noqa: E402
 from mbrl_jax.planning.base import p_eq_array  # noqa: E402
 from mbrl_jax.planning.controller import make_policy  # noqa: E402
@@ -57,7 +62,6 @@ from mbrl_jax.training import dynamics_spec, fit  # noqa: E402
 from mbrl_jax.training.checkpoint import CheckpointManager  # noqa: E402
 from mbrl_jax.training.config import as_train_config  # noqa: E402
 from sim import constants  # noqa: E402
-from sim.collect import trajectory_to_dataset  # noqa: E402
 from sim.episode import episode_steps, takeoff_schedule  # noqa: E402
 from sim.fast_env import make_env  # noqa: E402
 
@@ -166,8 +170,7 @@ def random_flights(cfg, num: int, seed: int):
     p_eq = np.asarray(p_eq_array(cfg.planner))
     pol = random_flight_policy(p_eq, float(cfg.planner.sigma))
     takeoff = takeoff_schedule(cfg.takeoff, p_eq, hz)
-    traj = fly(env, pol, None, jax.random.key(seed), num, episode_steps(cfg.sim, hz), takeoff,
-               channels=tuple(cfg.model.extra_channels))  # fmt: skip
+    traj = fly(env, pol, None, jax.random.key(seed), num, episode_steps(cfg.sim, hz), takeoff)
     return trajectory_to_dataset(traj, 10_000)
 
 
@@ -177,9 +180,9 @@ def fly_mpc(cfg, model, params, norm, num: int, seed: int) -> dict:
     env = make_env(cfg.sim, hz)
     p_eq = np.asarray(p_eq_array(cfg.planner))
     pol = make_policy(model, params, norm, cfg.planner, cfg.cost)
-    traj = fly(env, mpc_flight_policy(pol), pol.init(num, params, norm), jax.random.key(seed),
-               num, episode_steps(cfg.sim, hz), takeoff_schedule(cfg.takeoff, p_eq, hz),
-               channels=tuple(model.spec.extra_channels))  # fmt: skip
+    fp = mpc_flight_policy(pol, tuple(model.spec.extra_channels))
+    traj = fly(env, fp, pol.init(num, params, norm), jax.random.key(seed), num,
+               episode_steps(cfg.sim, hz), takeoff_schedule(cfg.takeoff, p_eq, hz))  # fmt: skip
     air = np.asarray(traj.airborne)
     from sim import dynamics as dyn
     from sim.sensors import DEG

@@ -40,17 +40,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.experiment.flights import FlightPolicy, Trajectory, fly
 from mbrl_jax.models.dynamics import DynamicsSpec
 from mbrl_jax.planning.config import PLANNER_CONFIGS, CostConfig
 from mbrl_jax.planning.costs import make_cost
 from mbrl_jax.planning.registry import make_planner
 from sim import constants
 from sim import dynamics as dyn
-from sim.collect import Trajectory, step_record
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import EnvState, make_env
-from sim.pwm import quantize
 from sim.sensors import DEG
 from sim.zranger import slant_range
 
@@ -110,44 +109,17 @@ def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
 
 def fly_oracle(env, planner, takeoff, key, num_flights: int, max_steps: int, chunk: int = 25):
     """Flies ``num_flights`` flights (takeoff, then ``planner`` over the oracle score) until all
-    are done; a :class:`sim.collect.Trajectory` (step-major)."""
-    takeoff = jnp.asarray(takeoff, jnp.float32)
-    k_takeoff = int(takeoff.shape[0])
-    rest = rest_height(env.cfg)
-    v_step, v_plan = jax.vmap(env.step), jax.vmap(planner.plan)
+    are done, with the project's flight runner (:func:`mbrl_jax.experiment.flights.fly`: the
+    planner observes each flight's whole env state); a :class:`Trajectory` (step-major)."""
+    v_plan = jax.vmap(planner.plan)
 
-    def body(carry, _):
-        s, ps, key, t = carry
-        key, kp = jax.random.split(key)
+    def step(ps, s, key):
+        ps, res = v_plan(ps, s, jax.random.split(key, num_flights))
+        return ps, res.action
 
-        def open_loop(ps):
-            pwm = takeoff[jnp.minimum(t, k_takeoff - 1)]
-            return ps, jnp.broadcast_to(pwm, (num_flights, 4))
-
-        def closed_loop(ps):
-            ps, res = v_plan(ps, s, jax.random.split(kp, num_flights))
-            return ps, res.action
-
-        ps, pwm = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
-        pwm = quantize(pwm)
-        s2 = v_step(s, pwm)
-        return (s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
-
-    advance = jax.jit(lambda c: jax.lax.scan(body, c, None, length=chunk))
-    k_reset, k_run = jax.random.split(key)
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, num_flights))
+    policy = FlightPolicy(step=step, record=lambda ps, s, pwm: ps, observe=lambda s: s)
     ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_flights,) + x.shape), planner.init())
-    carry, outs, steps = (s, ps, k_run, jnp.int32(0)), [], 0
-    while steps < max_steps:
-        carry, out = advance(carry)
-        outs.append(jax.device_get(out))
-        steps += chunk
-        if np.asarray(carry[0].done).all():
-            break
-    cols = [np.concatenate(c, axis=0) for c in zip(*outs, strict=True)]
-    sf = carry[0]
-    return Trajectory(*cols, reason=np.asarray(sf.reason), flight_time=np.asarray(sf.flight_time),
-                      num_steps=cols[5].sum(0))  # fmt: skip
+    return fly(env, policy, ps, key, num_flights, max_steps, takeoff, chunk=chunk)
 
 
 def summarize(traj: Trajectory, cfg: SimConfig, target_height: float) -> dict:

@@ -4,8 +4,8 @@ Real: every flight of the authors' log (``benchmarks/data/``). The file holds no
 random actions only: in each of its 128 flights the rows without an MPC objective (``-1``) are
 the 3-12 steps of the open-loop takeoff ramp, and the MPC flies the rest. Sim: random-action flights
 of the simulated Crazyflie at 25 Hz through its public API (``sim.fast_env.make_env``,
-``sim.collect.collect_random``: takeoff ramp, then per-step uniform PWMs on the 256 grid,
-``planner.sigma`` around the hover PWM), with ``conf/sim/crazyflie.yaml`` and any
+``mbrl_jax.experiment.flights.collect_random``: takeoff ramp, then per-step uniform PWMs on the
+256 grid, ``planner.sigma`` around the hover PWM), with ``conf/sim/crazyflie.yaml`` and any
 ``--sim-set FIELD=VALUE`` overrides (nothing in ``sim/`` is edited).
 
 Per state dim (Euler angles as one-step deltas, rates and accelerations absolute, as the model
@@ -48,7 +48,7 @@ def real_flights(path: str = DATA) -> TransitionDataset:
 
 def sim_random_flights(sets: list[str], num_points: int, seed: int) -> TransitionDataset:
     from mbrl_jax.config import compose
-    from sim.collect import collect_random
+    from mbrl_jax.experiment.flights import collect_random
     from sim.config import SimConfig
     from sim.fast_env import make_env
 
@@ -60,7 +60,8 @@ def sim_random_flights(sets: list[str], num_points: int, seed: int) -> Transitio
             raise SystemExit(f"--sim-set {s!r}: SimConfig has no field '{k}'")
         fields[k] = _parse_value(v)
     env = make_env(SimConfig(**fields), HZ)
-    return collect_random(env, jax.random.key(seed), num_points, sigma=float(cfg.planner.sigma))
+    ds, _ = collect_random(env, jax.random.key(seed), num_points, sigma=float(cfg.planner.sigma))
+    return ds
 
 
 def statistics(ds: TransitionDataset, spec: DynamicsSpec, seed: int = 0) -> dict[str, np.ndarray]:

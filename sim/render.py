@@ -22,7 +22,8 @@ class RenderUnavailable(RuntimeError):
 
 
 def flight_arrays(traj, flight: int = 0) -> dict[str, np.ndarray]:
-    """One flight's valid rows of a :class:`sim.collect.Trajectory` as numpy arrays."""
+    """One flight's valid rows of a flight runner's trajectory
+    (:class:`mbrl_jax.experiment.flights.Trajectory`) as numpy arrays."""
     n = int(np.asarray(traj.num_steps)[flight])
     pick = lambda x: np.asarray(x)[:n, flight]  # noqa: E731
     return {

@@ -1,16 +1,21 @@
-"""Flying F simulated flights at once: batched env, batched policy, chunked so they can end early.
+"""The flight runner: F simulated flights at once, from the ground until each one ends.
 
-One compiled chunk advances every flight ``chunk`` control steps (``lax.scan`` over steps, the env
-``vmap``-ed over flights, the policy called once per step on the batch); a thin Python loop runs
-chunks until every flight is done or the time cap is reached, so a rollout of flights that crash
-in 0.3 s costs 0.3 s of planning, not the 10 s cap, and a progress bar can follow the flights.
+Every flight starts on the floor, flies the open-loop takeoff ramp for its first K control steps
+(the policy sees them: its ``record`` takes each observation and the ramp's PWM, so its first plan
+starts from a true history), then the policy, until the env's episode rule (:mod:`sim.episode`)
+ends it. One compiled chunk advances every flight ``chunk`` control steps (``lax.scan`` over
+steps, the env ``vmap``-ed over flights, the policy called once per step on the batch); a thin
+Python loop runs chunks until every flight is done or ``max_steps`` is reached, so a rollout of
+flights that crash in 0.3 s costs 0.3 s of planning, not the time cap, and a progress bar can
+follow the flights. Every PWM is applied as the firmware applies it (:func:`sim.pwm.quantize`).
 
-The first K steps of every flight are the paper's open-loop takeoff ramp; the policy still sees
-them (its history records the ramp's observations and PWMs, via ``record``) so that its first
-plan starts from a true 4-step history.
+Row ``t`` of a flight is ``(obs_t, pwm_t, obs_{t+1})``, ``pwm_t`` the command sent after seeing
+``obs_t``; rows stop at ``done``. :func:`trajectory_to_dataset` turns the rows into the project's
+dataset (the columns the hardware logger writes: 16-bit sequence ids ``step % 65536``, sim seconds
+when ``obs_t`` arrived, the logged battery voltage and the height sensor's reading at ``obs_t``).
 
-Rows and fields are those of :class:`sim.collect.Trajectory`, so
-:func:`sim.collect.trajectory_to_dataset` turns the result into the project's dataset format.
+The runner lives here, not in ``sim/``: it flies the project's policies and writes the project's
+dataset, and ``sim/`` (the environment) depends on nothing in ``mbrl_jax``.
 """
 
 from __future__ import annotations
@@ -23,52 +28,56 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
-from sim.collect import Trajectory, step_record
-from sim.episode import rest_height
+from sim import pwm
+from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import Env
-from sim.pwm import quantize, sample
 
 
-class FlightPolicy(NamedTuple):
-    """A batched policy for :func:`fly`.
+class Trajectory(NamedTuple):
+    """Flights of one batch, step-major. ``T`` = steps flown, ``B`` = flights.
 
     Attributes:
-      step: ``(state, obs [B, S'], key) -> (state, pwm [B, 4])``, pure.
-      record: ``(state, obs [B, S'], pwm [B, 4]) -> state`` for a step flown open loop.
+      obs: ``[T, B, 9]`` obs_t. actions: ``[T, B, 4]`` commanded PWM (on the 256 grid).
+      next_obs: ``[T, B, 9]`` obs_{t+1}. time: ``[T, B]`` sim time of obs_t (s).
+      vbat: ``[T, B]`` logged volts at obs_t. valid: ``[T, B]`` the row exists (flight not done).
+      applied_pwm: ``[T, B, 4]`` PWM the motors ran at the end of step t (after the delay).
+      pos: ``[T, B, 3]`` and quat ``[T, B, 4]``: true pose after step t (for plots/renders).
+      airborne: ``[T, B]`` the row is valid and the body had lifted off when obs_t was taken.
+      height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
+      zrange: ``[T, B]`` the height sensor's reading (m) at obs_t.
+      reason: ``[B]`` int32 termination reason (``sim.constants.REASONS``; 0 = still flying).
+      flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
 
-    step: Callable[[Any, jax.Array, jax.Array], tuple[Any, jax.Array]]
-    record: Callable[[Any, jax.Array, jax.Array], Any]
+    obs: Any
+    actions: Any
+    next_obs: Any
+    time: Any
+    vbat: Any
+    valid: Any
+    applied_pwm: Any
+    pos: Any
+    quat: Any
+    airborne: Any
+    height: Any
+    zrange: Any
+    reason: Any
+    flight_time: Any
+    num_steps: Any
 
 
-def random_flight_policy(p_eq, sigma: float) -> FlightPolicy:
-    """The paper's random-action controller (uniform on the 256 grid around ``p_eq``)."""
-    p_eq = jnp.asarray(p_eq, jnp.float32)
-
-    def step(state, obs, key):
-        return state, sample(key, jnp.broadcast_to(p_eq, (obs.shape[0], 4)), sigma)
-
-    return FlightPolicy(step=step, record=lambda state, obs, pwm: state)
-
-
-def mpc_flight_policy(policy) -> FlightPolicy:
-    """Wraps :func:`mbrl_jax.planning.controller.make_policy`'s policy for :func:`fly`."""
-    from mbrl_jax.planning.controller import record_step
-
-    return FlightPolicy(step=policy.step, record=record_step)
-
-
-class FlightCarry(NamedTuple):
-    env_state: Any
-    policy_state: Any
-    key: jax.Array
-    t: jax.Array
+def step_record(s, s2, pwm_cmd, rest: float) -> tuple:
+    """The per-step fields of a :class:`Trajectory` (up to ``reason``) for the step ``s -> s2``
+    of batched env states under ``pwm_cmd [B, 4]`` (``rest``: the resting height)."""
+    return (s.obs, pwm_cmd, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat,
+            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange)  # fmt: skip
 
 
 def observation(s, channels: tuple[str, ...] = ()) -> jax.Array:
-    """``[B, 9 + len(channels)]`` the policy's observation of the batched env state ``s``: the
+    """``[B, 9 + len(channels)]`` a policy's observation of the batched env state ``s``: the
     logged state and the extra channels' readings (``zrange``, ``vbat``: fields of
     :class:`sim.fast_env.EnvState`) in state-vector order
     (:func:`mbrl_jax.data.history.ordered_channels`)."""
@@ -76,9 +85,77 @@ def observation(s, channels: tuple[str, ...] = ()) -> jax.Array:
     return jnp.concatenate(cols, axis=1) if len(cols) > 1 else s.obs
 
 
+class Observation(NamedTuple):
+    """:func:`observation` with its channels bound (a value: equal channels, one compile)."""
+
+    channels: tuple[str, ...] = ()
+
+    def __call__(self, s) -> jax.Array:
+        return observation(s, self.channels)
+
+
+class FlightPolicy(NamedTuple):
+    """A batched policy for :func:`fly`.
+
+    Attributes:
+      step: ``(state, obs, key) -> (state, pwm [B, 4])``, pure.
+      record: ``(state, obs, pwm [B, 4]) -> state`` for a step flown open loop (the takeoff).
+      observe: ``env_state -> obs``, what the policy sees of the batched env state (default the
+        9 logged dims, ``[B, 9]``).
+    """
+
+    step: Callable[[Any, Any, jax.Array], tuple[Any, jax.Array]]
+    record: Callable[[Any, Any, jax.Array], Any]
+    observe: Callable[[Any], Any] = Observation()
+
+
+def random_flight_policy(p_eq, sigma: float) -> FlightPolicy:
+    """The paper's random-action controller: per step, per motor, uniform on the 256 grid in
+    ``p_eq ± sigma`` (:func:`sim.pwm.sample`). Equal arguments give the same (compiled) policy."""
+    p_eq = tuple(float(x) for x in np.broadcast_to(np.asarray(p_eq, np.float64), (4,)))
+    return _random_flight_policy(p_eq, float(sigma))
+
+
 @functools.lru_cache(maxsize=16)
-def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, channels: tuple):
-    takeoff = jnp.asarray(np.array(takeoff_key, np.float32).reshape(-1, 4))
+def _random_flight_policy(p_eq: tuple[float, ...], sigma: float) -> FlightPolicy:
+    centre = jnp.asarray(p_eq, jnp.float32)
+
+    def step(state, obs, key):
+        return state, pwm.sample(key, jnp.broadcast_to(centre, (obs.shape[0], 4)), sigma)
+
+    return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
+
+
+def mpc_flight_policy(policy, channels: tuple[str, ...] = ()) -> FlightPolicy:
+    """Wraps :func:`mbrl_jax.planning.controller.make_policy`'s policy for :func:`fly`;
+    ``channels``: its model's ``extra_channels``, appended to the observation."""
+    from mbrl_jax.planning.controller import record_step
+
+    return FlightPolicy(step=policy.step, record=record_step, observe=Observation(tuple(channels)))
+
+
+class FlightCarry(NamedTuple):
+    """What a chunk carries: batched env and policy states, the PRNG key, the step count."""
+
+    env_state: Any
+    policy_state: Any
+    key: jax.Array
+    t: jax.Array
+
+
+def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int):
+    """``advance(carry) -> (carry, rows)``: ``chunk`` control steps of every flight, pure.
+
+    Args:
+      env: the fast batched env (:func:`sim.fast_env.make_env`).
+      policy: see :class:`FlightPolicy`.
+      takeoff: ``[K, 4]`` PWMs flown open loop at steps ``0..K-1`` (``K = 0``: none).
+      chunk: steps per call.
+
+    Returns:
+      ``advance``; ``rows`` are :func:`step_record`'s fields, each with a leading ``[chunk]`` axis.
+    """
+    takeoff = jnp.asarray(np.asarray(takeoff, np.float32).reshape(-1, 4))
     k_takeoff = int(takeoff.shape[0])
     v_step = jax.vmap(env.step)
     rest = rest_height(env.cfg)
@@ -86,25 +163,25 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, ch
     def body(carry: FlightCarry, _):
         s, ps, key, t = carry
         key, kp = jax.random.split(key)
-        obs = observation(s, channels)
+        obs = policy.observe(s)
 
         def open_loop(ps):
-            pwm = jnp.broadcast_to(takeoff[jnp.minimum(t, k_takeoff - 1)], (obs.shape[0], 4))
-            return policy.record(ps, obs, pwm), pwm
+            ramp = takeoff[jnp.minimum(t, k_takeoff - 1)]
+            pwm_cmd = jnp.broadcast_to(ramp, (s.obs.shape[0], 4))
+            return policy.record(ps, obs, pwm_cmd), pwm_cmd
 
         def closed_loop(ps):
-            ps, pwm = policy.step(ps, obs, kp)
-            return ps, jnp.asarray(pwm, jnp.float32)
+            ps, pwm_cmd = policy.step(ps, obs, kp)
+            return ps, jnp.asarray(pwm_cmd, jnp.float32)
 
         if k_takeoff:
-            ps, pwm = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
+            ps, pwm_cmd = jax.lax.cond(t < k_takeoff, open_loop, closed_loop, ps)
         else:
-            ps, pwm = closed_loop(ps)
-        pwm = quantize(pwm)
-        s2 = v_step(s, pwm)
-        return FlightCarry(s2, ps, key, t + 1), step_record(s, s2, pwm, rest)
+            ps, pwm_cmd = closed_loop(ps)
+        pwm_cmd = pwm.quantize(pwm_cmd)
+        s2 = v_step(s, pwm_cmd)
+        return FlightCarry(s2, ps, key, t + 1), step_record(s, s2, pwm_cmd, rest)
 
-    @jax.jit
     def advance(carry: FlightCarry):
         return jax.lax.scan(body, carry, None, length=chunk)
 
@@ -112,7 +189,12 @@ def _chunk_fn(env: Env, policy: FlightPolicy, chunk: int, takeoff_key: tuple, ch
 
 
 @functools.lru_cache(maxsize=16)
-def _reset_fn(env: Env, num_flights: int):
+def _compiled_chunk(env: Env, policy: FlightPolicy, takeoff: tuple, chunk: int):
+    return jax.jit(make_chunk(env, policy, np.array(takeoff, np.float32), chunk))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_reset(env: Env, num_flights: int):
     return jax.jit(lambda key: jax.vmap(env.reset)(jax.random.split(key, num_flights)))
 
 
@@ -123,37 +205,37 @@ def fly(
     key: jax.Array,
     num_flights: int,
     max_steps: int,
-    takeoff: np.ndarray,
+    takeoff,
     chunk: int = 25,
-    channels: tuple[str, ...] = (),
     progress: Callable[[int, int], None] | None = None,
     devices: list | None = None,
 ) -> Trajectory:
     """Flies ``num_flights`` flights from the ground at once, until all are done.
 
+    Compiles once per (env, policy, takeoff, chunk) and batch size; later calls reuse it.
+
     Args:
-      env: the fast batched env (``sim.fast_env.make_env``); its config's episode rule
+      env: the fast batched env (:func:`sim.fast_env.make_env`); its config's episode rule
         (:mod:`sim.episode`) ends flights.
-      policy / policy_state: see :class:`FlightPolicy`; the state must be batched for the flights.
+      policy / policy_state: see :class:`FlightPolicy`; the state must be batched for the flights
+        (``None`` for a stateless policy).
       key: PRNG key (resets, policy sampling).
       max_steps: upper bound on control steps (:func:`sim.episode.episode_steps`).
-      takeoff: ``[K, 4]`` PWMs of the open-loop takeoff ramp.
+      takeoff: ``[K, 4]`` PWMs of the open-loop takeoff ramp (:func:`sim.episode.takeoff_schedule`).
       chunk: control steps per compiled call (the granularity of early exit).
-      channels: extra state channels appended to the policy's observation (the model's
-        ``extra_channels``: ``zrange`` the height reading, ``vbat`` the battery voltage).
       progress: called with (flights done, steps flown) after each chunk.
       devices: devices to spread the flights over (default: all; the most that divide
         ``num_flights`` are used, see :mod:`mbrl_jax.experiment.sharding`).
 
     Returns:
-      a :class:`sim.collect.Trajectory` with ``T`` = the steps flown (a multiple of ``chunk``).
+      a :class:`Trajectory` (numpy) with ``T`` = the steps flown (a multiple of ``chunk``).
     """
     k_reset, k_run = jax.random.split(key)
-    tk = tuple(np.asarray(takeoff, np.float32).reshape(-1).tolist())
-    advance = _chunk_fn(env, policy, int(chunk), tk, ordered_channels(tuple(channels)))
+    tk = tuple(map(tuple, np.asarray(takeoff, np.float32).reshape(-1, 4).tolist()))
+    advance = _compiled_chunk(env, policy, tk, int(chunk))
     mesh = batch_mesh(int(num_flights), devices)
     carry = FlightCarry(
-        shard_batch(_reset_fn(env, int(num_flights))(k_reset), mesh),
+        shard_batch(_compiled_reset(env, int(num_flights))(k_reset), mesh),
         shard_policy_state(policy_state, mesh),
         k_run,
         jnp.int32(0),
@@ -170,12 +252,80 @@ def fly(
             break
     cols = [np.concatenate(c, axis=0) for c in zip(*outs, strict=True)]
     sf = carry.env_state
-    valid = cols[5]
-    return Trajectory(
-        *cols,
-        reason=np.asarray(sf.reason),
-        flight_time=np.asarray(sf.flight_time),
-        num_steps=valid.sum(0),
+    return Trajectory(*cols, reason=np.asarray(sf.reason), flight_time=np.asarray(sf.flight_time),
+                      num_steps=cols[5].sum(0))  # fmt: skip
+
+
+def collect_random(
+    env: Env,
+    key: jax.Array,
+    num_points: int,
+    p_eq=None,
+    sigma: float = 5000.0,
+    takeoff=None,
+    num_flights: int = 16,
+    max_steps: int | None = None,
+    chunk: int = 25,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[ds_lib.TransitionDataset, list[Trajectory]]:
+    """Random-action data: exactly ``num_points`` rows from whole batches of flights.
+
+    Batch ``i`` flies :func:`random_flight_policy` (``p_eq``, default :func:`sim.pwm.hover_pwm`)
+    with key ``fold_in(key, i)``, flight ids from ``i * num_flights``, until ``num_points`` rows
+    exist; the last flights are cut. The paper: 124 points at 25 Hz, 394 at 50 Hz.
+
+    Args:
+      takeoff: ``[K, 4]`` ramp; default the default :class:`sim.episode.TakeoffProfile` of ``p_eq``.
+      max_steps: default :func:`sim.episode.episode_steps` of the env's config.
+      chunk / progress: as :func:`fly`'s.
+
+    Returns:
+      ``(dataset, trajectories)``: the rows, and every batch's :class:`Trajectory`.
+    """
+    p_eq = pwm.hover_pwm(env.cfg) if p_eq is None else np.asarray(p_eq, np.float32)
+    if takeoff is None:
+        takeoff = takeoff_schedule(TakeoffProfile(), p_eq, env.control_hz)
+    if max_steps is None:
+        max_steps = episode_steps(env.cfg, env.control_hz)
+    policy = random_flight_policy(p_eq, sigma)
+    parts, trajs, total = [], [], 0
+    while total < num_points:
+        i = len(trajs)
+        traj = fly(env, policy, None, jax.random.fold_in(key, i), num_flights, max_steps, takeoff,
+                   chunk=chunk, progress=progress)  # fmt: skip
+        parts.append(trajectory_to_dataset(traj, i * num_flights))
+        trajs.append(traj)
+        total += len(parts[-1])
+    return ds_lib.concatenate(parts).select(np.arange(num_points)), trajs
+
+
+def trajectory_to_dataset(
+    traj: Trajectory, flight_id_offset: int = 0, skip_steps: int = 0
+) -> ds_lib.TransitionDataset:
+    """Valid rows of a :class:`Trajectory` as a dataset, flight-major, flight ids from the offset.
+
+    ``skip_steps`` drops each flight's first rows (e.g. the takeoff ramp) without renumbering.
+    """
+    valid = np.asarray(traj.valid)  # [T, B]
+    t_len, b = valid.shape
+    steps = np.broadcast_to(np.arange(t_len)[:, None], (t_len, b))
+    k = (valid & (steps >= skip_steps)).T  # flight-major: [B, T]
+
+    def rows(x):
+        return np.swapaxes(np.asarray(x), 0, 1)[k]
+
+    fids = np.broadcast_to(np.arange(b)[:, None] + flight_id_offset, (b, t_len))[k]
+    st = steps.T[k]
+    return ds_lib.make_dataset(
+        states=rows(traj.obs),
+        actions=rows(traj.actions),
+        next_states=rows(traj.next_obs),
+        flight_ids=fids,
+        steps=st,
+        seq_ids=st % 65536,
+        timestamps=rows(traj.time).astype(np.float64),
+        vbat=rows(traj.vbat),
+        zrange=rows(traj.zrange),
     )
 
 

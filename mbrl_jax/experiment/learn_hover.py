@@ -38,10 +38,11 @@ from mbrl_jax.experiment import plots
 from mbrl_jax.experiment.evaluation import flight_predictions
 from mbrl_jax.experiment.flights import (
     airborne_heights,
+    collect_random,
     flown_pitch_roll,
     fly,
     mpc_flight_policy,
-    random_flight_policy,
+    trajectory_to_dataset,
 )
 from mbrl_jax.experiment.report import (
     RolloutRow,
@@ -58,7 +59,6 @@ from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
 from mbrl_jax.training.config import as_train_config
 from sim import constants as sim_constants
-from sim.collect import trajectory_to_dataset
 from sim.episode import episode_steps, takeoff_schedule
 from sim.fast_env import make_env
 from sim.zranger import zrange_at_rest
@@ -195,12 +195,11 @@ class Experiment:
         self.p_eq = np.asarray(p_eq_array(cfg.planner))
         # the vehicle's equilibrium PWMs, not the simulator's true hover: as on a real robot
         self.takeoff = takeoff_schedule(cfg.takeoff, self.p_eq, self.hz)
-        self.random_policy = random_flight_policy(self.p_eq, float(cfg.planner.sigma))
         # the policy is built once; each rollout passes its trained params and normaliser in
         params0 = self.model.init(jax.random.key(0))
         self.mpc = make_policy(self.model, params0, identity_normalizer(self.model.spec),
                                cfg.planner, cfg.cost)  # fmt: skip
-        self.mpc_policy = mpc_flight_policy(self.mpc)
+        self.mpc_policy = mpc_flight_policy(self.mpc, self.channels)
         self.ckpt = CheckpointManager(
             self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
         )
@@ -213,15 +212,12 @@ class Experiment:
     def rollout_key(self, r: int) -> jax.Array:
         return jax.random.fold_in(jax.random.key(self.cfg.seed), r)
 
-    def _fly(self, policy, policy_state, key, num_flights, bar):
+    def _progress(self, num_flights: int, bar):
         def progress(done, steps):
             if bar is not None:
                 bar.set_postfix_str(f"flights done {done}/{num_flights}, t={steps / self.hz:.1f}s")
 
-        return fly(
-            self.env, policy, policy_state, key, num_flights, self.max_steps, self.takeoff,
-            chunk=self.cfg.experiment.chunk_steps, channels=self.channels, progress=progress,
-        )  # fmt: skip
+        return progress
 
     def train(self, dataset, r: int, prev=None, progress: bool = True):
         """Fits the model on all data so far; warm-starts from ``prev`` params if configured.
@@ -236,22 +232,13 @@ class Experiment:
 
     def initial_rollout(self, bar=None):
         """Rollout 0: random-action flights until ``initial_points`` transitions are logged."""
-        exp = self.cfg.experiment
-        key = self.rollout_key(0)
-        parts, flights, trajs, total, i = [], [], [], 0, 0
-        while total < exp.initial_points:
-            traj = self._fly(
-                self.random_policy, None, jax.random.fold_in(key, i), exp.flights_per_rollout, bar
-            )
-            offset = i * exp.flights_per_rollout
-            part = trajectory_to_dataset(traj, offset)
-            parts.append(part)
-            flights += _flight_records(traj, 0, offset)
-            trajs.append(traj)
-            total += len(part)
-            i += 1
-        ds = ds_lib.concatenate(parts)
-        ds = ds.select(np.arange(exp.initial_points))  # the paper's exact count
+        exp, num = self.cfg.experiment, self.cfg.experiment.flights_per_rollout
+        ds, trajs = collect_random(
+            self.env, self.rollout_key(0), exp.initial_points, self.p_eq,
+            float(self.cfg.planner.sigma), self.takeoff, num, self.max_steps,
+            chunk=exp.chunk_steps, progress=self._progress(num, bar),
+        )  # fmt: skip
+        flights = [f for i, t in enumerate(trajs) for f in _flight_records(t, 0, i * num)]
         # the cut drops the last flights' rows: the flight table lists what the data holds
         ids, counts = np.unique(ds.flight_ids, return_counts=True)
         kept = dict(zip(ids.tolist(), counts.tolist(), strict=True))
@@ -261,7 +248,10 @@ class Experiment:
     def mpc_rollout(self, r: int, params, norm, offset: int, bar=None):
         num = self.cfg.experiment.flights_per_rollout
         ps = self.mpc.init(num, params, norm)
-        traj = self._fly(self.mpc_policy, ps, self.rollout_key(r), num, bar)
+        traj = fly(
+            self.env, self.mpc_policy, ps, self.rollout_key(r), num, self.max_steps, self.takeoff,
+            chunk=self.cfg.experiment.chunk_steps, progress=self._progress(num, bar),
+        )  # fmt: skip
         return trajectory_to_dataset(traj, offset), _flight_records(traj, r, offset), [traj]
 
     def height_errors(self, heights: list[np.ndarray]) -> list[np.ndarray] | None:

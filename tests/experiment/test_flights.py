@@ -1,4 +1,4 @@
-"""The batched flight runner: what the policy observes (the logged state and extra channels)."""
+"""The flight runner: what the policy observes, one compile, the ramp, the PWM rule, the dataset."""
 
 from __future__ import annotations
 
@@ -6,8 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.experiment import flights
-from sim.collect import Trajectory
+from sim import constants
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, takeoff_schedule
 from sim.fast_env import make_env
@@ -16,7 +17,7 @@ from sim.pwm import hover_pwm
 STEPS, B = 16, 2
 
 
-def _recorder(p_eq) -> flights.FlightPolicy:
+def _recorder(p_eq, channels) -> flights.FlightPolicy:
     """A policy that logs every observation it is shown into its state ``(t, [T, B, S'])``."""
 
     def log(ps, obs):
@@ -26,24 +27,26 @@ def _recorder(p_eq) -> flights.FlightPolicy:
     def step(ps, obs, key):
         return log(ps, obs), jnp.broadcast_to(p_eq, (obs.shape[0], 4))
 
-    return flights.FlightPolicy(step=step, record=lambda ps, obs, pwm: log(ps, obs))
+    return flights.FlightPolicy(
+        step=step, record=lambda ps, obs, pwm: log(ps, obs), observe=flights.Observation(channels)
+    )
 
 
 def test_policy_observation_carries_the_height_reading_and_vbat():
-    """The chunk that :func:`flights.fly` runs shows the policy ``[obs, zrange, vbat]`` (the
-    state-vector order, whatever order the channels are named in), open loop and closed."""
+    """The chunk shows the policy ``[obs, zrange, vbat]`` (the state-vector order, whatever order
+    the channels are named in), open loop and closed."""
     cfg = SimConfig(zrange_drop_prob=0.0)
     env = make_env(cfg, 50)
     p_eq = hover_pwm(cfg)
     takeoff = takeoff_schedule(TakeoffProfile(), p_eq, 50)  # 13 steps: then the policy
     assert len(takeoff) < STEPS
-    tk = tuple(np.asarray(takeoff, np.float32).reshape(-1).tolist())
-    advance = flights._chunk_fn(env, _recorder(jnp.asarray(p_eq)), STEPS, tk, ("zrange", "vbat"))
+    policy = _recorder(jnp.asarray(p_eq), ("zrange", "vbat"))
+    advance = jax.jit(flights.make_chunk(env, policy, takeoff, STEPS))
     k_reset, k_run = jax.random.split(jax.random.key(0))
     ps0 = (jnp.int32(0), jnp.zeros((STEPS, B, 11), jnp.float32))
-    carry = flights.FlightCarry(flights._reset_fn(env, B)(k_reset), ps0, k_run, jnp.int32(0))
-    carry, outs = advance(carry)
-    traj = Trajectory(*outs, reason=None, flight_time=None, num_steps=None)
+    s0 = jax.vmap(env.reset)(jax.random.split(k_reset, B))
+    carry, outs = advance(flights.FlightCarry(s0, ps0, k_run, jnp.int32(0)))
+    traj = flights.Trajectory(*outs, reason=None, flight_time=None, num_steps=None)
     seen = np.asarray(carry.policy_state[1])
     np.testing.assert_array_equal(seen[..., :9], np.asarray(traj.obs))
     np.testing.assert_array_equal(seen[..., 9], np.asarray(traj.zrange))
@@ -51,7 +54,80 @@ def test_policy_observation_carries_the_height_reading_and_vbat():
     z = np.asarray(traj.zrange)
     assert np.all((z > 0.0) & (z < 0.5)) and np.unique(z).size > 1  # a live reading, in metres
     # the observation of a bare env state: the same order
-    s = flights._reset_fn(env, B)(k_reset)
-    obs = np.asarray(flights.observation(s, ("vbat", "zrange")))
-    assert obs.shape == (B, 11) and np.all(obs[:, 9] == np.asarray(s.zrange))
-    assert flights.observation(s).shape == (B, 9)
+    obs = np.asarray(flights.observation(s0, ("vbat", "zrange")))
+    assert obs.shape == (B, 11) and np.all(obs[:, 9] == np.asarray(s0.zrange))
+    assert flights.observation(s0).shape == (B, 9)
+
+
+def test_flights_compile_once_fly_the_ramp_and_stop_at_done():
+    env = make_env(SimConfig(max_time_s=1.0), 50)
+    p_eq = jnp.asarray(hover_pwm(env.cfg))
+    ramp = takeoff_schedule(TakeoffProfile(), hover_pwm(env.cfg), 50)
+    traces = []
+
+    def step(ps, obs, key):
+        traces.append(1)
+        return ps + 1, jnp.broadcast_to(p_eq, (obs.shape[0], 4))
+
+    policy = flights.FlightPolicy(step=step, record=lambda ps, obs, pwm: ps + 1)
+    for seed in range(2):
+        traj = flights.fly(env, policy, jnp.zeros(3), jax.random.key(seed), 3, 120, ramp, chunk=20)
+    assert len(traces) == 1  # one trace for both calls
+    np.testing.assert_array_equal(traj.actions[: len(ramp)], np.stack([ramp] * 3, 1))
+    assert len(traj.obs) % 20 == 0 and len(traj.obs) <= 120
+    n = traj.num_steps
+    assert all(int(r) != constants.RUNNING for r in traj.reason)
+    assert not traj.valid[-1].any()  # the runner stopped once every flight was done
+    # airborne time: from liftoff (the first airborne row) to the end of the flight
+    for b in range(3):
+        rows = np.flatnonzero(traj.airborne[:, b])
+        flown = 0.0 if len(rows) == 0 else (n[b] - rows[0]) / 50  # from its first row
+        assert abs(float(traj.flight_time[b]) - flown) < 1e-4
+        assert np.all(traj.height[rows, b] >= env.cfg.liftoff_height)
+        assert float(traj.flight_time[b]) <= 1.0 + 1e-4  # the airborne cap
+        np.testing.assert_array_equal(traj.valid[:, b], np.arange(len(traj.obs)) < n[b])
+    ds = flights.trajectory_to_dataset(traj, flight_id_offset=10)
+    assert len(ds) == n.sum() and set(np.unique(ds.flight_ids)) == {10, 11, 12}
+    skipped = flights.trajectory_to_dataset(traj, skip_steps=len(ramp))
+    assert len(skipped) == n.sum() - 3 * len(ramp) and skipped.steps.min() == len(ramp)
+
+
+def test_commands_are_applied_as_the_firmware_applies_them():
+    """Off-grid PWMs fly floored to the 256 grid (the high byte): logged and applied alike."""
+    env = make_env(SimConfig(max_time_s=0.5, cmd_delay_s=0.0), 50)
+    offgrid = jnp.asarray(hover_pwm(env.cfg)).at[1].set(36351.9).at[2].set(36352.0)
+
+    def step(ps, obs, key):
+        return ps, jnp.broadcast_to(offgrid, (obs.shape[0], 4))
+
+    policy = flights.FlightPolicy(step=step, record=lambda ps, obs, pwm: ps)
+    traj = flights.fly(env, policy, None, jax.random.key(0), 2, 10, np.zeros((0, 4)), chunk=10)
+    want = np.floor(np.asarray(offgrid) / 256) * 256  # 36096, 36096, 36352, 36096
+    np.testing.assert_array_equal(want, [36096, 36096, 36352, 36096])
+    np.testing.assert_array_equal(
+        traj.actions[traj.valid], np.broadcast_to(want, (traj.valid.sum(), 4))
+    )
+    np.testing.assert_array_equal(traj.applied_pwm[traj.valid], traj.actions[traj.valid])
+
+
+def test_random_collection_has_exact_points_and_schema():
+    env = make_env(SimConfig(max_time_s=2.0), 25)
+    ds, trajs = flights.collect_random(env, jax.random.key(0), 124, num_flights=4)
+    ds_lib.validate(ds)
+    assert len(ds) == 124 and len(trajs) >= 1
+    assert sum(int(t.num_steps.sum()) for t in trajs) >= 124
+    for f in np.unique(ds.flight_ids):
+        rows = ds.select(ds.flight_ids == f)
+        np.testing.assert_array_equal(rows.steps, np.arange(len(rows)))
+        np.testing.assert_array_equal(rows.states[1:], rows.next_states[:-1])
+        np.testing.assert_allclose(np.diff(rows.timestamps), 1 / 25, atol=1e-5)
+    assert np.all(ds.actions % 256 == 0)
+    after_ramp = ds.steps >= len(takeoff_schedule(TakeoffProfile(), hover_pwm(env.cfg), 25))
+    assert np.all(np.abs(ds.actions[after_ramp] - hover_pwm(env.cfg)) <= 5000.0)
+    assert np.all((ds.vbat > 3.0) & (ds.vbat < 4.3))
+    assert np.all((ds.zrange >= 0.0) & (ds.zrange < 3.0))  # the height sensor, metres
+    assert ds.zrange.max() > 0.05  # the takeoff lifts every flight above 5 cm
+    # equal arguments: the same policy object, so the same compiled chunk
+    assert flights.random_flight_policy(hover_pwm(env.cfg), 5000) is flights.random_flight_policy(
+        np.asarray(hover_pwm(env.cfg), np.float64), 5000.0
+    )
