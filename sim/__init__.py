@@ -1,4 +1,4 @@
-"""Simulated Crazyflie 2.x: MJCF, config, fast JAX / MJX / MuJoCo-C backends, data collection.
+"""Simulated Crazyflie 2.x: MJCF, config, fast JAX / MJX / MuJoCo-C backends, the PWM rule.
 
 On a headless machine MuJoCo's renderer needs EGL or OSMesa; when ``MUJOCO_GL`` is unset and
 there is no display, it is set to ``egl`` here (before ``mujoco`` is imported by the submodules).
