@@ -10,10 +10,10 @@ actuators, the flight runner, the takeoff ramp, the planners' returned action an
 packet's high byte (which the project's firmware app applies as ``hi << 8``) all call it, so a
 PWM a controller outputs is applied the same way in simulation and on the robot.
 
-:func:`quantize`, :func:`grid_bounds` and :func:`sampling_box` take numpy or JAX arrays (traced
-ones too) and return the same kind: they use only array operators and methods, so the host side
-(the radio packets, the simulated Crazyflie's server) imports this module without JAX. Only
-:func:`sample` draws with JAX.
+:func:`quantize` and :func:`sampling_box` take numpy or JAX arrays (traced ones too) and return
+the same kind: they compute with the array's own namespace (the array API's
+``__array_namespace__``), so the host side (the radio packets, the simulated Crazyflie's server)
+imports this module without JAX. Only :func:`sample` draws with JAX.
 """
 
 from __future__ import annotations
@@ -25,6 +25,11 @@ from sim.config import SimConfig, hover_thrust, pwm_for_thrust
 PWM_MAX = 65535  # largest 16-bit PWM
 PWM_GRID = 256  # the step of the PWMs the motors apply (only the high byte is effective)
 PWM_GRID_MAX = 65280  # 255 * 256, the largest PWM on the grid
+
+
+def _namespace(x):
+    """The array module of ``x`` (``numpy`` or ``jax.numpy``); numpy for anything else."""
+    return x.__array_namespace__() if hasattr(x, "__array_namespace__") else np
 
 
 def grid_bounds(
@@ -58,9 +63,10 @@ def quantize(pwm, pwm_min: float = 0.0, pwm_max: float = PWM_MAX, step: float = 
       the same shape and array type (and dtype) as ``pwm``, every value a multiple of ``step``.
     """
     lo, hi = grid_bounds(pwm_min, pwm_max, step)
-    if not hasattr(pwm, "clip"):
+    if not hasattr(pwm, "__array_namespace__"):
         pwm = np.asarray(pwm, np.float64)
-    return (pwm.clip(lo * step, hi * step) // step) * step
+    xp = _namespace(pwm)
+    return xp.floor(xp.clip(pwm, lo * step, hi * step) / step) * step
 
 
 def sampling_box(
@@ -74,9 +80,10 @@ def sampling_box(
     as floats of ``p_eq``'s array type.
     """
     lo, hi = grid_bounds(pwm_min, pwm_max, step)
-    k_lo = (-((sigma - p_eq) // step)).clip(lo, hi)  # ceil((p_eq - sigma) / step)
-    k_hi = ((p_eq + sigma) // step).clip(lo, hi)
-    return k_lo, k_hi + (k_lo - k_hi).clip(0, None)
+    xp = _namespace(p_eq)
+    k_lo = xp.clip(xp.ceil((p_eq - sigma) / step), lo, hi)
+    k_hi = xp.clip(xp.floor((p_eq + sigma) / step), lo, hi)
+    return k_lo, xp.maximum(k_hi, k_lo)
 
 
 def sample(
