@@ -1,7 +1,7 @@
 """Throughput of simulated flights flown by the batched MPC: the work of one rollout.
 
-    python benchmarks/batched_flights.py --quick
-    python benchmarks/batched_flights.py --flights 10 --samples 5000 --members 5 --hidden 250
+    python -m benchmarks.batched_flights --quick
+    python -m benchmarks.batched_flights --flights 10 --samples 5000 --members 5 --hidden 250
 
 Flies B flights at once (batched sim + batched planner, :func:`mbrl_jax.experiment.flights.fly`)
 with an untrained ensemble and the takeoff ramp disabled (every step plans), and reports control

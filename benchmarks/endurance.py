@@ -19,8 +19,8 @@ The simulated 250 mAh cell runs flat after about 7 minutes of hover, so ``low_ba
 lowered to 2.5 V: this measures the host loop and the link, not the battery. Prints one JSON line
 and a Markdown table row for ``benchmarks/RESULTS.md``::
 
-    python benchmarks/endurance.py                 # 10 minutes at 100 Hz
-    python benchmarks/endurance.py --seconds 120   # the 2-minute version
+    python -m benchmarks.endurance                 # 10 minutes at 100 Hz
+    python -m benchmarks.endurance --seconds 120   # the 2-minute version
 """
 
 from __future__ import annotations
@@ -29,19 +29,15 @@ import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import threading
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from mbrl_jax.data import dataset as ds_lib  # noqa: E402
-from mbrl_jax.hardware import flightlog  # noqa: E402
-from mbrl_jax.hardware.pd import AttitudePD  # noqa: E402
-from mbrl_jax.hardware.session import run_flights  # noqa: E402
-from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults  # noqa: E402
+from mbrl_jax.data import dataset as ds_lib
+from mbrl_jax.hardware import flightlog
+from mbrl_jax.hardware.pd import AttitudePD
+from mbrl_jax.hardware.session import run_flights
+from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults
 
 
 def journal_check(result) -> dict:

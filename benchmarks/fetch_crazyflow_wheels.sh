@@ -13,7 +13,7 @@
 # On the device:
 #   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl .whl_cf/*.whl
 #   export PYTHONPATH=/tmp/site:$PWD
-#   python3 benchmarks/sim_throughput.py --backends fast,mjx,crazyflow --crazyflow-python python3 ...
+#   python3 -m benchmarks.sim_throughput --backends fast,mjx,crazyflow --crazyflow-python python3 ...
 set -euo pipefail
 OUT=.whl_cf
 mkdir -p "$OUT"

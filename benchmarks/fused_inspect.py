@@ -1,7 +1,7 @@
 """Offline resource report of the fused Pallas kernel for an H100 (sm_90), no GPU needed.
 
     python -m venv /tmp/tvenv && /tmp/tvenv/bin/pip install triton     # once
-    python benchmarks/fused_inspect.py --shapes bfloat16:64x4x1x2xstream,bfloat16:64x4x1x1xfori
+    python -m benchmarks.fused_inspect --shapes bfloat16:64x4x1x2xstream,bfloat16:64x4x1x1xfori
 
 For each ``precision:shape`` (shapes as in :mod:`benchmarks.fused_tune`) this lowers workload W's
 fused rollout for CUDA on the CPU (Pallas' Triton lowering runs in Python), writes the Triton IR
@@ -24,9 +24,7 @@ import os
 import subprocess
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES  # noqa: E402
+from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES
 
 COMPILE = r"""
 import json, sys, triton
@@ -68,7 +66,8 @@ def dump_ttir(precision: str, shape: str, path: str, batch: int = 0) -> None:
     import jax
     from jax._src.pallas.triton import pallas_call_registration as reg
 
-    from benchmarks.fused_tune import parse_shape, workload
+    from benchmarks.fused_tune import workload
+    from benchmarks.fused_variants import make_variant_score
     from mbrl_jax.planning import fused
 
     captured, orig = [], reg.lowering.lower_jaxpr_to_triton_module
@@ -81,7 +80,7 @@ def dump_ttir(precision: str, shape: str, path: str, batch: int = 0) -> None:
     reg.lowering.lower_jaxpr_to_triton_module = hook
     try:
         spec, cost, problem, cand, t = workload()
-        score = fused.make_fused_score(spec, cost, t, precision, **parse_shape(shape))
+        score = make_variant_score(spec, cost, t, precision, shape)
         key = jax.random.key(0)  # eager arrays outside the abstract-device context
         if batch:
             problem, cand, key = batched_workload(problem, cand, batch)

@@ -1,17 +1,18 @@
 """Launch-shape sweep of the fused Pallas rollout on workload W, each shape in its own process.
 
-    python benchmarks/fused_tune.py                       # the default grid (GPU)
-    python benchmarks/fused_tune.py --shapes 64x4x1x2xfori,128x8x1x2xfori --precision bfloat16
+    python -m benchmarks.fused_tune                       # the default grid (GPU)
+    python -m benchmarks.fused_tune --shapes 64x4x1x2xfori,128x8x1x2xfori --precision bfloat16
 
-A shape is ``rows x warps x stages x split x loop`` (see
-:func:`mbrl_jax.planning.fused.make_fused_score`). Triton may reject a shape (shared memory) or
-take minutes to compile an unrolled one, so every shape runs in a child process with a timeout;
-one failure costs only its own line. Each line: the shape, ``p50_ms``/``p99_ms`` of one W score
-(5000 candidates x 5 members x 12 steps) as the host sees it, ``dev_ms`` its device time (see
-:func:`device_ms`; shapes are ranked by it), ``max_rel_err`` of the costs against the fp32 XLA
-rollout, ``choice_rel_err`` (the fp32 cost of the kernel's argmin relative to the fp32 optimum:
-the issue's 1e-3 precision check), and ``b10_p50_ms``: the same score ``vmap``-ed over 10 states,
-as the batched flights call it. Numbers are printed, never asserted.
+A shape is ``rows x warps x stages x split x loop [x act]`` (the loops and the grammar:
+:mod:`benchmarks.fused_variants`; ``bloop`` is the library's kernel). Triton may reject a shape
+(shared memory) or take minutes to compile an unrolled one, so every shape runs in a child
+process with a timeout; one failure costs only its own line. Each line: the shape,
+``p50_ms``/``p99_ms`` of one W score (5000 candidates x 5 members x 12 steps) as the host sees
+it, ``dev_ms`` its device time (see :func:`device_ms`; shapes are ranked by it), ``max_rel_err``
+of the costs against the fp32 XLA rollout, ``choice_rel_err`` (the fp32 cost of the kernel's
+argmin relative to the fp32 optimum: the issue's 1e-3 precision check), and ``b10_p50_ms``: the
+same score ``vmap``-ed over 10 states, as the batched flights call it. Numbers are printed,
+never asserted.
 """
 
 from __future__ import annotations
@@ -24,9 +25,13 @@ import sys
 import tempfile
 import time
 
-os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks.common import table, timeit
+from benchmarks.fused_variants import make_variant_score
 
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+SELF = [sys.executable, "-m", "benchmarks.fused_tune"]  # each shape in a child process
 SMOKE = os.environ.get("FUSED_TUNE_SMOKE") == "1"
 GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESULTS.md notes v5-v14
     "64x4x1x2xbloop",
@@ -43,27 +48,6 @@ GRID = [  # offline shared memory, registers and spills (fused_inspect.py): RESU
 ]  # the resident-weight ``fori``/``unroll`` shapes did not compile within 45 s on an H100
 
 
-def parse_shape(text: str) -> dict:
-    """``rows x warps x stages x split x loop [x act]`` -> ``make_fused_score`` keywords."""
-    parts = text.split("x")
-    if len(parts) not in (5, 6):
-        raise ValueError(f"shape '{text}' is not rows x warps x stages x split x loop [x act]")
-    rows, warps, stages, split, loop = parts[:5]
-    return dict(
-        block_rows=int(rows), num_warps=int(warps), num_stages=int(stages), split=int(split),
-        loop=loop, act=parts[5] if len(parts) == 6 else "exp",
-    )  # fmt: skip
-
-
-def use_tile(shape: str) -> dict:
-    """Makes ``shape`` :data:`mbrl_jax.planning.fused.TILE` for the rest of this process (every
-    fused score built afterwards uses it); returns the new TILE."""
-    from mbrl_jax.planning import fused
-
-    fused.TILE.update(parse_shape(shape))
-    return fused.TILE
-
-
 def workload():
     """``(spec, cost, problem, candidates [N, 1, 4], horizon)`` of W (as mpc_throughput's).
 
@@ -71,7 +55,7 @@ def workload():
     """
     import jax
 
-    from benchmarks.mpc_throughput import Case, make_problem
+    from benchmarks.workload import Case, make_problem
     from mbrl_jax.models.dynamics import DynamicsSpec
     from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
     from mbrl_jax.planning.costs import make_cost
@@ -87,9 +71,7 @@ def workload():
 
 
 def times_ms(fn, reps=100, budget_s=3.0):
-    """``mpc_throughput.timeit`` with this sweep's defaults (2 warm-up calls, ≥ 10 timed)."""
-    from benchmarks.mpc_throughput import timeit
-
+    """:func:`benchmarks.common.timeit` with this sweep's defaults (2 warm-up calls, ≥ 10 timed)."""
     return timeit(fn, reps, warmup=2, budget_s=budget_s, min_reps=10)
 
 
@@ -113,12 +95,9 @@ def one(shape: str, precision: str, ref_path: str) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from mbrl_jax.planning import fused
-
     spec, cost, problem, cand, t = workload()
     ref = np.load(ref_path)["ref"]
-    kw = parse_shape(shape)
-    score = fused.make_fused_score(spec, cost, t, precision, interpret=SMOKE, **kw)
+    score = make_variant_score(spec, cost, t, precision, shape, interpret=SMOKE)
     fn = jax.jit(score)
     t0 = time.perf_counter()
     got = np.asarray(fn(problem, cand, jax.random.key(0)))
@@ -173,25 +152,23 @@ def device_ms(fn, args, reps=20):
 
 def breakdown(shape: str, precision: str) -> None:
     """Where the time of one W score goes (device times, host overhead excluded): the whole
-    score, its XLA part (:func:`fused.make_fused_score`'s ``prepare``), and the score at T=1, so
-    ``(T12 - T1) / 11`` is one in-kernel model step for all rows. Prints one JSON line."""
+    score, its XLA part (``score.prepare`` of :func:`benchmarks.fused_variants.make_variant_score`),
+    and the score at T=1, so ``(T12 - T1) / 11`` is one in-kernel model step for all rows.
+    Prints one JSON line."""
     import jax
     import numpy as np
 
-    from mbrl_jax.planning import fused
-
     spec, cost, problem, cand, t = workload()
-    kw = parse_shape(shape)
     key = jax.random.key(0)
     line = {"shape": shape, "precision": precision, "breakdown": True}
-    score = fused.make_fused_score(spec, cost, t, precision, interpret=SMOKE, **kw)
+    score = make_variant_score(spec, cost, t, precision, shape, interpret=SMOKE)
     fn = jax.jit(score)
     jax.block_until_ready(fn(problem, cand, key))
     host = times_ms(lambda: jax.block_until_ready(fn(problem, cand, key)))
     line["score_host_ms"] = round(float(np.median(host)), 4)
     line["score_dev_ms"] = round(device_ms(lambda p, c: score(p, c, key), (problem, cand)), 4)
     line["prepare_dev_ms"] = round(device_ms(score.prepare, (problem, cand)), 4)
-    one = fused.make_fused_score(spec, cost, 1, precision, interpret=SMOKE, **kw)
+    one = make_variant_score(spec, cost, 1, precision, shape, interpret=SMOKE)
     line["score_t1_dev_ms"] = round(device_ms(lambda p, c: one(p, c, key), (problem, cand)), 4)
     line["step_dev_ms"] = round((line["score_dev_ms"] - line["score_t1_dev_ms"]) / (t - 1), 4)
     line["device"] = jax.devices()[0].device_kind
@@ -209,16 +186,16 @@ def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None)
     own = ref_path is None
     if own:
         ref_path = os.path.join(tempfile.mkdtemp(), "ref.npz")
-        subprocess.run([sys.executable, __file__, "--reference", ref_path], check=True)
+        subprocess.run([*SELF, "--reference", ref_path], check=True, cwd=ROOT)
     import numpy as np
 
     xla = float(np.load(ref_path)["p50"])
     print(json.dumps({"shape": "xla_fp32_score", "p50_ms": round(xla, 4)}), flush=True)
     lines = []
     for sh in shapes:
-        cmd = [sys.executable, __file__, "--one", sh, "--precision", precision, "--ref", ref_path]
+        cmd = [*SELF, "--one", sh, "--precision", precision, "--ref", ref_path]
         try:
-            out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+            out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT)
             found = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
             if found:
                 line = json.loads(found[-1])
@@ -230,16 +207,14 @@ def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None)
         print(json.dumps(line), flush=True)
         lines.append(line)
     ok = [ln for ln in lines if "p50_ms" in ln and ln["choice_rel_err"] <= 1e-3]
-    print(f"\n{'shape':<18}{'dev ms':>9}{'p50 ms':>9}{'p99 ms':>9}{'B=10 ms':>9}{'max err':>10}"
-          f"{'choice':>9}")  # fmt: skip
+    cols = [("shape", "shape", "<18"), ("dev_ms", "dev ms", ">9.3f"),
+            ("p50_ms", "p50 ms", ">9.3f"), ("p99_ms", "p99 ms", ">9.3f"),
+            ("b10_p50_ms", "B=10 ms", ">9.3f"), ("max_rel_err", "max err", ">10.2g"),
+            ("choice_rel_err", "choice", ">9.2g")]  # fmt: skip
+    print("\n" + table([ln for ln in lines if "p50_ms" in ln], cols))
     for ln in lines:
         if "p50_ms" not in ln:
             print(f"{ln['shape']:<18}  {ln['error'][:70]}")
-            continue
-        b10 = ln.get("b10_p50_ms", float("nan"))
-        dev = ln.get("dev_ms", float("nan"))
-        print(f"{ln['shape']:<18}{dev:>9.3f}{ln['p50_ms']:>9.3f}{ln['p99_ms']:>9.3f}{b10:>9.3f}"
-              f"{ln['max_rel_err']:>10.2g}{ln['choice_rel_err']:>9.2g}")  # fmt: skip
     if ok:
         best = min(ok, key=rank)
         print(json.dumps({"best": best["shape"], "p50_ms": best["p50_ms"], "xla_p50_ms": xla}))

@@ -39,8 +39,8 @@ want() { [[ " $STEPS " == *" $1 "* ]]; }
 # the fastest device time of the last sweep (H200, 0.695 ms plans): swish on one MUFU op
 TILE=${TILE:-64x4x1x2xbloopxtanh}
 CMDBUF=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL
-MPC="python3 benchmarks/mpc_throughput.py --tile $TILE --reps 300 --budget-s 3"
-PROF="python3 benchmarks/plan_profile.py --backend pallas --precision bfloat16 --tile $TILE"
+MPC="python3 -m benchmarks.mpc_throughput --tile $TILE --reps 300 --budget-s 3"
+PROF="python3 -m benchmarks.plan_profile --backend pallas --precision bfloat16 --tile $TILE"
 
 if want mpc; then  # W in bf16: ours vs PyTorch eager and CUDA-graph, same process
   step mpc 90 $MPC --impls jax_pallas,jax,torch_eager,torch_graph --precisions bfloat16
@@ -55,7 +55,7 @@ if want compile; then  # torch.compile max-autotune at bf16, with our bf16 plan 
   step compile 140 $MPC --impls jax_pallas,torch_compile --precisions bfloat16
 fi
 if want flights; then  # the fused kernel in batched flights, one launch a step for the batch
-  step flights 90 python3 benchmarks/batched_flights.py --backend pallas --precision bfloat16 \
+  step flights 90 python3 -m benchmarks.batched_flights --backend pallas --precision bfloat16 \
     --flights 1 10 64 --steps 50
 fi
 if want mpc32; then  # tf32 and fp32 (the tf32 kernel last: its compile is the unknown)
@@ -68,11 +68,11 @@ if want compile_tf32; then
   step compile_tf32 120 $MPC --impls jax_pallas,torch_compile --precisions tf32
 fi
 if want flights_xla; then  # the XLA rollout in the same flights (the paper run's path today)
-  step flights_xla 60 python3 benchmarks/batched_flights.py --backend xla --precision bfloat16 \
+  step flights_xla 60 python3 -m benchmarks.batched_flights --backend xla --precision bfloat16 \
     --flights 1 10 --steps 50
 fi
 if want sim; then  # as flights fly: from the floor, takeoff ramp, floor model on (both sims)
-  step sim 150 python3 benchmarks/sim_throughput.py --backends fast,crazyflow --start floor \
+  step sim 150 python3 -m benchmarks.sim_throughput --backends fast,crazyflow --start floor \
     --batches 1024,131072 --crazyflow-python python3
 fi
 echo "logs in $OUT"

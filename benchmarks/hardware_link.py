@@ -7,8 +7,8 @@ Starts the simulated Crazyflie (``sim/udp_crazyflie.py``, C physics) on a free l
 Prints one JSON line and a Markdown table row set to paste under "Hardware link" in
 ``benchmarks/RESULTS.md``::
 
-    python benchmarks/hardware_link.py --seconds 60 --hz 100
-    python benchmarks/hardware_link.py --seconds 10 --loss-permille 20 --latency-ms 3
+    python -m benchmarks.hardware_link --seconds 60 --hz 100
+    python -m benchmarks.hardware_link --seconds 10 --loss-permille 20 --latency-ms 3
 """
 
 from __future__ import annotations
@@ -17,17 +17,13 @@ import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from mbrl_jax.hardware import linkstats  # noqa: E402
-from mbrl_jax.hardware.pd import AttitudePD  # noqa: E402
-from mbrl_jax.hardware.session import run_flights  # noqa: E402
-from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults  # noqa: E402
+from mbrl_jax.hardware import linkstats
+from mbrl_jax.hardware.pd import AttitudePD
+from mbrl_jax.hardware.session import run_flights
+from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults
 
 
 def main() -> None:

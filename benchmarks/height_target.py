@@ -11,29 +11,25 @@ multistep_rmse`). Prints JSON lines and a table.
 
 Usage::
 
-    python benchmarks/height_target.py outputs/hover_height/<date>/dataset.npz
+    python -m benchmarks.height_target outputs/hover_height/<date>/dataset.npz
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mbrl_jax import config as C  # noqa: E402
-from mbrl_jax.data import dataset as ds_lib  # noqa: E402
-from mbrl_jax.data.history import stack_history  # noqa: E402
-from mbrl_jax.experiment.evaluation import multistep_rmse  # noqa: E402
-from mbrl_jax.models.dynamics import make_dynamics  # noqa: E402
-from mbrl_jax.training import dynamics_spec, fit  # noqa: E402
-from mbrl_jax.training.config import as_train_config  # noqa: E402
+from mbrl_jax import config as C
+from mbrl_jax.data import dataset as ds_lib
+from mbrl_jax.data.history import stack_history
+from mbrl_jax.experiment.evaluation import multistep_rmse
+from mbrl_jax.models.dynamics import make_dynamics
+from mbrl_jax.training import dynamics_spec, fit
+from mbrl_jax.training.config import as_train_config
 
 
 def score(target: str, train, test, cfg, horizon: int, seed: int) -> dict:

@@ -21,10 +21,10 @@ simulator's true state. ``--refly R --fly F`` flies ``F`` flights with the run's
 ``R`` as it is (``--overrides`` may change the sim, cost or planner): airborne time, the true
 attitude, how far and fast the body drifted and each flight's mean true and logged tilt.
 
-    python benchmarks/model_error.py /tmp/run --overrides experiment=hover_height
-    python benchmarks/model_error.py /tmp/run --rollout 3 --fly 5 \
+    python -m benchmarks.model_error /tmp/run --overrides experiment=hover_height
+    python -m benchmarks.model_error /tmp/run --rollout 3 --fly 5 \
         --levers base= ep300=train.epochs=300 "big=model.hidden=[250,250]"
-    python benchmarks/model_error.py /tmp/run --refly 5 --fly 5 --overrides \
+    python -m benchmarks.model_error /tmp/run --refly 5 --fly 5 --overrides \
         experiment=hover_height sim.thrust_scale_std=0
 
 Prints one JSON line per (model, phase), then a short table.
@@ -37,29 +37,26 @@ import csv
 import dataclasses
 import json
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mbrl_jax import config as C  # noqa: E402
-from mbrl_jax.data import dataset as ds_lib  # noqa: E402
-from mbrl_jax.data.history import next_state_channels, stack_history  # noqa: E402
-from mbrl_jax.experiment.flights import fly, mpc_flight_policy, random_flight_policy  # noqa: E402
-from mbrl_jax.models.dynamics import make_dynamics  # noqa: E402
-from mbrl_jax.planning.base import p_eq_array  # noqa: E402
-from mbrl_jax.planning.controller import make_policy  # noqa: E402
-from mbrl_jax.planning.costs import make_cost, trajectory_cost  # noqa: E402
-from mbrl_jax.training import dynamics_spec, fit  # noqa: E402
-from mbrl_jax.training.checkpoint import CheckpointManager  # noqa: E402
-from mbrl_jax.training.config import as_train_config  # noqa: E402
-from sim import constants  # noqa: E402
-from sim.collect import trajectory_to_dataset  # noqa: E402
-from sim.episode import episode_steps, takeoff_schedule  # noqa: E402
-from sim.fast_env import make_env  # noqa: E402
+from mbrl_jax import config as C
+from mbrl_jax.data import dataset as ds_lib
+from mbrl_jax.data.history import next_state_channels, stack_history
+from mbrl_jax.experiment.flights import fly, mpc_flight_policy, random_flight_policy
+from mbrl_jax.models.dynamics import make_dynamics
+from mbrl_jax.planning.base import p_eq_array
+from mbrl_jax.planning.controller import make_policy
+from mbrl_jax.planning.costs import make_cost, trajectory_cost
+from mbrl_jax.training import dynamics_spec, fit
+from mbrl_jax.training.checkpoint import CheckpointManager
+from mbrl_jax.training.config import as_train_config
+from sim import constants
+from sim.collect import trajectory_to_dataset
+from sim.episode import episode_steps, takeoff_schedule
+from sim.fast_env import make_env
 
 DIMS = {"roll": 3, "pitch": 4, "wx": 0, "wy": 1}
 

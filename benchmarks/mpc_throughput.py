@@ -32,10 +32,10 @@ fastest PyTorch plan at the same precision only.
 
 Usage::
 
-    python benchmarks/mpc_throughput.py --quick          # W only, few reps (< 1 min on 2 CPUs)
-    python benchmarks/mpc_throughput.py                  # W, all implementations
-    python benchmarks/mpc_throughput.py --matrix         # + the issue-6 matrix (one axis at a time)
-    python benchmarks/mpc_throughput.py --matrix full    # + the full product (long)
+    python -m benchmarks.mpc_throughput --quick          # W only, few reps (< 1 min on 2 CPUs)
+    python -m benchmarks.mpc_throughput                  # W, all implementations
+    python -m benchmarks.mpc_throughput --matrix         # + the issue-6 matrix (one axis at a time)
+    python -m benchmarks.mpc_throughput --matrix full    # + the full product (long)
 
 Numbers are printed, never asserted.
 """
@@ -47,44 +47,29 @@ import dataclasses
 import itertools
 import json
 import os
-import platform
 import sys
 import time
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # leave GPU memory for torch
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mbrl_jax.experiment.sharding import use_cpu_devices  # noqa: E402
-from mbrl_jax.models.dynamics import DynamicsSpec, Normalizer, make_dynamics  # noqa: E402
-from mbrl_jax.models.ensemble import member_weights  # noqa: E402
-from mbrl_jax.planning.base import batch_planner, grid_bounds  # noqa: E402
-from mbrl_jax.planning.config import (  # noqa: E402
+from benchmarks.common import device_name, emit, timeit
+from benchmarks.workload import Case, make_problem
+from mbrl_jax.experiment.sharding import use_cpu_devices
+from mbrl_jax.models.dynamics import DynamicsSpec
+from mbrl_jax.models.ensemble import member_weights
+from mbrl_jax.planning.base import batch_planner, grid_bounds
+from mbrl_jax.planning.config import (
     PLANNER_CONFIGS,
     CostConfig,
     RandomShooterConfig,
 )
-from mbrl_jax.planning.costs import make_cost  # noqa: E402
-from mbrl_jax.planning.random_shooter import sample_candidates  # noqa: E402
-from mbrl_jax.planning.registry import make_model_planner  # noqa: E402
-from mbrl_jax.planning.rollout import ModelProblem, make_rollout  # noqa: E402
-
-
-@dataclasses.dataclass(frozen=True)
-class Case:
-    n: int = 5000
-    t: int = 12
-    e: int = 5
-    b: int = 1
-    planner: str = "random_shooter"
-    propagation: str = "mean"
-
-    @property
-    def is_w(self) -> bool:
-        return self == Case()
+from mbrl_jax.planning.costs import make_cost
+from mbrl_jax.planning.random_shooter import sample_candidates
+from mbrl_jax.planning.registry import make_model_planner
+from mbrl_jax.planning.rollout import ModelProblem, make_rollout
 
 
 def model_flops(case: Case, spec: DynamicsSpec, iterations: int = 1) -> float:
@@ -93,49 +78,6 @@ def model_flops(case: Case, spec: DynamicsSpec, iterations: int = 1) -> float:
     per_row = 2 * sum(a * b for a, b in itertools.pairwise(dims))
     rows = (case.e if case.propagation == "mean" else 1) * case.n * case.b
     return float(per_row * rows * case.t * iterations)
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    if d.platform == "cpu":
-        return f"cpu: {platform.processor() or platform.machine()} x{os.cpu_count()}"
-    return f"{d.platform}: {d.device_kind}"
-
-
-def make_problem(spec: DynamicsSpec, seed: int = 0):
-    """Random-init ensemble, a plausible normaliser and a hover-like history."""
-    model = make_dynamics(spec)
-    params = model.init(jax.random.key(seed))
-    k = jax.random.split(jax.random.key(seed + 1), 3)
-    s, sx = spec.state_dim, spec.in_state_dim
-    norm = Normalizer(
-        state_mean=jnp.zeros(sx).at[8].set(9.81),
-        state_std=jnp.concatenate([jnp.full(3, 20.0), jnp.full(3, 5.0), jnp.full(sx - 6, 2.0)]),
-        action_low=jnp.full(4, 20000.0),
-        action_high=jnp.full(4, 65535.0),
-        target_mean=0.1 * jax.random.normal(k[0], (s,)),
-        target_std=jnp.concatenate([jnp.full(3, 20.0), jnp.full(3, 1.0), jnp.full(s - 6, 2.0)]),
-    )
-    states = jax.random.normal(k[1], (spec.history, sx)) * jnp.asarray(norm.state_std) * 0.3
-    past = 36344.0 + 500.0 * jax.random.normal(k[2], (spec.history - 1, 4))
-    return model, params, norm, states, past
-
-
-def timeit(fn, reps: int, warmup: int = 2, budget_s: float = 1e9, min_reps: int = 3) -> np.ndarray:
-    """Per-call wall times in ms of ``fn()`` (which must block until its result is ready).
-
-    Stops early once ``budget_s`` seconds are spent and at least ``min_reps`` calls are timed.
-    """
-    for _ in range(warmup):
-        fn()
-    out, start = [], time.perf_counter()
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-        if time.perf_counter() - start > budget_s and len(out) >= min_reps:
-            break
-    return np.asarray(out)
 
 
 def record(impl, case, precision, ms, flops, device, **extra):
@@ -158,11 +100,7 @@ def record(impl, case, precision, ms, flops, device, **extra):
         "tflops": round(flops / (p50 * 1e-3) / 1e12, 4),
         **extra,
     }
-    print(json.dumps(line), flush=True)
-    if OUT_FILE[0]:
-        with open(OUT_FILE[0], "a") as f:
-            f.write(json.dumps(line) + "\n")
-    return line
+    return emit(line, OUT_FILE[0])
 
 
 OUT_FILE = [None]  # --out: JSON lines are appended as they are measured
@@ -408,8 +346,10 @@ TUNE_TIMEOUT_S = 75.0
 
 def tune(device, precisions, shapes_arg=None):
     """Fused-kernel launch shapes on W (:mod:`benchmarks.fused_tune`, one process per shape);
-    the fastest that passes the 1e-3 choice check becomes :data:`fused.TILE` for this run."""
+    the fastest that passes the 1e-3 choice check is used for the rest of this run
+    (:func:`benchmarks.fused_variants.use_tile`)."""
     from benchmarks import fused_tune
+    from benchmarks.fused_variants import use_tile
 
     best = None
     for prec in (p for p in precisions if p != "float32"):
@@ -419,7 +359,7 @@ def tune(device, precisions, shapes_arg=None):
                 if best is None or fused_tune.rank(ln) < fused_tune.rank(best):
                     best = ln
     if best:
-        tile = fused_tune.use_tile(best["shape"])
+        tile = str(use_tile(best["shape"]))
         print(json.dumps({"tune_best": tile, "precision": best["precision"],
                           "p50_ms": best["p50_ms"], "device": device}), flush=True)  # fmt: skip
 
@@ -628,9 +568,9 @@ def main(argv=None):
     OUT_FILE[0] = args.out
     PREPARED[0] = not args.raw_params
     if args.tile:  # e.g. the best of ``fused_tune.py --breakdown`` earlier in the same session
-        from benchmarks.fused_tune import use_tile
+        from benchmarks.fused_variants import use_tile
 
-        print(json.dumps({"tile": use_tile(args.tile)}), flush=True)
+        print(json.dumps({"tile": str(use_tile(args.tile))}), flush=True)
     if args.floors:
         guarded(floors, device)
     if args.tune and gpu:

@@ -20,9 +20,9 @@ Flights start on the floor with the project's takeoff (``sim.episode.TakeoffProf
 planner's ``p_eq``), as :func:`mbrl_jax.experiment.flights.fly` flies them; the table reads the
 true state of the sim (airborne time, reasons, RMS pitch & roll and height while airborne).
 
-    python benchmarks/oracle_mpc.py --flights 5 --num-samples 400 --horizon 12
-    python benchmarks/oracle_mpc.py --cost hover_height --sim obs_latency_s=0 cmd_delay_s=0
-    python benchmarks/oracle_mpc.py --cost hover_height --planner mppi --num-samples 300 \
+    python -m benchmarks.oracle_mpc --flights 5 --num-samples 400 --horizon 12
+    python -m benchmarks.oracle_mpc --cost hover_height --sim obs_latency_s=0 cmd_delay_s=0
+    python -m benchmarks.oracle_mpc --cost hover_height --planner mppi --num-samples 300 \
         --rate-weight 0.1 --flights 3     # the configuration that reached the 10 s cap
 
 Prints one JSON line per configuration, then a short table.

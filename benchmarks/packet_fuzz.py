@@ -19,8 +19,8 @@ cflib raises ``struct.error`` on a short payload (its packet handler logs and dr
 decoder must raise :class:`~mbrl_jax.hardware.packets.PacketError` or return a sample whose
 values are all finite; anything else is a crash::
 
-    python benchmarks/packet_fuzz.py            # 10,000 each
-    python benchmarks/packet_fuzz.py --n 2000 --side host
+    python -m benchmarks.packet_fuzz            # 10,000 each
+    python -m benchmarks.packet_fuzz --n 2000 --side host
 """
 
 from __future__ import annotations
@@ -32,16 +32,12 @@ import platform
 import select
 import socket
 import struct
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from mbrl_jax.hardware import packets  # noqa: E402
+from mbrl_jax.hardware import packets
 
 CMD_HEADER = (packets.PORT_PLATFORM << 4) | (3 << 2) | packets.CHANNEL_APP
 ECHO_HEADER = (15 << 4) | (3 << 2) | 0

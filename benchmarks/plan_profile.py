@@ -14,10 +14,10 @@ threads that ran them, so with two devices it can exceed the wall time).
 
 Usage::
 
-    python benchmarks/plan_profile.py                                    # W, bf16, xla
-    python benchmarks/plan_profile.py --backend pallas --precision bfloat16   # on a GPU
-    python benchmarks/plan_profile.py --quick                            # tiny, seconds
-    python benchmarks/plan_profile.py --backend pallas --mode step      # MPCController.act
+    python -m benchmarks.plan_profile                                    # W, bf16, xla
+    python -m benchmarks.plan_profile --backend pallas --precision bfloat16   # on a GPU
+    python -m benchmarks.plan_profile --quick                            # tiny, seconds
+    python -m benchmarks.plan_profile --backend pallas --mode step      # MPCController.act
 
 ``--mode step`` times the controller's control step (one dispatch: host observation in, PWMs
 back on the host); ``--prepared`` plans on the rollout's prepared model (no model folding in
@@ -34,16 +34,12 @@ import glob
 import gzip
 import json
 import os
-import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import jax
 
-import jax  # noqa: E402
-
-from mbrl_jax.experiment.sharding import use_cpu_devices  # noqa: E402
+from mbrl_jax.experiment.sharding import use_cpu_devices
 
 HOST_WRAPPERS = ("ThunkExecutor", "PjitFunction", "TaskDispatcher", "SlinkyThreadPool")
 
@@ -140,9 +136,9 @@ def build(args):
     folded in every plan) or, with ``--prepared``, on the rollout's prepared model; ``--mode
     step``: :class:`~mbrl_jax.planning.controller.MPCController`'s ``act``, one dispatch a
     control step (host observation in, history update, plan, PWMs back on the host)."""
-    import mpc_throughput as M
     import numpy as np
 
+    from benchmarks import mpc_throughput as M
     from mbrl_jax.models.dynamics import DynamicsSpec
     from mbrl_jax.planning.config import CostConfig
     from mbrl_jax.planning.controller import MPCController
@@ -195,7 +191,7 @@ def main(argv=None):
     if a.plans < 1:
         ap.error("--plans must be >= 1")
     if a.tile:
-        from benchmarks.fused_tune import use_tile
+        from benchmarks.fused_variants import use_tile
 
         use_tile(a.tile)
     try:

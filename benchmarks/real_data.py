@@ -27,9 +27,9 @@ not the accuracy).
 
 Usage::
 
-    python benchmarks/real_data.py                   # E=5 2x250, default vs paper (~1-2 min)
-    python benchmarks/real_data.py --quick
-    python benchmarks/real_data.py --set train.weight_decay=1e-4 --variants default
+    python -m benchmarks.real_data                   # E=5 2x250, default vs paper (~1-2 min)
+    python -m benchmarks.real_data --quick
+    python -m benchmarks.real_data --set train.weight_decay=1e-4 --variants default
 """
 
 from __future__ import annotations
@@ -37,20 +37,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
-
-from mbrl_jax.data.dataset import PITCH, ROLL, STATE_NAMES, TransitionDataset  # noqa: E402
-from mbrl_jax.data.dynamicslearn import import_csv  # noqa: E402
-from mbrl_jax.data.history import Stacked, history_rows, stack_history  # noqa: E402
-from mbrl_jax.models.dynamics import (  # noqa: E402
+from mbrl_jax.data.dataset import PITCH, ROLL, STATE_NAMES, TransitionDataset
+from mbrl_jax.data.dynamicslearn import import_csv
+from mbrl_jax.data.history import Stacked, history_rows, stack_history
+from mbrl_jax.models.dynamics import (
     DynamicsSpec,
     fit_normalizer,
     make_dynamics,
@@ -58,7 +55,7 @@ from mbrl_jax.models.dynamics import (  # noqa: E402
     normalize_input,
     raw_targets,
 )
-from mbrl_jax.training import TrainConfig, as_train_config, dynamics_spec, fit  # noqa: E402
+from mbrl_jax.training import TrainConfig, as_train_config, dynamics_spec, fit
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "benchmarks", "data", "crazyflie_real_flights_train.csv")

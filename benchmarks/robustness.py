@@ -1,8 +1,8 @@
 """One set of defaults on robots unlike the nominal one: takeoff, and (``--learn``) learning.
 
-    python benchmarks/robustness.py                 # takeoff of every variant, 256 flights each
-    python benchmarks/robustness.py --quick         # 32 flights each (CI smoke)
-    python benchmarks/robustness.py --learn --variants nominal,heavy15   # + the main job each
+    python -m benchmarks.robustness                 # takeoff of every variant, 256 flights each
+    python -m benchmarks.robustness --quick         # 32 flights each (CI smoke)
+    python -m benchmarks.robustness --learn --variants nominal,heavy15   # + the main job each
 
 Each variant is a set of :class:`sim.config.SimConfig` overrides (body, motors, battery, sensors,
 radio timing). The takeoff part flies the default :class:`sim.episode.TakeoffProfile` of the

@@ -23,8 +23,8 @@ Crazyflie decides the motors every <= 2 ms, the firmware every 1 ms.)
 them, for the app packet and for the stock firmware's ``motorPowerSet`` parameter writes (one
 CRTP packet a command vs four). Prints one JSON line per row and a Markdown table::
 
-    python benchmarks/safety_latency.py                       # 50 flights x 4 kinds x 50, 100 Hz
-    python benchmarks/safety_latency.py --flights 10 --hz 50 --command-latency 500
+    python -m benchmarks.safety_latency                       # 50 flights x 4 kinds x 50, 100 Hz
+    python -m benchmarks.safety_latency --flights 10 --hz 50 --command-latency 500
 """
 
 from __future__ import annotations
@@ -34,20 +34,16 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from mbrl_jax.hardware import packets  # noqa: E402
-from mbrl_jax.hardware.pd import AttitudePD  # noqa: E402
-from mbrl_jax.hardware.safety import StopReason  # noqa: E402
-from mbrl_jax.hardware.session import run_flights  # noqa: E402
-from sim.udp_launcher import (  # noqa: E402
+from mbrl_jax.hardware import packets
+from mbrl_jax.hardware.pd import AttitudePD
+from mbrl_jax.hardware.safety import StopReason
+from mbrl_jax.hardware.session import run_flights
+from sim.udp_launcher import (
     FaultyController,
     SimServer,
     first_zero,

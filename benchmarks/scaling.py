@@ -1,8 +1,8 @@
 """Scaling of batched simulated flights with MPC over the GPUs of one host (issue 7).
 
-    python benchmarks/scaling.py          # B=1024 flights, N=1000, E=5 on 1, 2, 4, 8 devices
-    python benchmarks/scaling.py --quick          # small, for a CPU
-    XLA_FLAGS=--xla_force_host_platform_device_count=4 python benchmarks/scaling.py --quick
+    python -m benchmarks.scaling          # B=1024 flights, N=1000, E=5 on 1, 2, 4, 8 devices
+    python -m benchmarks.scaling --quick          # small, for a CPU
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 python -m benchmarks.scaling --quick
 
 For each device count k (1, 2, 4, 8 up to what the host has) it flies B flights at once with the
 batched sim and batched planner sharded over the first k devices
@@ -15,13 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 
 import jax
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from batched_flights import build, measure  # noqa: E402
+from benchmarks.batched_flights import build, measure
 
 FULL = dict(flights=1024, samples=1000, members=5, hidden=250, horizon=12, steps=50, chunk=25)
 QUICK = dict(flights=16, samples=64, members=2, hidden=32, horizon=6, steps=20, chunk=10)

@@ -1,8 +1,8 @@
 """Physics and control steps per second of every sim backend over batch sizes (JSON lines + table).
 
-    python benchmarks/sim_throughput.py --quick            # CPU, about a minute
-    python benchmarks/sim_throughput.py --batches 1,256,4096 --backends fast,crazyflow
-    python benchmarks/sim_throughput.py --batches 1024,16384,131072 --mjx-batches 1024,16384 \
+    python -m benchmarks.sim_throughput --quick            # CPU, about a minute
+    python -m benchmarks.sim_throughput --batches 1,256,4096 --backends fast,crazyflow
+    python -m benchmarks.sim_throughput --batches 1024,16384,131072 --mjx-batches 1024,16384 \
         --crazyflow-python python3                         # one GPU
 
 Backends: ``fast`` (pure-JAX env; every sensor and radio term on: IMU noise with growth, lpf2p
@@ -31,15 +31,12 @@ import os
 # mujoco's import of a broken EGL raises AttributeError; "disable" skips the GL context import.
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
+import argparse
+import json
+import subprocess
+import time
 
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import numpy as np
 
 # Runs in crazyflow's interpreter: argv = batches (comma-separated), steps per call, reps, calls,
 # min seconds of timed calls (small batches get more calls, as ours do in _time_calls), start

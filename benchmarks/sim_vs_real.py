@@ -16,28 +16,24 @@ ratio sim/real of that residual (``ratio``; the calibration target is 0.67-1.5).
 
 Usage::
 
-    python benchmarks/sim_vs_real.py
-    python benchmarks/sim_vs_real.py --sim-set accel_vibration=1.2 gyro_vibration_dps=3.0
+    python -m benchmarks.sim_vs_real
+    python -m benchmarks.sim_vs_real --sim-set accel_vibration=1.2 gyro_vibration_dps=3.0
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import numpy as np
+from omegaconf import OmegaConf
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-
-from benchmarks.real_data import DATA, _parse_value, fit_ridge  # noqa: E402
-from mbrl_jax.data.dataset import STATE_NAMES, YAW, TransitionDataset  # noqa: E402
-from mbrl_jax.data.dynamicslearn import import_csv  # noqa: E402
-from mbrl_jax.data.history import stack_history  # noqa: E402
-from mbrl_jax.models.dynamics import DynamicsSpec, raw_targets  # noqa: E402
+from benchmarks.real_data import DATA, _parse_value, fit_ridge
+from mbrl_jax.data.dataset import STATE_NAMES, YAW, TransitionDataset
+from mbrl_jax.data.dynamicslearn import import_csv
+from mbrl_jax.data.history import stack_history
+from mbrl_jax.models.dynamics import DynamicsSpec, raw_targets
 
 HZ = 25.0
 

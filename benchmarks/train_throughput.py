@@ -26,8 +26,8 @@ cores (``--torch-threads 1`` avoids that), so compare lines taken on a quiet mac
 
 Usage::
 
-    python benchmarks/train_throughput.py            # full: 60 epochs (a few minutes on 2 cores)
-    python benchmarks/train_throughput.py --quick    # 4 epochs, under a minute on 2 cores
+    python -m benchmarks.train_throughput            # full: 60 epochs (a few minutes on 2 cores)
+    python -m benchmarks.train_throughput --quick    # 4 epochs, under a minute on 2 cores
 """
 
 from __future__ import annotations
@@ -35,32 +35,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mbrl_jax.data.history import Stacked  # noqa: E402
-from mbrl_jax.models.dynamics import DynamicsSpec, fit_normalizer, make_dynamics  # noqa: E402
-from mbrl_jax.models.ensemble import member_weights  # noqa: E402
-from mbrl_jax.training import TrainConfig, make_trainer  # noqa: E402
-from mbrl_jax.training.trainer import bucket_size, pad_rows  # noqa: E402
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return f"{platform.processor() or 'cpu'} ({os.cpu_count()} cores)"
+from benchmarks.common import cpu_name
+from mbrl_jax.data.history import Stacked
+from mbrl_jax.models.dynamics import DynamicsSpec, fit_normalizer, make_dynamics
+from mbrl_jax.models.ensemble import member_weights
+from mbrl_jax.training import TrainConfig, make_trainer
+from mbrl_jax.training.trainer import bucket_size, pad_rows
 
 
 def device_name() -> str:

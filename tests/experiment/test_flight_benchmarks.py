@@ -15,7 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def _run(script, *args, devices=1):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env["XLA_FLAGS"] = xla_flags(f"--xla_force_host_platform_device_count={devices}")
-    cmd = [sys.executable, os.path.join(ROOT, "benchmarks", script), *args]
+    cmd = [sys.executable, "-m", f"benchmarks.{script}", *args]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     rows = [json.loads(ln) for ln in p.stdout.splitlines() if ln.startswith("{")]
@@ -23,7 +23,7 @@ def _run(script, *args, devices=1):
 
 
 def test_batched_flights_quick_reports_each_batch_size():
-    rows, out = _run("batched_flights.py", "--quick", "--flights", "2", "3", "--steps", "20")
+    rows, out = _run("batched_flights", "--quick", "--flights", "2", "3", "--steps", "20")
     assert [r["B"] for r in rows] == [2, 3]
     for r in rows:
         assert (r["N"], r["E"], r["T"]) == (200, 2, 12) and r["device"]
@@ -32,7 +32,7 @@ def test_batched_flights_quick_reports_each_batch_size():
 
 
 def test_scaling_quick_runs_sharded_over_two_devices():
-    rows, out = _run("scaling.py", "--quick", devices=2)
+    rows, out = _run("scaling", "--quick", devices=2)
     assert [r["num_devices"] for r in rows] == [1, 2]
     assert rows[0]["efficiency"] == 1.0 and rows[1]["efficiency"] > 0
     assert all(r["flight_steps_per_s"] > 0 and r["B"] == 16 for r in rows)

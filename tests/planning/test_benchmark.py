@@ -13,7 +13,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 def test_benchmark_emits_json_lines(capsys):
-    sys.path.insert(0, ROOT)
     try:
         from benchmarks import mpc_throughput
     except ImportError as err:  # pragma: no cover
@@ -36,7 +35,6 @@ def test_torch_baselines_match_our_costs_and_headline_is_same_precision(capsys):
     """PyTorch eager at fp32 and bf16 on the CPU: costs checked against ours (cross-check and each
     plan's returned cost), and a headline per precision against PyTorch at that precision."""
     pytest.importorskip("torch")
-    sys.path.insert(0, ROOT)
     from benchmarks import mpc_throughput
 
     args = ["--quick", "--workload", "40,3,2", "--impls", "jax,torch_eager", "--reps", "2"]
@@ -63,7 +61,6 @@ def test_torch_baselines_match_our_costs_and_headline_is_same_precision(capsys):
 def test_a_baseline_with_other_costs_fails_the_check():
     """The plan check raises when a baseline's returned cost is not ours for its action."""
     pytest.importorskip("torch")
-    sys.path.insert(0, ROOT)
     import numpy as np
 
     from benchmarks import mpc_throughput as M
@@ -83,10 +80,10 @@ def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
     """The CLI (fresh process) makes 2 CPU devices: ``jax`` splits each plan, ``jax_1dev`` not."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env["XLA_FLAGS"] = xla_flags()  # no inherited device count: --cpu-devices sets it
-    cmd = [sys.executable, os.path.join(ROOT, "benchmarks", "mpc_throughput.py"), "--quick"]
+    cmd = [sys.executable, "-m", "benchmarks.mpc_throughput", "--quick"]
     cmd += ["--workload", "41,3,2", "--impls", "jax,jax_1dev", "--reps", "2"]
     cmd += ["--precisions", "float32", "--cpu-devices", "2"]
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     rows = [json.loads(ln) for ln in p.stdout.splitlines() if ln.startswith('{"impl"')]
     assert {r["impl"]: r["devices"] for r in rows} == {"jax": 2, "jax_1dev": 1}
@@ -95,7 +92,6 @@ def test_benchmark_cli_splits_plans_over_one_virtual_device_per_core():
 
 def test_plan_profile_summarises_a_trace(capsys):
     """``plan_profile.py --quick``: a real profiler trace of 3 plans, per-op rows, a summary."""
-    sys.path.insert(0, ROOT)
     from benchmarks import plan_profile
 
     out = plan_profile.main(["--quick", "--devices", "1", "--cpu-devices", "1"])
@@ -109,7 +105,6 @@ def test_plan_profile_summarises_a_trace(capsys):
 
 
 def test_union_of_intervals():
-    sys.path.insert(0, ROOT)
     from benchmarks.plan_profile import union_us
 
     assert union_us([(0, 10), (5, 15), (20, 30), (21, 22)]) == 25
@@ -118,32 +113,21 @@ def test_union_of_intervals():
 
 def test_fused_tune_shape_grammar():
     """``rows x warps x stages x split x loop [x act]``: the act defaults to the exp form."""
-    sys.path.insert(0, ROOT)
-    from benchmarks.fused_tune import parse_shape
+    from benchmarks.fused_variants import Shape, parse_shape
+    from mbrl_jax.planning.fused import Tile
 
-    kw = parse_shape("64x4x1x2xbloopxtanh2")
-    assert kw == dict(block_rows=64, num_warps=4, num_stages=1, split=2, loop="bloop", act="tanh2")
-    assert parse_shape("128x8x1x2xcat")["act"] == "exp"
+    sh = parse_shape("64x4x1x2xbloopxtanh2")
+    assert sh == Shape(Tile(64, 4, 1, 2, "tanh2"), "bloop") and str(sh) == "64x4x1x2xbloopxtanh2"
+    assert parse_shape("128x8x1x2xcat").tile.act == "exp"
     with pytest.raises(ValueError, match="rows x warps"):
         parse_shape("64x4x1")
-
-    from benchmarks.fused_tune import use_tile
-    from mbrl_jax.planning import fused
-
-    saved = dict(fused.TILE)
-    try:
-        assert use_tile("32x4x1x1xcatxtanh") is fused.TILE
-        assert fused.TILE == dict(
-            block_rows=32, num_warps=4, num_stages=1, split=1, loop="cat", act="tanh"
-        )
-    finally:
-        fused.TILE.update(saved)
+    with pytest.raises(ValueError, match="unknown loop"):
+        parse_shape("64x4x1x2xspin")
 
 
 def test_idle_split_from_annotations():
     """``host_gaps``: per call, launch = call start to first kernel, between = gaps between its
     kernels, tail = last kernel's end to the call's end (ms per call)."""
-    sys.path.insert(0, ROOT)
     from benchmarks.plan_profile import ANNOTATION, host_gaps
 
     calls = [{"name": ANNOTATION, "ts": 0, "dur": 100}, {"name": ANNOTATION, "ts": 200, "dur": 50}]

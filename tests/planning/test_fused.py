@@ -10,7 +10,7 @@ import pytest
 from mbrl_jax.planning.base import batch_planner
 from mbrl_jax.planning.config import CostConfig, RandomShooterConfig
 from mbrl_jax.planning.costs import make_cost
-from mbrl_jax.planning.fused import cuda_target, make_fused_score, supports
+from mbrl_jax.planning.fused import Tile, cuda_target, make_fused_score, supports
 from mbrl_jax.planning.registry import make_model_planner, make_planner
 from mbrl_jax.planning.rollout import ModelProblem, make_rollout
 
@@ -19,53 +19,49 @@ from .conftest import build, history
 T = 3
 
 
-@pytest.mark.parametrize(
-    "split,loop,t",
-    [
-        (1, "unroll", T),
-        (1, "fori", 6),
-        (2, "stream", 6),
-        (2, "nloop", 6),
-        (2, "bloop", 6),
-        (2, "cat", 6),
-        (1, "cat", 3),
-    ],
-)
-def test_fused_score_matches_scan(split, loop, t):
-    """Feature blocks and the in-kernel loop (past the H-1 warm-up steps) change nothing."""
-    model, params, norm = build(extra_channels=("vbat",))  # extra channel: carried constant
-    cost = make_cost(CostConfig(action_weight=0.1, terminal_weight=2.0))
+def _assert_matches_scan(model, params, norm, cost, t, score, shapes):
+    """``score``'s costs are the XLA scan's (rtol 1e-5) for candidates of each of ``shapes``."""
     ref = jax.jit(make_rollout(model, cost, t, backend="xla").score)
-    score = make_fused_score(
-        model.spec, cost, t, "float32", block_rows=16, interpret=True, split=split, loop=loop
-    )
     got = jax.jit(score)
     problem = ModelProblem(params, norm, *history(model.spec))
-    for shape in [(24, 1, 4), (24, t, 4)]:  # constant and time-varying candidates
+    for shape in shapes:
         acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(1), shape)
         want = ref(problem, acts, jax.random.key(0))
         np.testing.assert_allclose(got(problem, acts, jax.random.key(0)), want, rtol=1e-5)
 
 
-@pytest.mark.parametrize("act,rtol", [("tanh", 1e-5), ("tanh2", 2e-2), ("exp", 1e-5)])
+def test_fused_score_matches_scan():
+    """The library's loop (feature blocks, the in-kernel loop past the H-1 warm-up steps) gives
+    the scan's fp32 costs: constant candidates with a carried extra channel, time-varying ones
+    on a model with a predicted height (S = 10) and a carried battery voltage (S' = 11); a cost
+    with a transition term is not the kernel's."""
+    t, tile = 6, Tile(block_rows=16)
+    cost = make_cost(CostConfig(action_weight=0.1, terminal_weight=2.0))
+    model, params, norm = build(extra_channels=("vbat",))  # extra channel: carried constant
+    score = make_fused_score(model.spec, cost, t, "float32", tile, interpret=True)
+    _assert_matches_scan(model, params, norm, cost, t, score, [(24, 1, 4)])
+    model, params, norm = build(
+        extra_channels=("zrange", "vbat"), state_dim=10, delta_dims=(3, 4, 5, 9)
+    )
+    cost = make_cost(CostConfig(terminal_weight=1.0), model.spec)
+    score = make_fused_score(model.spec, cost, t, "float32", tile, interpret=True)
+    _assert_matches_scan(model, params, norm, cost, t, score, [(24, t, 4)])
+    height = make_cost(CostConfig(name="hover_height"), model.spec)  # not the kernel's cost
+    assert not supports(model.spec, height, "mean")
+    with pytest.raises(ValueError, match="quadratic state cost"):
+        make_rollout(model, height, t, backend="pallas")
+
+
+@pytest.mark.parametrize("act,rtol", [("tanh2", 2e-2), ("exp", 1e-5)])
 def test_fused_swish_forms(act, rtol):
-    """The tanh forms of swish (PTX ``tanh.approx`` on a GPU; ``jnp.tanh`` in interpret mode)
-    give the scan's costs; ``tanh2`` rounds the tanh argument to bf16 first."""
+    """The other forms of swish (``tanh2`` rounds the tanh argument to bf16 first, ``exp`` is
+    ``x / (1 + exp(-x))``) give the scan's costs; the default ``tanh`` is every other test's."""
     model, params, norm = build()
     assert model.spec.activation == "swish"
     cost = make_cost(CostConfig())
     ref = jax.jit(make_rollout(model, cost, 5, backend="xla").score)
-    score = make_fused_score(
-        model.spec,
-        cost,
-        5,
-        "float32",
-        block_rows=16,
-        interpret=True,
-        split=2,
-        loop="bloop",
-        act=act,
-    )
+    tile = Tile(block_rows=16, act=act)
+    score = make_fused_score(model.spec, cost, 5, "float32", tile, interpret=True)
     problem = ModelProblem(params, norm, *history(model.spec))
     acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(2), (16, 1, 4))
     want = np.asarray(ref(problem, acts, jax.random.key(0)))
@@ -73,8 +69,33 @@ def test_fused_swish_forms(act, rtol):
     np.testing.assert_allclose(got, want, rtol=rtol)
     if act == "tanh2":  # the bf16 rounding is visible: not the exact function
         assert np.max(np.abs(got - want) / np.abs(want)) > 1e-6
+
+
+def test_bad_tiles_are_refused():
+    model, _, _ = build()
+    cost = make_cost(CostConfig())
     with pytest.raises(ValueError, match="unknown act"):
-        make_fused_score(model.spec, cost, 5, act="erf")
+        make_fused_score(model.spec, cost, 5, tile=Tile(act="erf"))
+    with pytest.raises(ValueError, match="power of two"):
+        make_fused_score(model.spec, cost, 5, tile=Tile(split=3))
+    with pytest.raises(ValueError, match="unknown precision"):
+        make_fused_score(model.spec, cost, 5, "float16")
+
+
+@pytest.mark.parametrize(
+    "shape,t_dim",
+    [("16x4x1x1xunroll", 1), ("16x4x1x1xfori", 5), ("16x4x1x2xstream", 1),
+     ("16x4x1x2xnloop", 5), ("16x4x1x2xcat", 5), ("16x4x1x1xcat", 1)],
+)  # fmt: skip
+def test_benchmark_loop_variants_match_scan(shape, t_dim):
+    """The benchmark-only loops (``benchmarks/fused_variants.py``), one compile each: constant
+    or time-varying candidates (``t_dim``) past the warm-up steps give the scan's costs."""
+    from benchmarks.fused_variants import make_variant_score
+
+    model, params, norm = build(extra_channels=("vbat",))
+    cost = make_cost(CostConfig(action_weight=0.1, terminal_weight=2.0))
+    score = make_variant_score(model.spec, cost, 5, "float32", shape, interpret=True)
+    _assert_matches_scan(model, params, norm, cost, 5, score, [(24, t_dim, 4)])
 
 
 def test_fused_planner_batched_and_bf16():
@@ -177,20 +198,20 @@ def test_batched_plan_is_one_kernel_launch(b):
     assert lowered.as_text().count("__gpu$xla.gpu.triton") == 1
 
 
-def test_fused_score_with_a_predicted_height_channel():
-    """The kernel is generic in the state width: a predicted height (S = 10) and a carried
-    battery voltage (S' = 11) score as the scan does; a cost with a transition term is not its."""
-    model, params, norm = build(
-        extra_channels=("zrange", "vbat"), state_dim=10, delta_dims=(3, 4, 5, 9)
-    )
-    cost = make_cost(CostConfig(terminal_weight=1.0), model.spec)
-    ref = jax.jit(make_rollout(model, cost, T, backend="xla").score)
-    got = jax.jit(make_fused_score(model.spec, cost, T, "float32", block_rows=16, interpret=True))
-    problem = ModelProblem(params, norm, *history(model.spec))
-    acts = 36000.0 + 3000.0 * jax.random.normal(jax.random.key(1), (24, T, 4))
-    want = ref(problem, acts, jax.random.key(0))
-    np.testing.assert_allclose(got(problem, acts, jax.random.key(0)), want, rtol=1e-5)
-    height = make_cost(CostConfig(name="hover_height"), model.spec)
-    assert not supports(model.spec, height, "mean")
-    with pytest.raises(ValueError, match="quadratic state cost"):
-        make_rollout(model, height, T, backend="pallas")
+def test_use_tile_switches_every_rollout_to_a_variant():
+    """``benchmarks.fused_variants.use_tile`` (``--tile`` of the benchmarks) makes the rollouts
+    built afterwards use its loop: ``cat``'s operands (joined lags: 4-d state weights) and the
+    scan's costs; the library itself has no launch-shape state."""
+    from benchmarks.fused_variants import use_tile
+    from mbrl_jax.planning import fused
+
+    model, params, norm = build()
+    cost = make_cost(CostConfig())
+    library = fused.make_fused_score
+    try:
+        assert str(use_tile("16x4x1x2xcatxtanh")) == "16x4x1x2xcatxtanh"
+        ro = make_rollout(model, cost, 5, backend="pallas")
+    finally:
+        fused.make_fused_score = library
+    assert ro.prepare(params, norm).kernel.ws.ndim == 4  # the library's is [E, HP, split, SP, c]
+    _assert_matches_scan(model, params, norm, cost, 5, ro.score, [(24, 1, 4)])
