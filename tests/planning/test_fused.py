@@ -85,11 +85,12 @@ def test_bad_tiles_are_refused():
 @pytest.mark.parametrize(
     "shape,t_dim",
     [("16x4x1x1xunroll", 1), ("16x4x1x1xfori", 5), ("16x4x1x2xstream", 1),
-     ("16x4x1x2xnloop", 5), ("16x4x1x2xcat", 5), ("16x4x1x1xcat", 1)],
+     ("16x4x1x2xnloop", 5), ("16x4x1x2xcat", 5)],
 )  # fmt: skip
 def test_benchmark_loop_variants_match_scan(shape, t_dim):
     """The benchmark-only loops (``benchmarks/fused_variants.py``), one compile each: constant
-    or time-varying candidates (``t_dim``) past the warm-up steps give the scan's costs."""
+    or time-varying candidates (``t_dim``) past the warm-up steps give the scan's costs (``cat``
+    with constant candidates: :func:`test_use_tile_switches_every_rollout_to_a_variant`)."""
     from benchmarks.fused_variants import make_variant_score
 
     model, params, norm = build(extra_channels=("vbat",))
