@@ -23,7 +23,6 @@ from mbrl_jax.models.dynamics import DynamicsSpec, make_dynamics
 from mbrl_jax.training.checkpoint import CheckpointError, CheckpointManager, abstract_normalizer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 
 def _one_line(e: BaseException, *words: str) -> str:

@@ -12,11 +12,9 @@ import time
 
 import pytest
 
+from benchmarks import packet_fuzz
 from mbrl_jax.hardware.link import ANSWER_TIMEOUT_S, CrazyflieLink, LinkError
 from tests.hardware.conftest import ROOT, SimServer
-
-sys.path.insert(0, ROOT)
-from benchmarks import packet_fuzz  # noqa: E402
 
 
 def _refused_port() -> int:

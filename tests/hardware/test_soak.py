@@ -9,15 +9,12 @@ end, and every step the loop flew is a whole record of its journal (0 lost journ
 """
 
 import os
-import sys
 
+from benchmarks.endurance import journal_check
 from mbrl_jax.hardware import linkstats
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.session import run_flights
-from tests.hardware.conftest import ROOT, make_cfg, open_link, set_faults
-
-sys.path.insert(0, ROOT)
-from benchmarks.endurance import journal_check  # noqa: E402
+from tests.hardware.conftest import make_cfg, open_link, set_faults
 
 SMOKE_MISSED_BOUND = 0.05  # a loaded 2-core CI machine; the 1% target is benchmarks/endurance.py's
 

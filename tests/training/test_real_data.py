@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-import sys
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, ROOT)
-
-from benchmarks import real_data as R  # noqa: E402
-from mbrl_jax.data.dynamicslearn import import_csv  # noqa: E402
-from mbrl_jax.models.dynamics import DynamicsSpec  # noqa: E402
+from benchmarks import real_data as R
+from mbrl_jax.data.dynamicslearn import import_csv
+from mbrl_jax.models.dynamics import DynamicsSpec
 
 
 def test_split_is_by_flight_and_seeded():

@@ -10,18 +10,13 @@ import contextlib
 import importlib.util
 import io
 import json
-import os
-import sys
 
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @pytest.fixture(scope="module")
 def run():
     """``(returned lines, printed JSON lines)`` of one quick run."""
-    sys.path.insert(0, ROOT)
     from benchmarks import train_throughput
 
     # --quick's sizes, except what the command line gives (3 epochs, not its 4)
