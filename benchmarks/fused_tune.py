@@ -207,14 +207,14 @@ def sweep(shapes, precision: str, timeout_s: float, ref_path: str | None = None)
         print(json.dumps(line), flush=True)
         lines.append(line)
     ok = [ln for ln in lines if "p50_ms" in ln and ln["choice_rel_err"] <= 1e-3]
-    cols = [("shape", "shape", "<18"), ("dev_ms", "dev ms", ">9.3f"),
+    cols = [("shape", "shape", "<21"), ("dev_ms", "dev ms", ">9.3f"),
             ("p50_ms", "p50 ms", ">9.3f"), ("p99_ms", "p99 ms", ">9.3f"),
             ("b10_p50_ms", "B=10 ms", ">9.3f"), ("max_rel_err", "max err", ">10.2g"),
             ("choice_rel_err", "choice", ">9.2g")]  # fmt: skip
     print("\n" + table([ln for ln in lines if "p50_ms" in ln], cols))
     for ln in lines:
         if "p50_ms" not in ln:
-            print(f"{ln['shape']:<18}  {ln['error'][:70]}")
+            print(f"{ln['shape']:<21}  {ln['error'][:70]}")
     if ok:
         best = min(ok, key=rank)
         print(json.dumps({"best": best["shape"], "p50_ms": best["p50_ms"], "xla_p50_ms": xla}))
