@@ -35,15 +35,8 @@ from tqdm.auto import tqdm
 from mbrl_jax.config import to_yaml
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.experiment import plots
+from mbrl_jax.experiment.collectors import Collected, Collector, SimCollector
 from mbrl_jax.experiment.evaluation import flight_predictions
-from mbrl_jax.experiment.flights import (
-    airborne_heights,
-    collect_random,
-    flown_pitch_roll,
-    fly,
-    mpc_flight_policy,
-    trajectory_to_dataset,
-)
 from mbrl_jax.experiment.report import (
     RolloutRow,
     format_header,
@@ -52,15 +45,10 @@ from mbrl_jax.experiment.report import (
     summarize_flights,
     write_csv,
 )
-from mbrl_jax.models.dynamics import Normalizer, make_dynamics
-from mbrl_jax.planning.base import p_eq_array
-from mbrl_jax.planning.controller import make_policy
+from mbrl_jax.models.dynamics import make_dynamics
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
 from mbrl_jax.training.config import as_train_config
-from sim import constants as sim_constants
-from sim.episode import episode_steps, takeoff_schedule
-from sim.fast_env import make_env
 from sim.zranger import zrange_at_rest
 
 HEIGHT_COSTS = ("hover_height",)  # costs holding cost.target_height: the table reports |h - h*|
@@ -147,38 +135,33 @@ def _commit(run_dir: str, state: RunState) -> None:
     os.replace(tmp, p["progress"])
 
 
-def _flight_records(traj, rollout: int, offset: int) -> list[dict]:
-    names = sim_constants.REASONS
-    return [
-        {
-            "flight_id": offset + i,
-            "rollout": rollout,
-            "time_s": float(traj.flight_time[i]),
-            "reason": names[int(traj.reason[i])],
-            "points": int(traj.num_steps[i]),
-        }
-        for i in range(len(traj.reason))
-    ]
-
-
-def identity_normalizer(spec) -> Normalizer:
-    """Unit statistics: a placeholder for building the policy before any model is trained."""
-    s_in, a, s = spec.in_state_dim, spec.action_dim, spec.state_dim
-    z, o = np.zeros, np.ones
-    return Normalizer(z(s_in, np.float32), o(s_in, np.float32), z(a, np.float32),
-                      o(a, np.float32), z(s, np.float32), o(s, np.float32))  # fmt: skip
-
-
 class Experiment:
-    """Builds the simulator, model, policy and trainer of a config once; runs rollouts."""
+    """Builds the model, trainer and flight collector of a config once; runs rollouts.
+
+    Args:
+      cfg: the root config (:class:`mbrl_jax.config.Config`).
+      run_dir: where the run's files live (see the module docstring).
+      config_text: the YAML saved as ``config.yaml`` (default: ``cfg``'s).
+      resume: continue the run in ``run_dir`` after its last committed rollout.
+      collector: ``model -> Collector`` (:mod:`mbrl_jax.experiment.collectors`), the source of
+        every rollout's flights; default the batched simulator (:class:`SimCollector`).
+      resume_command: the command line printed on an interrupt to continue the run.
+    """
 
     def __init__(
-        self, cfg: Any, run_dir: str, config_text: str | None = None, resume: bool = False
+        self,
+        cfg: Any,
+        run_dir: str,
+        config_text: str | None = None,
+        resume: bool = False,
+        collector: Callable[[Any], Collector] | None = None,
+        resume_command: str = "python scripts/learn.py resume=true resume_dir={run_dir}",
     ):
         self.cfg = cfg
         self.run_dir = os.path.abspath(run_dir)
         self.paths = _paths(self.run_dir)
         self.resume = resume
+        self.resume_command = resume_command.format(run_dir=self.run_dir)
         if not resume and os.path.exists(self.paths["progress"]):
             raise RuntimeError(
                 f"{self.run_dir} holds a run already; pass resume=true to continue it"
@@ -188,18 +171,9 @@ class Experiment:
         os.makedirs(self.run_dir, exist_ok=True)
         self.config_text = config_text if config_text is not None else to_yaml(cfg)
         self.hz = float(cfg.control.hz)
-        self.env = make_env(cfg.sim, self.hz)
-        self.max_steps = episode_steps(cfg.sim, self.hz)
         self.model = make_dynamics(dynamics_spec(cfg.model))
-        self.channels = tuple(self.model.spec.extra_channels)
-        self.p_eq = np.asarray(p_eq_array(cfg.planner))
-        # the vehicle's equilibrium PWMs, not the simulator's true hover: as on a real robot
-        self.takeoff = takeoff_schedule(cfg.takeoff, self.p_eq, self.hz)
-        # the policy is built once; each rollout passes its trained params and normaliser in
-        params0 = self.model.init(jax.random.key(0))
-        self.mpc = make_policy(self.model, params0, identity_normalizer(self.model.spec),
-                               cfg.planner, cfg.cost)  # fmt: skip
-        self.mpc_policy = mpc_flight_policy(self.mpc, self.channels)
+        # built once (the sim's batched MPC, the radio's controller); rollouts pass params in
+        self.collector = (collector or (lambda m: SimCollector(cfg, m)))(self.model)
         self.ckpt = CheckpointManager(
             self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
         )
@@ -230,29 +204,14 @@ class Experiment:
             tcfg = dataclasses.replace(as_train_config(tcfg), progress=False)
         return fit(self.model, dataset, tcfg, k, init_params=init)
 
-    def initial_rollout(self, bar=None):
-        """Rollout 0: random-action flights until ``initial_points`` transitions are logged."""
-        exp, num = self.cfg.experiment, self.cfg.experiment.flights_per_rollout
-        ds, trajs = collect_random(
-            self.env, self.rollout_key(0), exp.initial_points, self.p_eq,
-            float(self.cfg.planner.sigma), self.takeoff, num, self.max_steps,
-            chunk=exp.chunk_steps, progress=self._progress(num, bar),
-        )  # fmt: skip
-        flights = [f for i, t in enumerate(trajs) for f in _flight_records(t, 0, i * num)]
-        # the cut drops the last flights' rows: the flight table lists what the data holds
-        ids, counts = np.unique(ds.flight_ids, return_counts=True)
-        kept = dict(zip(ids.tolist(), counts.tolist(), strict=True))
-        flights = [dict(f, points=kept[f["flight_id"]]) for f in flights if f["flight_id"] in kept]
-        return ds, flights, trajs
-
-    def mpc_rollout(self, r: int, params, norm, offset: int, bar=None):
+    def collect(self, r: int, params, norm, offset: int, bar=None) -> Collected:
+        """Rollout ``r``'s flights from the collector: random actions for ``r == 0``, else the
+        MPC on ``(params, norm)``; flight ids from ``offset``."""
+        model = None if r == 0 else (params, norm)
         num = self.cfg.experiment.flights_per_rollout
-        ps = self.mpc.init(num, params, norm)
-        traj = fly(
-            self.env, self.mpc_policy, ps, self.rollout_key(r), num, self.max_steps, self.takeoff,
-            chunk=self.cfg.experiment.chunk_steps, progress=self._progress(num, bar),
-        )  # fmt: skip
-        return trajectory_to_dataset(traj, offset), _flight_records(traj, r, offset), [traj]
+        return self.collector.collect(
+            model, self.rollout_key(r), r, offset, self._progress(num, bar)
+        )
 
     def height_errors(self, heights: list[np.ndarray]) -> list[np.ndarray] | None:
         """Per flight ``|true height - cost.target_height|`` (m) of the airborne steps, for a
@@ -310,27 +269,25 @@ class Experiment:
                 t0 = time.perf_counter()
                 bar.set_description(f"rollout {r}/{exp.num_rollouts}")
                 trained_points = len(state.dataset)
-                if r == 0:
-                    new, flights, trajs = self.initial_rollout(bar)
-                else:
-                    offset = 1 + max((f["flight_id"] for f in state.flights), default=-1)
-                    new, flights, trajs = self.mpc_rollout(r, params, norm, offset, bar)
-                dataset = ds_lib.concatenate([state.dataset, new])
+                offset = 1 + max((f["flight_id"] for f in state.flights), default=-1)
+                got = self.collect(r, params, norm, offset, bar)
+                dataset = ds_lib.concatenate([state.dataset, got.dataset])
                 check()
                 bar.set_postfix_str(f"training on {len(dataset)} points")
                 result = self.train(dataset, r, params, progress)
                 params, norm = result.params, result.normalizer
+                gaps = {c: n for c, n in result.prune_removed.items() if c.startswith("no_")}
+                if gaps:  # e.g. a robot's steps before the height sensor's first reading
+                    print(f"rollout {r}: rows the model skips as gaps: {gaps}", flush=True)
                 self.ckpt.save_result(r, result, self.cfg.train, config=self.config_text, rollout=r)
-                times = np.concatenate([t.flight_time for t in trajs])
-                reasons = np.concatenate([t.reason for t in trajs])
-                pr = np.concatenate([flown_pitch_roll(t) for t in trajs])
-                heights = [h for t in trajs for h in airborne_heights(t)]
+                heights = got.heights_m
+                errors = None if heights is None else self.height_errors(heights)
                 row = summarize_flights(
-                    r, times, reasons, sim_constants.REASONS, pr, len(new), trained_points,
-                    self.cfg.sim.max_time_s, time.perf_counter() - t0,
-                    heights_m=heights, height_errors_m=self.height_errors(heights),
+                    r, got.times_s, got.reasons, got.reason_names, got.pitch_roll_deg,
+                    len(got.dataset), trained_points, got.time_cap_s, time.perf_counter() - t0,
+                    heights_m=heights, height_errors_m=errors,
                 )  # fmt: skip
-                state = RunState(r, dataset, state.flights + flights, state.rows + [row])
+                state = RunState(r, dataset, state.flights + got.flights, state.rows + [row])
                 _commit(self.run_dir, state)
                 (tqdm.write if progress else print)(format_row(row))
                 if exp.plots:
@@ -340,7 +297,7 @@ class Experiment:
             bar.close()
             print(
                 f"\ninterrupted: rollouts 0..{state.rollout} are saved in {self.run_dir}; continue "
-                f"with: python scripts/learn.py resume=true resume_dir={self.run_dir}"
+                f"with: {self.resume_command}"
             )
             raise
         bar.close()
