@@ -1,8 +1,9 @@
 """Fly a Crazyflie (or the simulated one over UDP) from a script.
 
 Fly F flights with a checkpointed model (MPC), or a plain controller, or run the paper's learning
-loop on the robot (random-action flights, then: retrain on all flights so far, fly a rollout of
-F flights, print the appendix-table row, repeat)::
+loop on the robot (``scripts/learn.py``'s loop, :func:`learn`: random-action flights, then per
+rollout: retrain on all flights so far, fly F flights, print the appendix-table row; resumable
+with ``resume=true``)::
 
     python -m sim.udp_crazyflie --port 19850 &                # the simulated Crazyflie
     python scripts/fly.py hardware=sim_udp fly.controller=pd fly.flights=2
@@ -10,7 +11,7 @@ F flights, print the appendix-table row, repeat)::
         fly.flights=10
     python scripts/fly.py hardware=crazyflie fly.checkpoint=<dir> planner=mppi   # CEM/MPPI too
     python scripts/fly.py hardware=sim_udp fly.learn=true experiment.num_rollouts=3 \\
-        experiment.flights_per_rollout=5
+        experiment.flights_per_rollout=5            # add resume=true to continue the run
 
 The config is the root config of ``scripts/learn.py`` (``conf/config.yaml``: groups model,
 planner, cost, sim, hardware, control, experiment; schemas in :mod:`mbrl_jax.config`) through
@@ -21,7 +22,8 @@ is ``control.hz`` (``control=25hz``), which ``hardware.control_hz`` follows.
 
 Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.npz``, the
 dataset format ``scripts/learn.py`` reads). Exit status: 0 when the last flight ended normally
-(airborne time up, the angle limit, a landing, or no liftoff), 1 on any other safety stop or a
+(airborne time up, the angle limit, a landing, or no liftoff; ``learn=true``: every rollout
+done), 130 when a signal stopped the learning loop between flights, 1 on any other safety stop or a
 link that cannot be opened (a required height deck missing included; message printed), 2 on a
 config error (every group is range-checked before any work: :func:`mbrl_jax.config.validate`).
 """
@@ -31,15 +33,15 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import time
 
 import hydra
 import numpy as np
+from omegaconf import OmegaConf
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mbrl_jax.config import CONF_DIR, Config, freeze  # noqa: E402
-from mbrl_jax.hardware import flightlog, session  # noqa: E402
+from mbrl_jax.hardware import session  # noqa: E402
 from mbrl_jax.hardware.pd import AttitudePD, HoverController, RandomActions  # noqa: E402
 from mbrl_jax.training.checkpoint import CheckpointError, CheckpointManager  # noqa: E402
 
@@ -89,63 +91,45 @@ def make_controller(cfg: Config):
     return mpc_from_checkpoint(cfg)
 
 
-def learn(cfg: Config) -> list:
-    """The paper's loop on the robot; prints the appendix table of :mod:`mbrl_jax.experiment`.
+def learn(cfg: Config, config_text: str | None = None) -> list:
+    """The paper's loop on the robot: :class:`mbrl_jax.experiment.learn_hover.Experiment`, the
+    loop of ``scripts/learn.py``, flying through :class:`~mbrl_jax.hardware.session.RadioCollector`.
 
-    Each retrained model is checkpointed in ``<hardware.log_dir>/checkpoints/<rollout>``."""
-    import jax
-
+    The run directory is ``hardware.log_dir``: next to the journals it holds the run's
+    ``dataset.npz``, ``flights.csv``, ``rollouts.csv`` (the appendix table), ``progress.json``
+    and ``checkpoints/<rollout>``; ``resume=true`` continues it after its last committed rollout,
+    reusing the flights of the interrupted rollout that are already journaled. Returns the
+    table's rows; a flight that ends the session raises :class:`~.session.RadioStopped`."""
     from mbrl_jax.data.history import ordered_channels
-    from mbrl_jax.experiment import report
-    from mbrl_jax.models.dynamics import make_dynamics
-    from mbrl_jax.planning.controller import MPCController
-    from mbrl_jax.training.config import dynamics_spec
-    from mbrl_jax.training.fit import fit
+    from mbrl_jax.experiment.learn_hover import Experiment, StopOnSignal
 
-    hw, exp = cfg.hardware, cfg.experiment
-    # the model's extra channels: a height model and no deck stop here, before arming
-    link = session.open_link(hw, channels=ordered_channels(cfg.model.extra_channels))
-    ckpt = CheckpointManager(os.path.join(hw.log_dir, "checkpoints"))
-    rows, results = [], []
+    hw = cfg.hardware
+    if cfg.resume_dir:
+        raise ValueError(
+            "fly.py resumes the run in hardware.log_dir: pass resume=true hardware.log_dir=<dir>"
+        )
+
+    def radio(model):
+        # the model's extra channels: a height model and no deck stop here, before arming
+        link = session.open_link(hw, channels=ordered_channels(cfg.model.extra_channels))
+        return session.RadioCollector(cfg, model, link, reuse=cfg.resume)
+
+    exp = Experiment(
+        cfg, hw.log_dir, config_text, resume=cfg.resume, collector=radio,
+        resume_command="python scripts/fly.py fly.learn=true resume=true "
+        "hardware.log_dir={run_dir} (and this run's other overrides)",
+    )  # fmt: skip
+    # outside a flight a signal stops the loop at once (rollouts so far are committed); in a
+    # flight the session's Guardian owns SIGINT/SIGTERM (motors stopped, session ended)
+    stop = StopOnSignal.install()
     try:
-        rng = np.random.default_rng(cfg.seed)
-        t = time.monotonic()
-        results = session.run_flights(
-            hw, RandomActions(hw.equilibrium_pwm, hw.sigma, rng), cfg.fly.initial_flights, link,
-            takeoff=cfg.takeoff,
-        )  # fmt: skip
-        rows.append(session.rollout_row(0, results, 0, hw, time.monotonic() - t))
-        model, ctrl, key = make_dynamics(dynamics_spec(cfg.model)), None, jax.random.key(cfg.seed)
         print(planner_line(cfg), flush=True)
-        for r in range(1, exp.num_rollouts + 1):
-            if not results or results[-1].reason not in session.FLIGHT_ENDINGS:
-                break
-            t = time.monotonic()
-            data = flightlog.load_flights(hw.log_dir)
-            key, k = jax.random.split(key)
-            fitted = fit(model, data, cfg.train, k)
-            gaps = {c: n for c, n in fitted.prune_removed.items() if c.startswith("no_")}
-            if gaps:  # e.g. steps before the height sensor's first reading
-                print(f"fly.py: rollout {r}: rows the model skips as gaps: {gaps}", flush=True)
-            ckpt.save_result(r, fitted, cfg.train, rollout=r)
-            if ctrl is None:
-                ctrl = MPCController(
-                    model, fitted.params, fitted.normalizer, cfg.planner, cfg.cost, cfg.seed
-                )
-            else:
-                ctrl.set_params(fitted.params, fitted.normalizer)
-            results = session.run_flights(
-                hw, ctrl, exp.flights_per_rollout, link, takeoff=cfg.takeoff
-            )
-            rows.append(session.rollout_row(r, results, len(data), hw, time.monotonic() - t))
-            print(report.format_header())
-            for row in rows:
-                print(report.format_row(row), flush=True)
+        rows = exp.run(progress=cfg.progress, stop_requested=stop.requested)
     finally:
-        link.close()
-        ckpt.close()
-    print(f"fly.py: models in {ckpt.directory} (fly them with fly.checkpoint=<that dir>)")
-    return results
+        exp.collector.link.close()
+        exp.ckpt.close()
+    print(f"fly.py: models in {exp.ckpt.directory} (fly them with fly.checkpoint=<that dir>)")
+    return rows
 
 
 @hydra.main(config_path=CONF_DIR, config_name="fly", version_base=None)
@@ -164,13 +148,23 @@ def main(dcfg) -> None:
         f"logs in {cfg.hardware.log_dir}",
         flush=True,
     )
+    if cfg.fly.learn:
+        try:
+            rows = learn(cfg, OmegaConf.to_yaml(dcfg, resolve=True))
+        except session.RadioStopped as e:
+            print(f"fly.py: stopped: {e}", file=sys.stderr, flush=True)
+            sys.exit(1)
+        except KeyboardInterrupt:
+            sys.exit(130)
+        except Exception as e:  # noqa: BLE001 - the link (motors stopped) is closed by now
+            print(f"fly.py: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            sys.exit(1)
+        print(f"fly.py: {len(rows)} rollout(s) done, motors off", flush=True)
+        return
     try:
-        if cfg.fly.learn:
-            results = learn(cfg)
-        else:
-            results = session.run_flights(
-                cfg.hardware, controller, cfg.fly.flights, takeoff=cfg.takeoff
-            )
+        results = session.run_flights(
+            cfg.hardware, controller, cfg.fly.flights, takeoff=cfg.takeoff
+        )
     except Exception as e:  # noqa: BLE001 - the link (motors stopped) is closed by now
         print(f"fly.py: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
         sys.exit(1)

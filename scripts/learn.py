@@ -15,7 +15,6 @@ from __future__ import annotations
 import glob
 import logging
 import os
-import signal
 import sys
 
 import hydra
@@ -39,23 +38,6 @@ def latest_run(experiment_name: str, exclude: str) -> str:
     return max(runs, key=os.path.getmtime)
 
 
-class _StopOnSignal:
-    """SIGINT/SIGTERM handler (Ctrl-C, Slurm preemption): raises ``KeyboardInterrupt`` and
-    remembers the signal, so the experiment also stops at its next check if Python dropped the
-    exception (one raised inside a weakref callback is printed as "Exception ignored" and lost).
-    """
-
-    def __init__(self):
-        self.signum: int | None = None
-
-    def __call__(self, signum, frame):
-        self.signum = signum
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    def requested(self) -> bool:
-        return self.signum is not None
-
-
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base=None)
 def main(dcfg: DictConfig) -> None:
     for noisy in ("absl", "jax"):  # orbax logs every file at INFO, jax its backend probing
@@ -64,11 +46,9 @@ def main(dcfg: DictConfig) -> None:
         cfg = freeze(dcfg)
     except ConfigError as e:  # a value out of range: one line, before any work
         raise SystemExit(f"config error: {e}") from None
-    from mbrl_jax.experiment.learn_hover import Experiment
+    from mbrl_jax.experiment.learn_hover import Experiment, StopOnSignal
 
-    stop = _StopOnSignal()
-    for signum in (signal.SIGINT, signal.SIGTERM):  # SIGTERM: Slurm preemption; save, then exit
-        signal.signal(signum, stop)
+    stop = StopOnSignal.install()  # SIGTERM too (Slurm preemption): save, then exit
     out = HydraConfig.get().runtime.output_dir
     resume = bool(cfg.resume or cfg.resume_dir)
     run_dir = cfg.resume_dir or (latest_run(cfg.experiment.name, out) if cfg.resume else out)

@@ -24,6 +24,7 @@ import csv
 import dataclasses
 import json
 import os
+import signal
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -133,6 +134,31 @@ def _commit(run_dir: str, state: RunState) -> None:
             f,
         )
     os.replace(tmp, p["progress"])
+
+
+class StopOnSignal:
+    """SIGINT/SIGTERM handler (Ctrl-C, Slurm preemption) for :meth:`Experiment.run`: raises
+    ``KeyboardInterrupt`` and remembers the signal, so the run also stops at its next check
+    (``stop_requested=handler.requested``) if Python dropped the exception (one raised inside a
+    weakref callback is printed as "Exception ignored" and lost)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    @classmethod
+    def install(cls) -> StopOnSignal:
+        """A handler installed for SIGINT and SIGTERM (from the main thread)."""
+        handler = cls()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, handler)
+        return handler
+
+    def __call__(self, signum, frame):
+        self.signum = signum
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def requested(self) -> bool:
+        return self.signum is not None
 
 
 class Experiment:
@@ -293,11 +319,13 @@ class Experiment:
                 if exp.plots:
                     self._plot_safely(state, params, norm)
                 bar.update(1)
-        except KeyboardInterrupt:
+        except BaseException as e:  # an interrupt, or a collector that could not finish
             bar.close()
+            what = "interrupted" if isinstance(e, KeyboardInterrupt) else "stopped"
             print(
-                f"\ninterrupted: rollouts 0..{state.rollout} are saved in {self.run_dir}; continue "
-                f"with: {self.resume_command}"
+                f"\n{what}: rollouts 0..{state.rollout} are saved in {self.run_dir}; continue "
+                f"with: {self.resume_command}",
+                flush=True,
             )
             raise
         bar.close()

@@ -10,7 +10,9 @@ whose model observes extra channels (:mod:`.channels`: the height ``zrange``) is
 one the link cannot deliver stops the session with one line before arming (a link it opens) or
 before the first command (a link it is given).
 
-:func:`rollout_row` gives a rollout's row of the paper's appendix table (as the sim experiment).
+:class:`RadioCollector` is the learning loop's collector on a robot
+(:mod:`mbrl_jax.experiment.collectors`): a rollout's flights flown by :func:`run_flights`, read
+back from their journals.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.hardware import flightlog, packets
 from mbrl_jax.hardware.channels import controller_channels, missing_channel, resting_observation
 from mbrl_jax.hardware.config import HardwareConfig, validate
@@ -106,6 +109,7 @@ def run_flights(
     between_flights: Callable[[int], None] | None = None,
     verbose: bool = True,
     takeoff: TakeoffProfile | None = None,
+    journal_fields: dict | None = None,
 ) -> list[FlightResult]:
     """Flies ``n_flights`` flights (fewer if a fault ends the session) and journals each.
 
@@ -116,6 +120,8 @@ def run_flights(
       link: an open link to reuse (closed by the caller), else one is opened and closed here.
       between_flights: called with the next flight id before each flight (e.g. wait for Enter).
       takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
+      journal_fields: more JSON-able fields for every journal's header (the learning loop's
+        ``learn_rollout``).
 
     Returns:
       One :class:`~.loop.FlightResult` per flown flight; the last one says why a session ended.
@@ -151,6 +157,7 @@ def run_flights(
                     equilibrium_pwm=list(cfg.equilibrium_pwm),
                     height_deck=link.height_deck if link.height_on else "",
                     link_timeout_s=cfg.link_timeout_s,  # the channels' hold (.channels.Hold)
+                    **(journal_fields or {}),
                 )
                 writer = flightlog.FlightLogWriter(
                     flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s
@@ -182,37 +189,129 @@ def run_flights(
     return results
 
 
-def rollout_row(
-    rollout: int,
-    results: list[FlightResult],
-    n_trained: int,
-    cfg: HardwareConfig,
-    wall_s: float = float("nan"),
-):
-    """The sim experiment's appendix-table row (:mod:`mbrl_jax.experiment.report`) of a rollout.
+class RadioStopped(RuntimeError):
+    """A learning rollout's flights ended the session (a safety stop other than a normal end of
+    a flight, or a signal): the motors are stopped; ``result`` is the last flight's."""
+
+    def __init__(self, result: FlightResult | None, message: str):
+        super().__init__(message)
+        self.result = result
+
+
+class RadioCollector:
+    """The learning loop's flights on a Crazyflie (:mod:`mbrl_jax.experiment.collectors`).
+
+    A rollout's flights are flown one after the other over ``link`` by :func:`run_flights` (the
+    safety of every flight is :func:`~.loop.fly`'s), each journaled in ``hardware.log_dir`` with
+    ``learn_rollout`` in its header; the rollout's rows are its journals' pairs
+    (:func:`~.flightlog.flight_to_dataset`), so flights are read back exactly as ``scripts/learn``
+    reads any log. Rollout 0 flies ``fly.initial_flights`` random-action flights
+    (:class:`~.pd.RandomActions` in ``hardware.equilibrium_pwm +- hardware.sigma``, seeded from
+    the rollout's key); rollout ``r`` flies ``experiment.flights_per_rollout`` flights of the
+    MPC (``planner``, ``cost``) on the loop's model.
+
+    With ``reuse`` (a resumed run), journals of the rollout being collected that are already in
+    the log (``learn_rollout`` equal, flight id at or above ``first_flight_id``: flown before the
+    run was stopped, never committed) count as its flights and only the rest are flown.
+    A flight that ends the session raises :class:`RadioStopped` (nothing of the rollout is
+    committed; its journals are reused on resume).
+
+    Flight ids are the journals' (:func:`~.flightlog.next_flight_id`), above every committed one.
+    """
+
+    reason_names = tuple(r.name for r in StopReason)
+
+    def __init__(self, cfg, model, link: CrazyflieLink, reuse: bool = False, verbose: bool = True):
+        self.cfg, self.model, self.link = cfg, model, link
+        self.hw = cfg.hardware
+        self.reuse, self.verbose = reuse, verbose
+        self.mpc = None
+
+    def _controller(self, model, key) -> Controller:
+        import jax
+
+        from mbrl_jax.hardware.pd import RandomActions
+
+        hw = self.hw
+        if model is None:
+            seed = np.asarray(jax.random.key_data(key)).astype(np.uint32)
+            return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(seed))
+        params, norm = model
+        if self.mpc is None:
+            from mbrl_jax.planning.controller import MPCController
+
+            c = self.cfg
+            self.mpc = MPCController(self.model, params, norm, c.planner, c.cost, c.seed)
+        else:
+            self.mpc.set_params(params, norm)
+        return self.mpc
+
+    def logged(self, rollout: int, first_flight_id: int) -> list[str]:
+        """Journals of ``rollout`` from ``first_flight_id`` on that ended with a stop event."""
+        out = []
+        for path in flightlog.journals(self.hw.log_dir):
+            fl = flightlog.read_flight(path)
+            h = fl.header
+            if h.get("learn_rollout") != rollout or int(h["flight_id"]) < first_flight_id:
+                continue
+            if fl.stop is None:  # the process died mid-flight: no reason, no airborne time
+                print(f"rollout {rollout}: {path} has no stop record, not reused", flush=True)
+                continue
+            out.append(path)
+        return out
+
+    def collect(self, model, key, rollout, first_flight_id, progress=None):
+        from mbrl_jax.experiment.collectors import Collected
+
+        exp = self.cfg.experiment
+        n = self.cfg.fly.initial_flights if model is None else exp.flights_per_rollout
+        paths = self.logged(rollout, first_flight_id) if self.reuse else []
+        if paths and self.verbose:
+            print(f"rollout {rollout}: {len(paths)} logged flight(s) reused", flush=True)
+        if len(paths) < n:
+            results = run_flights(
+                self.hw, self._controller(model, key), n - len(paths), self.link,
+                verbose=self.verbose, takeoff=self.cfg.takeoff,
+                journal_fields={"learn_rollout": rollout},
+            )  # fmt: skip
+            last = results[-1] if results else None
+            if last is None or last.reason not in FLIGHT_ENDINGS or len(results) < n - len(paths):
+                msg = last.message if last is not None else "no flight"
+                raise RadioStopped(last, f"rollout {rollout} stopped: {msg}")
+            paths += [r.journal for r in results]
+        return _collected(Collected, [flightlog.read_flight(p) for p in paths], rollout, self)
+
+
+def _collected(collected_cls, flights: list, rollout: int, rc: RadioCollector):
+    """The :class:`~mbrl_jax.experiment.collectors.Collected` of a rollout's journals.
 
     Flight time is airborne time (from the detected liftoff, :mod:`.airborne`); RMS pitch & roll
-    over the controller phase of all flights; collected points are the paired dataset rows.
-    """
-    from mbrl_jax.experiment import report
-
-    names = tuple(r.name for r in StopReason)
-    points, angles = 0, []
-    for r in results:
-        fl = flightlog.read_flight(r.journal)
-        points += len(flightlog.flight_to_dataset(fl))
+    over the controller phase of all flights; points are the paired dataset rows."""
+    parts, records, angles = [], [], []
+    for fl in flights:
+        ds = flightlog.flight_to_dataset(fl)
+        parts.append(ds)
+        stop = fl.stop
+        records.append(
+            {
+                "flight_id": int(fl.header["flight_id"]),
+                "rollout": rollout,
+                "time_s": float(stop["airborne_s"]),
+                "reason": stop["reason"],
+                "points": len(ds),
+            }
+        )
         if len(fl.steps["step"]):
             angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, [4, 3]])
-    return report.summarize_flights(
-        rollout,
-        np.array([r.airborne_s for r in results]),
-        np.array([names.index(r.reason.name) for r in results]),
-        names,
-        np.concatenate(angles) if angles else np.zeros((0, 2)),
-        points,
-        n_trained,
-        cfg.max_flight_s,
-        wall_s,
+    return collected_cls(
+        dataset=ds_lib.concatenate(parts),
+        flights=records,
+        times_s=np.array([f["time_s"] for f in records]),
+        reasons=np.array([rc.reason_names.index(f["reason"]) for f in records]),
+        reason_names=rc.reason_names,
+        pitch_roll_deg=np.concatenate(angles) if angles else np.zeros((0, 2)),
+        heights_m=None,
+        time_cap_s=float(rc.hw.max_flight_s),
     )
 
 

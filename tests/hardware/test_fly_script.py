@@ -4,7 +4,11 @@ cflib stack (tiny model and planner: the wiring, not the model's quality)."""
 
 from __future__ import annotations
 
+import csv
+import json
 import os
+import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -13,15 +17,17 @@ import numpy as np
 import pytest
 
 from mbrl_jax.config import compose, freeze
+from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM
+from mbrl_jax.training.checkpoint import CheckpointManager
 from tests.hardware.conftest import ROOT
 
 TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
         "planner.num_samples=256", "planner.horizon=5"]  # fmt: skip
 
 
-def _fly(sim, tmp_path, *overrides):
+def _fly(sim, tmp_path, *overrides, popen=False):
     cmd = [
         sys.executable, os.path.join(ROOT, "scripts", "fly.py"), "hardware=sim_udp",
         f"hardware.uri={sim.uri}", f"hardware.log_dir={tmp_path / 'logs'}",
@@ -29,29 +35,109 @@ def _fly(sim, tmp_path, *overrides):
         "hardware.max_missed_deadlines=10", "hardware.max_flight_s=1.5",
         f"hydra.run.dir={tmp_path / 'hydra'}", "hydra.output_subdir=null", *overrides,
     ]  # fmt: skip
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+    if popen:
+        out = subprocess.PIPE
+        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=out, text=True)
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+
+
+LOOP = ["fly.learn=true", "fly.initial_flights=2", "experiment.num_rollouts=1",
+        "experiment.flights_per_rollout=1", "progress=false"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def learned(sim, tmp_path_factory):
-    """``fly.learn=true``: 2 random-action flights, one retrain, one MPC flight."""
+    """``fly.learn=true``: 2 random-action flights and a model (rollout 0), one MPC flight and a
+    retrained model (rollout 1): the loop of ``scripts/learn.py`` on the radio."""
     tmp = tmp_path_factory.mktemp("learn")
-    loop = ["fly.learn=true", "fly.initial_flights=2", "experiment.num_rollouts=1",
-            "experiment.flights_per_rollout=1"]  # fmt: skip
-    p = _fly(sim, tmp, *loop, *TINY)
+    p = _fly(sim, tmp, *LOOP, *TINY)
     return tmp, p
+
+
+def _table(log_dir) -> list[dict]:
+    with open(os.path.join(log_dir, "rollouts.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def _flights(log_dir) -> list[dict]:
+    with open(os.path.join(log_dir, "flights.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def _journaled(log_dir) -> ds_lib.TransitionDataset:
+    """The rows of every learning flight's journal, read back as ``scripts/learn.py`` would."""
+    fls = [flightlog.read_flight(p) for p in flightlog.journals(str(log_dir))]
+    fls = [fl for fl in fls if "learn_rollout" in fl.header]
+    return ds_lib.concatenate([flightlog.flight_to_dataset(fl) for fl in fls])
 
 
 def test_learning_loop_logs_flights_checkpoints_and_prints_the_table(learned):
     tmp, p = learned
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     logs = tmp / "logs"
-    assert os.path.isdir(logs / "checkpoints" / "1")
+    ckpt = CheckpointManager(str(logs / "checkpoints"), create=False)
+    assert ckpt.all_steps() == [0, 1]  # a model after each rollout, as scripts/learn.py
     data = flightlog.load_flights(str(logs))
     assert sorted(set(data.flight_ids.tolist())) == [0, 1, 2]
+    # the run's files are learn.py's: the table, the flights, the data the last model saw
+    rows = _table(logs)
+    assert [int(r["rollout"]) for r in rows] == [0, 1]
+    assert [(int(f["flight_id"]), int(f["rollout"])) for f in _flights(logs)] == [
+        (0, 0), (1, 0), (2, 1),
+    ]  # fmt: skip
+    run = ds_lib.load(str(logs / "dataset.npz"))
+    assert run.fingerprint() == data.fingerprint() == ckpt.restore(1).fingerprint
+    assert [int(r["trained_points"]) for r in rows] == [0, int(rows[0]["collected_points"])]
+    assert sum(int(r["collected_points"]) for r in rows) == len(run)
     assert "mean time (ms)" in p.stdout and "models in" in p.stdout
     assert "[absl]" not in p.stdout + p.stderr  # orbax's INFO lines are silenced
+
+
+def test_resume_continues_after_the_last_rollout_reusing_the_flights_already_flown(
+    sim, learned, tmp_path
+):
+    """A copy of the learning run is continued to 2 rollouts (2 flights in rollout 2) and
+    interrupted (SIGINT) once a flight of rollout 2 is journaled: the motors stop, nothing of
+    rollout 2 is committed. Resumed again, the loop reuses the journaled flights of rollout 2,
+    flies only the rest, and the run's table, data and checkpoints are those of one run."""
+    src, _ = learned
+    logs = tmp_path / "logs"
+    shutil.copytree(src / "logs", logs)
+    more = [*LOOP[:-3], "experiment.num_rollouts=2", "experiment.flights_per_rollout=2",
+            "progress=false", "resume=true"]  # fmt: skip
+    proc = _fly(sim, tmp_path, *more, *TINY, popen=True)
+    deadline = time.monotonic() + 240
+    while proc.poll() is None and time.monotonic() < deadline:
+        js = [flightlog.read_flight(p) for p in flightlog.journals(str(logs))]
+        if any(fl.header.get("learn_rollout") == 2 for fl in js):
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0, "rollout 2 finished before the interrupt: " + out[-2000:]
+    assert "resuming" in out and "after rollout 1" in out, out[-3000:] + err[-3000:]
+    assert "rollouts 0..1 are saved" in out and "fly.learn=true resume=true" in out
+    with open(logs / "progress.json") as f:
+        assert json.load(f)["rollout"] == 1
+    assert sim.rows()[-1][1] == (0, 0, 0, 0), "motors still commanded after the interrupt"
+    flown = [fl for fl in map(flightlog.read_flight, flightlog.journals(str(logs)))
+             if fl.header.get("learn_rollout") == 2]  # fmt: skip
+    assert 1 <= len(flown) <= 2 and all(fl.stop is not None for fl in flown)
+
+    p = _fly(sim, tmp_path, *more, *TINY)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert f"rollout 2: {len(flown)} logged flight(s) reused" in p.stdout, p.stdout[-3000:]
+    rows = _table(logs)
+    assert [int(r["rollout"]) for r in rows] == [0, 1, 2]
+    assert _table(src / "logs") == rows[:2]  # the committed rows are kept as they were
+    r2 = [int(f["flight_id"]) for f in _flights(logs) if f["rollout"] == "2"]
+    assert len(r2) == 2 and r2[: len(flown)] == [int(fl.header["flight_id"]) for fl in flown]
+    ckpt = CheckpointManager(str(logs / "checkpoints"), create=False)
+    assert ckpt.all_steps() == [0, 1, 2]
+    run = ds_lib.load(str(logs / "dataset.npz"))
+    assert run.fingerprint() == _journaled(logs).fingerprint() == ckpt.restore(2).fingerprint
+    assert int(rows[2]["trained_points"]) == len(ds_lib.load(str(src / "logs" / "dataset.npz")))
 
 
 def test_flies_mpc_from_the_run_directory_of_a_learning_run_with_another_planner(
