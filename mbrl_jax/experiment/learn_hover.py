@@ -1,9 +1,11 @@
-"""The paper's experiment in simulation: learn to hover from scratch, rollout by rollout.
+"""The paper's experiment: learn to hover from scratch, rollout by rollout.
 
 Lambert et al. 2019 sec. VI: an initial model is trained on random-action data; then each rollout
 flies F flights from the ground (250 ms open-loop ramp, then MPC on the learned model), logs every
-transition, and the model is retrained on all data. Here the F flights of a rollout fly at once
-(batched simulator and batched planner).
+transition, and the model is retrained on all data. The flights come from a collector
+(:mod:`mbrl_jax.experiment.collectors`): the batched simulator flies a rollout's F flights at
+once (``scripts/learn.py``); the radio flies them one after the other on a Crazyflie
+(``scripts/fly.py fly.learn=true``). The loop, its files and resume are the same for both.
 
 Everything a run produces lives in its run directory:
 
@@ -15,7 +17,8 @@ Everything a run produces lives in its run directory:
 * the figures of :mod:`mbrl_jax.experiment.plots`.
 
 Randomness of rollout r comes only from ``fold_in(key(seed), r)``, and a resumed run restores the
-exact parameters and data of the last finished rollout, so ``resume`` continues bit-identically.
+exact parameters and data of the last finished rollout, so ``resume`` continues bit-identically
+(in simulation; a robot's flights are the robot's).
 """
 
 from __future__ import annotations

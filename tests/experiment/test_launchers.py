@@ -39,8 +39,8 @@ def test_slurm_launcher_composes(tmp_path):
 
 @pytest.mark.parametrize("control,hz,horizon", [("75hz", 75.0, 9), ("100hz", 100.0, 6)])
 def test_control_config_composes_and_flies_one_step(control, hz, horizon):
+    from mbrl_jax.experiment.collectors import identity_normalizer
     from mbrl_jax.experiment.flights import fly, mpc_flight_policy
-    from mbrl_jax.experiment.learn_hover import identity_normalizer
     from mbrl_jax.models.dynamics import make_dynamics
     from mbrl_jax.planning.base import p_eq_array
     from mbrl_jax.planning.controller import make_policy

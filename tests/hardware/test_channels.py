@@ -241,7 +241,7 @@ def test_a_height_model_without_a_deck_is_refused_before_arming(sim, tmp_path):
     """The deck-less simulated Crazyflie: the session stops with one line naming the fix, on a
     link it opens (before arming) and on one it is given (before any command); with
     ``height_sensor=off`` before connecting at all."""
-    from mbrl_jax.experiment.learn_hover import identity_normalizer
+    from mbrl_jax.experiment.collectors import identity_normalizer
     from mbrl_jax.models.dynamics import make_dynamics
     from mbrl_jax.planning.config import RandomShooterConfig
     from mbrl_jax.planning.controller import MPCController
