@@ -132,6 +132,7 @@ class SimCollector:
             ds, trajs = collect_random(
                 self.env, key, exp.initial_points, self.p_eq, float(self.cfg.planner.sigma),
                 self.takeoff, num, self.max_steps, chunk=exp.chunk_steps, progress=progress,
+                flight_id_offset=first_flight_id,
             )  # fmt: skip
             flights = [
                 f

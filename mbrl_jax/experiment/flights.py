@@ -267,11 +267,13 @@ def collect_random(
     max_steps: int | None = None,
     chunk: int = 25,
     progress: Callable[[int, int], None] | None = None,
+    flight_id_offset: int = 0,
 ) -> tuple[ds_lib.TransitionDataset, list[Trajectory]]:
     """Random-action data: exactly ``num_points`` rows from whole batches of flights.
 
     Batch ``i`` flies :func:`random_flight_policy` (``p_eq``, default :func:`sim.pwm.hover_pwm`)
-    with key ``fold_in(key, i)``, flight ids from ``i * num_flights``, until ``num_points`` rows
+    with key ``fold_in(key, i)``, flight ids from ``flight_id_offset + i * num_flights``, until
+    ``num_points`` rows
     exist; the last flights are cut. The paper: 124 points at 25 Hz, 394 at 50 Hz.
 
     Args:
@@ -293,7 +295,7 @@ def collect_random(
         i = len(trajs)
         traj = fly(env, policy, None, jax.random.fold_in(key, i), num_flights, max_steps, takeoff,
                    chunk=chunk, progress=progress)  # fmt: skip
-        parts.append(trajectory_to_dataset(traj, i * num_flights))
+        parts.append(trajectory_to_dataset(traj, flight_id_offset + i * num_flights))
         trajs.append(traj)
         total += len(parts[-1])
     return ds_lib.concatenate(parts).select(np.arange(num_points)), trajs
