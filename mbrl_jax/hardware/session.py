@@ -277,7 +277,7 @@ class RadioCollector:
             last = results[-1] if results else None
             if last is None or last.reason not in FLIGHT_ENDINGS or len(results) < n - len(paths):
                 msg = last.message if last is not None else "no flight"
-                raise RadioStopped(last, f"rollout {rollout} stopped: {msg}")
+                raise RadioStopped(last, f"rollout {rollout}: {msg}")
             paths += [r.journal for r in results]
         return _collected(Collected, [flightlog.read_flight(p) for p in paths], rollout, self)
 

@@ -118,6 +118,8 @@ def test_resume_continues_after_the_last_rollout_reusing_the_flights_already_flo
     assert proc.returncode != 0, "rollout 2 finished before the interrupt: " + out[-2000:]
     assert "resuming" in out and "after rollout 1" in out, out[-3000:] + err[-3000:]
     assert "rollouts 0..1 are saved" in out and "fly.learn=true resume=true" in out
+    # a flight's Guardian ends the session ("stopped"), or the loop's handler between flights
+    assert "fly.py: stopped: rollout 2: STOP (SIGNAL)" in err or "interrupted:" in out, err[-3000:]
     with open(logs / "progress.json") as f:
         assert json.load(f)["rollout"] == 1
     assert sim.rows()[-1][1] == (0, 0, 0, 0), "motors still commanded after the interrupt"
