@@ -201,14 +201,15 @@ class Experiment:
         self.config_text = config_text if config_text is not None else to_yaml(cfg)
         self.hz = float(cfg.control.hz)
         self.model = make_dynamics(dynamics_spec(cfg.model))
-        # built once (the sim's batched MPC, the radio's controller); rollouts pass params in
-        self.collector = (collector or (lambda m: SimCollector(cfg, m)))(self.model)
         self.ckpt = CheckpointManager(
             self.paths["checkpoints"], max_to_keep=cfg.experiment.keep_checkpoints
         )
         if not resume:
             with open(self.paths["config"], "w") as f:
                 f.write(self.config_text)
+        # built once and last (the radio's opens a link): the sim's batched MPC, the radio's
+        # controller; each rollout passes its params in
+        self.collector = (collector or (lambda m: SimCollector(cfg, m)))(self.model)
 
     # -- pieces ------------------------------------------------------------------------------
 

@@ -204,8 +204,8 @@ class RadioCollector:
     A rollout's flights are flown one after the other over ``link`` by :func:`run_flights` (the
     safety of every flight is :func:`~.loop.fly`'s), each journaled in ``hardware.log_dir`` with
     ``learn_rollout`` in its header; the rollout's rows are its journals' pairs
-    (:func:`~.flightlog.flight_to_dataset`), so flights are read back exactly as ``scripts/learn``
-    reads any log. Rollout 0 flies ``fly.initial_flights`` random-action flights
+    (:func:`~.flightlog.flight_to_dataset`), read back as any flight log is. Rollout 0 flies
+    ``fly.initial_flights`` random-action flights
     (:class:`~.pd.RandomActions` in ``hardware.equilibrium_pwm +- hardware.sigma``, seeded from
     the rollout's key); rollout ``r`` flies ``experiment.flights_per_rollout`` flights of the
     MPC (``planner``, ``cost``) on the loop's model.
@@ -261,11 +261,9 @@ class RadioCollector:
         return out
 
     def collect(self, model, key, rollout, first_flight_id, progress=None):
-        from mbrl_jax.experiment.collectors import Collected
-
         exp = self.cfg.experiment
         n = self.cfg.fly.initial_flights if model is None else exp.flights_per_rollout
-        paths = self.logged(rollout, first_flight_id) if self.reuse else []
+        paths = self.logged(rollout, first_flight_id)[:n] if self.reuse else []
         if paths and self.verbose:
             print(f"rollout {rollout}: {len(paths)} logged flight(s) reused", flush=True)
         if len(paths) < n:
@@ -279,14 +277,16 @@ class RadioCollector:
                 msg = last.message if last is not None else "no flight"
                 raise RadioStopped(last, f"rollout {rollout}: {msg}")
             paths += [r.journal for r in results]
-        return _collected(Collected, [flightlog.read_flight(p) for p in paths], rollout, self)
+        return _collected([flightlog.read_flight(p) for p in paths], rollout, self)
 
 
-def _collected(collected_cls, flights: list, rollout: int, rc: RadioCollector):
+def _collected(flights: list, rollout: int, rc: RadioCollector):
     """The :class:`~mbrl_jax.experiment.collectors.Collected` of a rollout's journals.
 
     Flight time is airborne time (from the detected liftoff, :mod:`.airborne`); RMS pitch & roll
     over the controller phase of all flights; points are the paired dataset rows."""
+    from mbrl_jax.experiment.collectors import Collected  # JAX, only for a learning run
+
     parts, records, angles = [], [], []
     for fl in flights:
         ds = flightlog.flight_to_dataset(fl)
@@ -303,7 +303,7 @@ def _collected(collected_cls, flights: list, rollout: int, rc: RadioCollector):
         )
         if len(fl.steps["step"]):
             angles.append(fl.steps["state"][fl.steps["phase"] == 1][:, [4, 3]])
-    return collected_cls(
+    return Collected(
         dataset=ds_lib.concatenate(parts),
         flights=records,
         times_s=np.array([f["time_s"] for f in records]),
