@@ -22,6 +22,11 @@ if os.environ.get("MBRL_TEST_XLA_OPT", "") != "default" and _OPT not in os.envir
 ):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_OPT}".strip()
 
+# pytest-xdist workers share the machine: on a GPU each takes memory as it needs it instead of
+# XLA's default 75% of the card per process
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
 # what a test hands a subprocess that needs its own flags: these plus its own
 XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 
@@ -29,3 +34,17 @@ XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 def xla_flags(*extra: str) -> str:
     """The suite's ``XLA_FLAGS`` with ``extra`` appended (e.g. a virtual device count)."""
     return " ".join([XLA_FLAGS, *extra]).strip()
+
+
+try:  # the suite's order over pytest-xdist workers (tests/phases.py); absent xdist, serial
+    from tests import phases as _phases
+except ImportError:  # pragma: no cover - pytest-xdist is a dev dependency
+    _phases = None
+
+if _phases is not None:
+
+    def pytest_xdist_make_scheduler(config, log):
+        return _phases.make_scheduler(config, log)
+
+    def pytest_xdist_auto_num_workers(config):
+        return _phases.auto_workers(config)
