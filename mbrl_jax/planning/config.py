@@ -62,6 +62,9 @@ class PlannerConfig:
         mean ``d <- (1 - a) d + a r`` of the model's one-step residual ``r`` (observed minus
         predicted state), per flight, added to every predicted step of the rollout
         (:mod:`mbrl_jax.planning.controller`); needs ``backend`` ``xla`` (or ``auto`` off the GPU).
+      offset_dims: the predicted state dims the offset estimate corrects (indices into the
+        model's predicted state, e.g. ``[0, 1, 2, 3, 4, 5]``: rates and Euler angles); empty:
+        every predicted dim. The others keep ``d = 0``.
     """
 
     name: str = "random_shooter"
@@ -80,6 +83,7 @@ class PlannerConfig:
     chunk: int = -1
     devices: int = 1
     offset_rate: float = 0.0
+    offset_dims: tuple[int, ...] = ()
 
 
 @dataclasses.dataclass

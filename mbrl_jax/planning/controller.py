@@ -22,7 +22,8 @@ Offset estimation (``planner.offset_rate`` = ``a`` > 0; off at 0): the model pre
 robot of its data, and a robot with its own motor asymmetry settles at its own standing tilt
 under an MPC without integral action. Each step then compares the observation (its predicted
 dims) with the model's mean one-step prediction made one step before for the action planned
-then, and keeps an exponential mean of that residual, ``d <- (1 - a) d + a (s_t - ŝ_t)``
+then, and keeps an exponential mean of that residual (of the dims in ``planner.offset_dims``,
+all when empty), ``d <- (1 - a) d + a (s_t - ŝ_t)``
 (per flight, zero at reset; steps flown open loop, e.g. the take-off ramp, are not counted).
 Every predicted step of the plan's rollout adds ``d`` (the ``offset`` of
 :class:`~mbrl_jax.planning.rollout.ModelProblem`).
@@ -146,6 +147,13 @@ def make_policy(
         raise ValueError(f"planner.offset_rate must be in [0, 1] (0: off), got {rate}")
     planner, rollout = make_model_planner(model, planner_cfg, cost_cfg)
     s_dim = spec.state_dim
+    dims = tuple(int(i) for i in getattr(planner_cfg, "offset_dims", ()))
+    if any(not 0 <= i < s_dim for i in dims):
+        raise ValueError(
+            f"planner.offset_dims must index the model's {s_dim} predicted dims, got {list(dims)}"
+        )
+    corrected = np.zeros(s_dim, bool)
+    corrected[list(dims) if dims else slice(None)] = True
     wrap = jnp.asarray(spec.wrap_mask)
     predict = jax.vmap(rollout.predict, in_axes=(BATCHED_PROBLEM_AXES, 0))
     bplanner = batch_planner(planner)
@@ -177,6 +185,7 @@ def make_policy(
         if rate > 0.0:
             resid = obs[:, :s_dim] - ps.pred
             resid = jnp.where(wrap, wrap_degrees(resid), resid)
+            resid = jnp.where(jnp.asarray(corrected), resid, 0.0)
             offset = jnp.where(
                 ps.has_pred[:, None], (1.0 - rate) * ps.offset + rate * resid, ps.offset
             )

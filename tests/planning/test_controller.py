@@ -100,9 +100,10 @@ def test_offset_rate_zero_plans_exactly_as_without_offset():
     np.testing.assert_array_equal(ps.offset, 0.0)
 
 
-def test_offset_estimates_a_constant_model_bias():
+@pytest.mark.parametrize("dims", [(), (3, 4, 5)])
+def test_offset_estimates_a_constant_model_bias(dims):
     model, params, norm = build()
-    cfg = RandomShooterConfig(num_samples=16, horizon=3, offset_rate=0.3)
+    cfg = RandomShooterConfig(num_samples=16, horizon=3, offset_rate=0.3, offset_dims=dims)
     policy = make_policy(model, params, norm, cfg)
     step = jax.jit(policy.step)
     b = 2
@@ -119,7 +120,9 @@ def test_offset_estimates_a_constant_model_bias():
         # the "robot": the model's mean prediction for the applied PWMs, plus its own bias
         mean, _ = model.predict(params, norm, ps.states, acts)
         obs = mean.mean(0) + bias
-    np.testing.assert_allclose(ps.offset, bias, rtol=1e-2, atol=1e-2)
+    # offset_dims: only those dims are estimated, the others stay 0 (empty: all of them)
+    want = bias if not dims else jnp.zeros_like(bias).at[:, dims].set(bias[:, dims])
+    np.testing.assert_allclose(ps.offset, want, rtol=1e-2, atol=1e-2)
     assert bool(ps.has_pred.all())
     assert not bool(record_step(ps, obs, pwm).has_pred.any())
 
@@ -128,3 +131,5 @@ def test_offset_rate_out_of_range_is_refused():
     model, params, norm = build()
     with pytest.raises(ValueError, match="offset_rate must be in"):
         make_policy(model, params, norm, RandomShooterConfig(offset_rate=1.5))
+    with pytest.raises(ValueError, match="offset_dims must index the model's 9 predicted"):
+        make_policy(model, params, norm, RandomShooterConfig(offset_rate=0.2, offset_dims=(9,)))
