@@ -14,9 +14,9 @@ random one may legitimately switch ``motorPowerSet`` on or lock the robot).
 
 Host side: ``--n`` log payloads from :func:`host_payloads` (random bytes, cut/extended/bit-flipped
 app log samples, NaN/inf values) go through cflib's own ``LogConfig.unpack_log_data`` (what the
-host's cflib does with a log packet) into :func:`mbrl_jax.hardware.packets.decode_app_block`.
+host's cflib does with a log packet) into :func:`sim.packets.decode_app_block`.
 cflib raises ``struct.error`` on a short payload (its packet handler logs and drops it); the
-decoder must raise :class:`~mbrl_jax.hardware.packets.PacketError` or return a sample whose
+decoder must raise :class:`~sim.packets.PacketError` or return a sample whose
 values are all finite; anything else is a crash::
 
     python -m benchmarks.packet_fuzz            # 10,000 each
@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
+from sim import packets
 
 CMD_HEADER = (packets.PORT_PLATFORM << 4) | (3 << 2) | packets.CHANNEL_APP
 ECHO_HEADER = (15 << 4) | (3 << 2) | 0

@@ -39,10 +39,10 @@ import time
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
+from sim import packets
 from sim.udp_launcher import (
     FaultyController,
     SimServer,

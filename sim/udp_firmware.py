@@ -14,8 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from mbrl_jax.hardware import packets
-from sim import fw_core
+from sim import fw_core, packets
 
 PROTOCOL_VERSION = 12  # >= 12: cflib uses the supervisor port; >= 4: V2 TOC/log/param commands
 FIRMWARE_NAME = b"sim-udp"

@@ -14,7 +14,7 @@ port/ch    behaviour
 15/3       null packet (0xFF, cflib's UDP scan probe): answered with a null packet
 13/1       platform version: protocol :data:`~sim.udp_firmware.PROTOCOL_VERSION`, firmware
            ``sim-udp``
-13/2       app channel: the project's PWM packet (:mod:`mbrl_jax.hardware.packets`), handed
+13/2       app channel: the project's PWM packet (:mod:`sim.packets`), handed
            to the firmware app's own C core (``mbrl_core.c`` via :mod:`sim.fw_core`: decoder,
            STOP latch, watchdog ``mbrl.wdMs``, sequence echo)
 13/0       legacy platform commands (arming request)
@@ -68,7 +68,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
+from sim import packets
 from sim.udp_firmware import (
     APP_LOG_TOC,
     APP_PARAM_TOC,

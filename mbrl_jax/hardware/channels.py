@@ -36,8 +36,8 @@ import numpy as np
 
 from mbrl_jax.data.dataset import STATE_DIM
 from mbrl_jax.data.history import ordered_channels
-from mbrl_jax.hardware.packets import StateSample
 from mbrl_jax.hardware.safety import SafetyStop, StopReason
+from sim.packets import StateSample
 
 # extra channel -> (the StateSample field that carries it, the firmware's log variable)
 SOURCES: dict[str, tuple[str, str]] = {

@@ -39,8 +39,8 @@ import time
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.channels import missing_channel
+from sim import packets
 
 logger = logging.getLogger(__name__)
 

@@ -47,7 +47,6 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.airborne import LiftoffDetector
 from mbrl_jax.hardware.channels import (
     Observer,
@@ -58,6 +57,7 @@ from mbrl_jax.hardware.channels import (
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
 from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
+from sim import packets
 from sim.episode import TakeoffProfile, takeoff_schedule
 
 

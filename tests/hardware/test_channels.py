@@ -20,10 +20,10 @@ from mbrl_jax.hardware.channels import (
     missing_readings,
 )
 from mbrl_jax.hardware.link import CrazyflieLink, LinkError
-from mbrl_jax.hardware.packets import StateSample
 from mbrl_jax.hardware.pd import AttitudePD, RandomActions
 from mbrl_jax.hardware.safety import SafetyStop, StopReason
 from mbrl_jax.hardware.session import FLIGHT_ENDINGS, run_flights
+from sim.packets import StateSample
 from tests.hardware.conftest import make_cfg, open_link, set_faults
 
 CHANNELS = ["vbat", "zrange"]  # named out of state-vector order on purpose: zrange comes first

@@ -13,8 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from mbrl_jax.hardware import packets
-from sim import fw_core
+from sim import fw_core, packets
 from sim.udp_firmware import APP_LOG_TOC, APP_PARAM_TOC, PARAM_RO, PyCore
 
 FW = os.path.normpath(os.path.join(os.path.dirname(packets.HEADER_PATH), ".."))

@@ -126,8 +126,8 @@ def _observed(steps, max_hold_s):
     """What the loop's Observer of a height model hands the controller at each journaled step
     (NaN: it stops the flight there)."""
     from mbrl_jax.hardware.channels import Observer
-    from mbrl_jax.hardware.packets import StateSample
     from mbrl_jax.hardware.safety import SafetyStop
+    from sim.packets import StateSample
 
     ob, out = Observer(("zrange",), max_hold_s), []
     for z, t, s in zip(steps["zrange"], steps["t_deadline"], steps["state"], strict=True):

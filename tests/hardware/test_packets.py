@@ -6,7 +6,7 @@ import struct
 import numpy as np
 import pytest
 
-from mbrl_jax.hardware import packets
+from sim import packets
 
 
 def test_command_layout_by_hand():
@@ -80,7 +80,7 @@ def test_generated_header_matches_spec():
     with open(packets.HEADER_PATH) as f:
         on_disk = f.read()
     assert on_disk == packets.c_header(), (
-        "firmware header is stale: python -m mbrl_jax.hardware.packets --write-header"
+        "firmware header is stale: python -m sim.packets --write-header"
     )
 
 

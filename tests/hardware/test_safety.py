@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from mbrl_jax.hardware import packets
 from mbrl_jax.hardware.safety import Guardian, StateMonitor, StopReason, check_action
+from sim import packets
 
 
 def test_check_action():
