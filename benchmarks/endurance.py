@@ -37,7 +37,7 @@ from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.session import run_flights
-from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults
+from mbrl_jax.hardware.sim_server import SimServer, hardware_config, open_link, set_faults
 
 
 def journal_check(result) -> dict:

@@ -1,9 +1,9 @@
 """Hardware-link benchmark: the one-minute 100 Hz soak and the link figures, through real cflib.
 
 Starts the simulated Crazyflie (``sim/udp_crazyflie.py``, C physics) on a free loopback port
-(:class:`sim.udp_launcher.SimServer`), flies ``--seconds`` of attitude-PD hover at ``--hz`` with
-``scripts/fly.py``'s loop, then measures echo round trips, packets/s and loss
-(:mod:`mbrl_jax.hardware.linkstats`), optionally with the simulated link's loss/latency faults.
+(:class:`~mbrl_jax.hardware.sim_server.SimServer`), flies ``--seconds`` of attitude-PD hover at
+``--hz`` with ``scripts/fly.py``'s loop, then measures echo round trips, packets/s and loss
+(:mod:`benchmarks.linkstats`), optionally with the simulated link's loss/latency faults.
 Prints one JSON line and a Markdown table row set to paste under "Hardware link" in
 ``benchmarks/RESULTS.md``::
 
@@ -20,10 +20,10 @@ import platform
 import tempfile
 import time
 
-from mbrl_jax.hardware import linkstats
+from benchmarks import linkstats
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.session import run_flights
-from sim.udp_launcher import SimServer, hardware_config, open_link, set_faults
+from mbrl_jax.hardware.sim_server import SimServer, hardware_config, open_link, set_faults
 
 
 def main() -> None:

@@ -1,11 +1,12 @@
 """Packet fuzz: random and mutated CRTP packets at the simulated Crazyflie and at the host decoder.
 
-Robot side: a :class:`sim.udp_launcher.SimServer` (the simulated Crazyflie, MuJoCo C physics) on
-a loopback port gets ``--n`` datagrams from :func:`robot_packets`: random bytes of every length
-to every port, and mutations of well-formed packets (the project's 7-byte command on CRTP 13/2
-cut, extended, re-addressed or with flipped bytes; log, TOC, param-read and link packets cut or
-extended). Every 100 datagrams an echo (CRTP 15/0) must come back: the server is alive (when it
-is not, the crash is counted with the server's last error and a fresh server takes the rest).
+Robot side: a :class:`~mbrl_jax.hardware.sim_server.SimServer` (the simulated Crazyflie, MuJoCo C
+physics) on a loopback port gets ``--n`` datagrams from :func:`robot_packets`: random bytes of
+every length to every port, and mutations of well-formed packets (the project's 7-byte command
+on CRTP 13/2 cut, extended, re-addressed or with flipped bytes; log, TOC, param-read and link
+packets cut or extended). Every 100 datagrams an echo (CRTP 15/0) must come back: the server is
+alive (when it is not, the crash is counted with the server's last error and a fresh server
+takes the rest).
 At the end its record of applied PWMs must hold, for every change the app caused, the PWMs of a
 well-formed command that was sent (a 7-byte payload on 13/2 is a command whatever its bytes), and
 no non-zero PWMs from any other source. Param writes (2/2) and supervisor/arming packets (9/1, 13/0)
@@ -274,7 +275,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.side in ("both", "host"):
         results.append(fuzz_host(host_payloads(args.n, args.seed)))
     if args.side in ("both", "robot"):
-        from sim.udp_launcher import SimServer
+        from mbrl_jax.hardware.sim_server import SimServer
 
         with tempfile.TemporaryDirectory() as tmp:
             start = lambda i: SimServer(os.path.join(tmp, f"sim{i}"), max_seconds=900)

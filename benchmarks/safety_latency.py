@@ -42,8 +42,7 @@ import numpy as np
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
-from sim import packets
-from sim.udp_launcher import (
+from mbrl_jax.hardware.sim_server import (
     FaultyController,
     SimServer,
     first_zero,
@@ -52,6 +51,7 @@ from sim.udp_launcher import (
     open_link,
     set_faults,
 )
+from sim import packets
 
 KINDS = ("exception", "nan", "log_stop", "link_drop")
 EXPECTED = {

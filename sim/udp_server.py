@@ -1,9 +1,9 @@
 """The simulated Crazyflie's UDP server: CRTP on loopback, answered as firmware would.
 
 :class:`SimCrazyflie` binds a loopback UDP port and serves one cflib client (``udp://`` driver)
-from one simulated body; ``python -m sim.udp_crazyflie`` runs it from the command line, and
-:class:`sim.udp_launcher.SimServer` as a subprocess. One CRTP packet per datagram,
-``[header][payload <= 30 B]``, header ``(port << 4) | (3 << 2) | channel`` (cflib
+from one simulated body; ``python -m sim.udp_crazyflie`` runs it from the command line, and the
+host starts that as a subprocess (``mbrl_jax/hardware/sim_server.py``). One CRTP packet per
+datagram, ``[header][payload <= 30 B]``, header ``(port << 4) | (3 << 2) | channel`` (cflib
 ``udpdriver.py``). What it answers, and how:
 
 =========  =====================================================================================

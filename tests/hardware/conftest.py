@@ -1,9 +1,9 @@
 """Fixtures: the simulated Crazyflie (``sim/udp_crazyflie.py`` on the C physics) as a subprocess.
 
-The server is started by :class:`sim.udp_launcher.SimServer`: it binds a free port on 127.0.0.1
-(``--port 0``), records the PWMs it applies, and exits by itself (``--idle-exit``,
+The server is started by :class:`~mbrl_jax.hardware.sim_server.SimServer`: it binds a free port
+on 127.0.0.1 (``--port 0``), records the PWMs it applies, and exits by itself (``--idle-exit``,
 ``--max-seconds``); teardown also terminates it. Tests talk to it through the real cflib stack
-only, with the launcher's helpers (re-exported here) and :func:`zero_since`.
+only, with that module's helpers (re-exported here) and :func:`zero_since`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 
 pytest.importorskip("cflib")
 
-from sim.udp_launcher import (  # noqa: E402
+from mbrl_jax.hardware.sim_server import (  # noqa: E402
     ROOT,
     SimServer,
     hardware_config,

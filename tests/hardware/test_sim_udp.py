@@ -15,7 +15,7 @@ from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
-from sim.udp_launcher import FaultyController, first_zero, injected_at
+from mbrl_jax.hardware.sim_server import FaultyController, first_zero, injected_at
 from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0

@@ -10,8 +10,8 @@ end, and every step the loop flew is a whole record of its journal (0 lost journ
 
 import os
 
+from benchmarks import linkstats
 from benchmarks.endurance import journal_check
-from mbrl_jax.hardware import linkstats
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.session import run_flights
 from tests.hardware.conftest import make_cfg, open_link, set_faults

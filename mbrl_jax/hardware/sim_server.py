@@ -1,4 +1,4 @@
-"""The simulated Crazyflie (:mod:`sim.udp_crazyflie`) as a subprocess, and the host side of it.
+"""The host side of the simulated Crazyflie: :mod:`sim.udp_crazyflie` as a subprocess, and its link.
 
 :class:`SimServer` starts ``python -m sim.udp_crazyflie`` on a free loopback port (``--port 0``,
 handed back through ``--port-file``), records the PWMs it applies (``--record``, read back by
@@ -8,7 +8,14 @@ handed back through ``--port-file``), records the PWMs it applies (``--record``,
 with timings for a loaded 2-core machine), :func:`open_link` connects to it through the real cflib
 stack, and :func:`set_faults` sets its injected faults through the sim-only parameters.
 
-The hardware tests (``tests/hardware/conftest.py``) and ``benchmarks/hardware_link.py`` use it::
+The fault-to-stop measurements read the server's record with :func:`injected_at` and
+:func:`first_zero` and misbehave on the host with :class:`FaultyController`. They live here, not
+among the test fixtures, because ``benchmarks/safety_latency.py`` measures with them too (and
+:meth:`SimServer.rows_settled` waits with :func:`first_zero`).
+
+The hardware tests (``tests/hardware/conftest.py``) and the hardware benchmarks
+(``benchmarks/hardware_link.py``, ``safety_latency.py``, ``endurance.py``, ``packet_fuzz.py``)
+use it::
 
     server = SimServer("/tmp/sim")
     try:
@@ -36,7 +43,7 @@ from mbrl_jax.hardware.pd import AttitudePD
 from sim.udp_firmware import FAULT_PARAMS, NEVER
 from sim.udp_server import read_record
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SIM_EQUILIBRIUM_PWM = (37376.0,) * 4  # conf/hardware/sim_udp.yaml
 START_TIMEOUT_S = 90.0  # the C physics jit-compiles its sensor model at start
 
