@@ -18,9 +18,10 @@ from omegaconf.errors import ValidationError
 
 from mbrl_jax import config as config_lib
 from mbrl_jax.data import dataset as D
-from mbrl_jax.hardware import flightlog, packets
+from mbrl_jax.hardware import flightlog
 from mbrl_jax.models.dynamics import DynamicsSpec, make_dynamics
 from mbrl_jax.training.checkpoint import CheckpointError, CheckpointManager, abstract_normalizer
+from sim import packets
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -25,12 +25,13 @@ from collections.abc import Callable
 import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
-from mbrl_jax.hardware import flightlog, packets
+from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.channels import controller_channels, missing_channel, resting_observation
 from mbrl_jax.hardware.config import HardwareConfig, validate
 from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.loop import Controller, FlightResult, fly
 from mbrl_jax.hardware.safety import Guardian, StopReason
+from sim import packets
 from sim.episode import TakeoffProfile
 
 logger = logging.getLogger(__name__)

@@ -24,12 +24,12 @@ import numpy as np
 import pytest
 
 from mbrl_jax.data import dataset
-from mbrl_jax.hardware import flightlog, packets
+from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
 from mbrl_jax.hardware.sim_server import FaultyController, first_zero, injected_at
-from sim import fw_core
+from sim import fw_core, packets
 from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0

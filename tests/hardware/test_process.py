@@ -12,7 +12,8 @@ import time
 
 import pytest
 
-from mbrl_jax.hardware import flightlog, packets
+from mbrl_jax.hardware import flightlog
+from sim import packets
 from tests.hardware.conftest import ROOT, zero_since
 
 PERIOD = 1 / 50.0
