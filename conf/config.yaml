@@ -1,9 +1,12 @@
 # mbrl_jax: the root config. Schemas: mbrl_jax/config.py (typed; unknown keys fail).
 # Order matters: control/ sets planner.horizon (and sim.physics_hz where needed) after planner/
-# and sim/; experiment/ comes last and may resize model, planner and sim.
+# and sim/; experiment/ comes last and may resize model, planner and sim. vehicle/ owns the
+# vehicle's facts (equilibrium PWM, random-action box, PWM range, angle limit) that planner/,
+# cost/, sim/ and hardware/ interpolate; learn.py flies the simulated Crazyflie.
 defaults:
   - base_config
   - _self_
+  - vehicle: sim_crazyflie
   - model: pe
   - planner: random_shooter
   - cost: hover

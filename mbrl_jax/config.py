@@ -33,6 +33,7 @@ from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.config import validate as validate_hardware
 from mbrl_jax.models.propagation import PRECISIONS, PROPAGATIONS
 from mbrl_jax.planning.config import (
+    HOVER_PWM,
     CEMConfig,
     CostConfig,
     MPPIConfig,
@@ -45,6 +46,7 @@ from mbrl_jax.training.config import (
     dynamics_spec,
     validate_train_config,
 )
+from sim import pwm
 from sim.config import SimConfig, substeps
 from sim.config import validate as validate_sim
 from sim.episode import TakeoffProfile, validate_takeoff
@@ -58,6 +60,44 @@ class ControlConfig:
 
     name: str = "50hz"
     hz: float = 50.0
+
+
+@dataclasses.dataclass
+class VehicleConfig:
+    """The flown vehicle's facts: the root ``vehicle`` node (group ``conf/vehicle/``).
+
+    Each value has this one owner; the groups that need it interpolate it in their YAML:
+    ``planner.p_eq`` and ``cost.p_eq`` are ``${vehicle.equilibrium_pwm}`` (and the random
+    shooter's ``sigma`` is ``${vehicle.sigma}``), ``hardware.equilibrium_pwm / sigma / pwm_min /
+    pwm_max / angle_limit_deg`` are the fields of the same names, ``sim.max_angle_deg`` is
+    ``${vehicle.angle_limit_deg}``. ``scripts/learn.py`` flies ``sim_crazyflie`` (these
+    defaults); ``scripts/fly.py`` (``conf/fly.yaml``) the vehicle named like its ``hardware``
+    link (``crazyflie``: the authors' robot, ``sim_udp``: the simulated Crazyflie over cflib),
+    or the one ``vehicle=`` names. The open-loop takeoff (fractions of ``equilibrium_pwm``) is
+    the root ``takeoff`` node and the rate ``control.hz``; both are shared by every vehicle.
+
+    Attributes:
+      name: label of the vehicle (its ``conf/vehicle/<name>.yaml``).
+      equilibrium_pwm: ``[4]`` hover PWMs m1..m4: the centre of the planners' action box, the
+        random-action flights' and the cost's action term, and the reference of the takeoff.
+        Default: the analytic hover point of the default simulated 27 g body
+        (:func:`sim.pwm.hover_pwm` of :class:`sim.config.SimConfig`, Förster's thrust curve at
+        ``thrust_ref_voltage``: 36344.1 per motor).
+      sigma: half-width of the random-action box ``equilibrium_pwm +- sigma`` (PWM counts; the
+        paper's initial data and its random shooter's candidates).
+      pwm_min / pwm_max: the PWM commands the vehicle accepts: the hardware loop clamps every
+        command into this range (a planner's own search range, ``planner.pwm_min/pwm_max``, is
+        a planner setting). The simulated body takes the whole 16-bit domain.
+      angle_limit_deg: a flight ends when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg),
+        in the simulator (``sim.max_angle_deg``) and on the robot (``hardware.angle_limit_deg``).
+    """
+
+    name: str = "sim_crazyflie"
+    equilibrium_pwm: tuple[float, float, float, float] = (HOVER_PWM,) * 4
+    sigma: float = 5000.0
+    pwm_min: float = 0.0
+    pwm_max: float = float(pwm.PWM_MAX)
+    angle_limit_deg: float = 40.0
 
 
 @dataclasses.dataclass
@@ -104,14 +144,14 @@ FLY_CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
 @dataclasses.dataclass
 class FlyConfig:
     """``scripts/fly.py``'s own fields (the root ``fly`` node); the rest of its config is the
-    root's groups (``conf/fly.yaml``: the planner's and cost's action box from ``hardware``).
+    root's groups (``conf/fly.yaml``: the planner's and cost's action box from ``vehicle``).
 
     Attributes:
       flights: flights to fly (``learn=false``; the learning loop flies
         ``experiment.flights_per_rollout`` per rollout, ``experiment.num_rollouts`` rollouts).
       controller: ``auto`` (``mpc`` if a checkpoint is given, else ``pd``), ``mpc`` (needs
         ``checkpoint``), ``pd`` (attitude PD), ``hover`` (constant equilibrium PWMs) or ``random``
-        (uniform PWMs in ``hardware.equilibrium_pwm +- hardware.sigma``, the paper's initial data).
+        (uniform PWMs in ``vehicle.equilibrium_pwm +- vehicle.sigma``, the paper's initial data).
       checkpoint: an orbax checkpoint directory of ``mbrl_jax.training.checkpoint`` (its newest
         step is flown), or a directory holding one as ``checkpoints/``: a ``scripts/learn.py``
         run directory or the ``hardware.log_dir`` of a ``learn=true`` run.
@@ -131,6 +171,7 @@ class FlyConfig:
 class Config:
     """The whole configuration; group fields are filled by the defaults list of config.yaml."""
 
+    vehicle: VehicleConfig = MISSING
     model: ModelConfig = MISSING
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     planner: Any = MISSING
@@ -151,6 +192,7 @@ def register() -> ConfigStore:
     """Stores every schema; idempotent. Called on import of this module."""
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
+    cs.store(group="vehicle", name="base_vehicle", node=VehicleConfig)
     cs.store(group="model", name="base_model", node=ModelConfig)
     cs.store(group="planner", name="base_random_shooter", node=RandomShooterConfig)
     cs.store(group="planner", name="base_cem", node=CEMConfig)
@@ -198,6 +240,28 @@ def _at_least_one(group: str, cfg: Any, names: tuple[str, ...]) -> None:
     for n in names:
         v = getattr(cfg, n)
         _need(v >= 1, f"{group}.{n}", v, ">= 1")
+
+
+def validate_vehicle(v: Any, group: str = "vehicle") -> None:
+    """The vehicle group: a PWM range inside 0..65535 holding 4 equilibrium PWMs, a positive
+    random-action half-width and an angle limit in (0, 90] deg."""
+    lo, hi = v.pwm_min, v.pwm_max
+    _need(
+        _finite(lo) and _finite(hi) and 0 <= lo < hi <= pwm.PWM_MAX,
+        f"{group}.pwm_min/pwm_max",
+        (lo, hi),
+        f"0 <= pwm_min < pwm_max <= {pwm.PWM_MAX}",
+    )
+    eq = list(v.equilibrium_pwm)
+    _need(
+        len(eq) == 4 and all(_finite(x) and lo <= x <= hi for x in eq),
+        f"{group}.equilibrium_pwm",
+        eq,
+        f"4 PWMs in [pwm_min, pwm_max] = [{lo:g}, {hi:g}]",
+    )
+    _positive(group, v, ("sigma",))
+    a = v.angle_limit_deg
+    _need(_finite(a) and 0 < a <= 90, f"{group}.angle_limit_deg", a, "in (0, 90] deg")
 
 
 def validate_planner(p: Any, group: str = "planner") -> None:
@@ -318,6 +382,7 @@ def validate(cfg: Any) -> Any:
     unknown keys are hydra's (the schemas); this checks ranges, choices and the rates that must
     fit together (``control.hz`` divides ``sim.physics_hz`` and is the hardware's rate, 25..100 Hz).
     """
+    validate_vehicle(cfg.vehicle)
     validate_model_train(cfg.model, cfg.train)
     validate_planner(cfg.planner)
     validate_cost(cfg.cost, cfg.model)
