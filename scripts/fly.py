@@ -13,10 +13,11 @@ with ``resume=true``)::
     python scripts/fly.py hardware=sim_udp fly.learn=true experiment.num_rollouts=3 \\
         experiment.flights_per_rollout=5            # add resume=true to continue the run
 
-The config is the root config of ``scripts/learn.py`` (``conf/config.yaml``: groups model,
+The config is the root config of ``scripts/learn.py`` (``conf/config.yaml``: groups vehicle, model,
 planner, cost, sim, hardware, control, experiment; schemas in :mod:`mbrl_jax.config`) through
-``conf/fly.yaml``, which defaults to ``experiment=paper`` and centres the planner's and cost's
-action box on the robot's ``hardware.equilibrium_pwm`` (planner sigma: ``hardware.sigma``);
+``conf/fly.yaml``, which defaults to ``experiment=paper`` and flies the vehicle named like the
+``hardware`` link (``conf/vehicle/``; ``vehicle=<name>`` picks another): the planner's and cost's
+action box is centred on its ``vehicle.equilibrium_pwm`` (planner sigma: ``vehicle.sigma``);
 fly.py's own fields are the ``fly`` node (:class:`mbrl_jax.config.FlyConfig`); the control rate
 is ``control.hz`` (``control=25hz``), which ``hardware.control_hz`` follows.
 

@@ -255,6 +255,15 @@ def test_decoder_refuses_damaged_samples_with_one_line():
 # config: every group, out of range and mistyped
 
 OUT_OF_RANGE = [
+    ("vehicle.equilibrium_pwm=[36000,36000,36000]", "vehicle.equilibrium_pwm"),
+    ("vehicle.equilibrium_pwm=[36000,36000,36000,70000]", "vehicle.equilibrium_pwm"),
+    (
+        "vehicle=crazyflie vehicle.equilibrium_pwm=[36000,36000,36000,61000]",
+        "vehicle.equilibrium_pwm",
+    ),
+    ("vehicle.sigma=0", "vehicle.sigma"),
+    ("vehicle.pwm_min=50000 vehicle.pwm_max=40000", "vehicle.pwm_min/pwm_max"),
+    ("vehicle.angle_limit_deg=120", "vehicle.angle_limit_deg"),
     ("model.num_members=0", "model.num_members"),
     ("model.hidden=[64,0]", "model.hidden"),
     ("train.lr=-1", "train.lr"),
@@ -283,6 +292,8 @@ OUT_OF_RANGE = [
 ]
 
 MISTYPED = [
+    "vehicle.sigma=wide",
+    "vehicle.nope=1",
     "model.num_members=two",
     "train.epochs=1.5",
     "planner.horizon=abc",
@@ -313,7 +324,8 @@ def test_mistyped_values_of_every_group_stop_composition(override):
 @pytest.mark.parametrize(
     "overrides",
     [[], ["experiment=paper"], ["experiment=tiny"], ["planner=cem"], ["planner=mppi"]]
-    + [[f"control={c}"] for c in ("25hz", "50hz", "75hz", "100hz")],
+    + [[f"control={c}"] for c in ("25hz", "50hz", "75hz", "100hz")]
+    + [[f"vehicle={v}"] for v in ("crazyflie", "sim_udp")],
 )
 def test_every_shipped_config_passes_validation(overrides):
     config_lib.freeze(config_lib.compose(overrides))

@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 
+import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from mbrl_jax.config import compose, freeze, to_yaml
+from mbrl_jax.config import CONF_DIR, VehicleConfig, compose, freeze, to_yaml
+from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM, HardwareConfig
+from mbrl_jax.planning.config import (
+    HOVER_PWM,
+    CEMConfig,
+    CostConfig,
+    MPPIConfig,
+    RandomShooterConfig,
+)
+from mbrl_jax.training.config import ModelConfig
+from sim import pwm
+from sim.config import SimConfig
+from sim.episode import takeoff_schedule
 
 
 @pytest.mark.parametrize("experiment", ["learn_hover", "tiny", "paper", "hover_height"])
@@ -54,3 +69,106 @@ def test_frozen_config_refuses_writes_and_hashes():
         cfg.planner.num_samples = 1
     assert hash(cfg) == hash(freeze(compose(["experiment=tiny"])))
     assert isinstance(cfg.train.prune_params, tuple)
+
+
+# ---- the vehicle node: one owner of the vehicle's facts ------------------------------------------
+
+
+def test_simulated_vehicle_is_the_simulators_hover_point():
+    """``vehicle=sim_crazyflie`` (learn.py's default) hovers the default simulated body: Förster's
+    thrust curve ``c2 u^2 + c1 u + c0 = m g / 4`` solved by hand for the 27 g body."""
+    c2, c1, c0 = 2.130295e-11, 1.032633e-6, 5.484560e-4
+    u = (-c1 + math.sqrt(c1 * c1 + 4 * c2 * (0.027 * 9.81 / 4 - c0))) / (2 * c2)
+    cfg = freeze(compose([]))
+    assert cfg.vehicle.name == "sim_crazyflie"
+    assert cfg.vehicle.equilibrium_pwm == pytest.approx((u,) * 4, abs=0.05)
+    assert cfg.vehicle.equilibrium_pwm == (HOVER_PWM,) * 4 == (36344.1,) * 4
+    assert cfg.vehicle.equilibrium_pwm == pytest.approx(pwm.hover_pwm(cfg.sim), abs=0.05)
+    assert cfg.vehicle.pwm_max == pwm.PWM_MAX and cfg.sim.max_angle_deg == 40.0
+
+
+@pytest.mark.parametrize("config_name", ["config", "fly"])
+@pytest.mark.parametrize("planner", ["random_shooter", "cem", "mppi"])
+def test_vehicle_equilibrium_reaches_planner_cost_hardware_and_takeoff(config_name, planner):
+    """One override of ``vehicle.equilibrium_pwm`` moves every consumer (learn.py's and fly.py's
+    configs, every planner, both costs); the takeoff ramp is a fraction of the planner's p_eq."""
+    eq = (37000.0, 37100.0, 37200.0, 37300.0)
+    for cost in ("hover", "hover_height"):
+        over = [f"vehicle.equilibrium_pwm=[{','.join(str(x) for x in eq)}]", f"planner={planner}",
+                f"cost={cost}", "model.extra_channels=[zrange]"]  # fmt: skip
+        cfg = freeze(compose(over, config_name=config_name))
+        assert cfg.planner.p_eq == cfg.cost.p_eq == cfg.hardware.equilibrium_pwm == eq
+    ramp = takeoff_schedule(cfg.takeoff, np.asarray(cfg.planner.p_eq), cfg.control.hz)
+    peak = cfg.takeoff.peak_frac * np.asarray(eq)  # held at the top, on the 256 grid
+    assert np.all((ramp.max(axis=0) <= peak) & (ramp.max(axis=0) > peak - 256)), ramp
+
+
+def test_vehicle_limits_reach_sim_and_hardware_but_not_the_planners_search_range():
+    """The angle limit ends a flight in the simulator and on the robot; the PWM range the vehicle
+    accepts is the hardware loop's clamp, and the planner keeps its own search range."""
+    cfg = freeze(compose(["vehicle.angle_limit_deg=30", "vehicle.pwm_max=50000",
+                          "vehicle.sigma=4000"]))  # fmt: skip
+    assert cfg.sim.max_angle_deg == cfg.hardware.angle_limit_deg == 30.0
+    assert (cfg.hardware.pwm_min, cfg.hardware.pwm_max) == (0.0, 50000.0)
+    assert (cfg.planner.pwm_min, cfg.planner.pwm_max) == (20000.0, 65535.0)
+    assert cfg.planner.sigma == cfg.hardware.sigma == 4000.0  # the random shooter's box
+    mppi = freeze(compose(["planner=mppi", "vehicle.sigma=4000"]))
+    assert mppi.planner.sigma == 3000.0  # learn.py: MPPI's own noise
+    fly = freeze(compose(["planner=mppi", "vehicle.sigma=4000"], config_name="fly"))
+    assert fly.planner.sigma == 4000.0  # fly.py: every planner in the vehicle's box
+
+
+def test_authors_vehicle_is_the_hardware_schemas_default():
+    """``conf/vehicle/crazyflie.yaml`` holds the numbers ``HardwareConfig()`` defaults to (the
+    authors' robot), so a config built in code and the composed one fly the same robot."""
+    cfg = freeze(compose(["vehicle=crazyflie"]))
+    hw = HardwareConfig()
+    assert cfg.vehicle.equilibrium_pwm == AUTHORS_EQUILIBRIUM_PWM == hw.equilibrium_pwm
+    for f in ("sigma", "pwm_min", "pwm_max", "angle_limit_deg"):
+        assert getattr(cfg.vehicle, f) == getattr(hw, f) == getattr(cfg.hardware, f), f
+    assert cfg.planner.p_eq == cfg.cost.p_eq == AUTHORS_EQUILIBRIUM_PWM
+
+
+GROUP_SCHEMAS = {
+    "vehicle": {"base_vehicle": VehicleConfig},
+    "model": {"base_model": ModelConfig},
+    "planner": {
+        "base_random_shooter": RandomShooterConfig,
+        "base_cem": CEMConfig,
+        "base_mppi": MPPIConfig,
+    },
+    "cost": {"base_cost": CostConfig},
+    "sim": {"base_sim": SimConfig},
+    "hardware": {"base_hardware": HardwareConfig},
+}
+
+
+def _inherited(group: str, name: str) -> tuple[dict, dict]:
+    """(the file's own values, what it inherits: its schema's defaults under its parents'
+    values)."""
+    raw = OmegaConf.to_container(OmegaConf.load(os.path.join(CONF_DIR, group, f"{name}.yaml")))
+    own = {k: v for k, v in raw.items() if k != "defaults"}
+    base: dict = {}
+    for parent in (d for d in raw.get("defaults", []) if d != "_self_"):
+        if parent in GROUP_SCHEMAS[group]:
+            base.update(dataclasses.asdict(GROUP_SCHEMAS[group][parent]()))
+        else:
+            p_own, p_base = _inherited(group, parent)
+            base.update({**p_base, **p_own})
+    return own, base
+
+
+@pytest.mark.parametrize(
+    "group,name",
+    [(g, f[:-5]) for g in GROUP_SCHEMAS for f in sorted(os.listdir(os.path.join(CONF_DIR, g)))],
+)
+def test_group_yamls_hold_only_what_differs_from_their_schema(group, name):
+    """Every value a group YAML writes differs from what it inherits (its schema's default, or the
+    option it extends): a value restated in two places has two owners."""
+    own, base = _inherited(group, name)
+    assert base, f"{group}/{name}.yaml extends no schema"
+    for k, v in own.items():
+        assert k in base, (group, name, k)
+        old = base[k]
+        same = list(old) == list(v) if isinstance(v, list) else old == v
+        assert not same, f"{group}/{name}.yaml restates {k}={v!r}, its inherited value"

@@ -2,7 +2,12 @@
 
 ``conf/hardware/crazyflie.yaml`` (a real Crazyflie over a Crazyradio) and
 ``conf/hardware/sim_udp.yaml`` (the simulated Crazyflie of ``sim/udp_crazyflie.py``) hold the
-same fields. :func:`validate` checks a config before a flight; nothing writes into it later.
+same fields; the vehicle's facts among them (``equilibrium_pwm``, ``sigma``, ``pwm_min``,
+``pwm_max``, ``angle_limit_deg``) interpolate the root ``vehicle`` node
+(:class:`mbrl_jax.config.VehicleConfig`, ``conf/vehicle/``) and ``control_hz`` is
+``${control.hz}``. The defaults here (the authors' robot, as ``conf/vehicle/crazyflie.yaml``)
+serve configs built in code. :func:`validate` checks a config before a flight; nothing writes
+into it later.
 """
 
 from __future__ import annotations
@@ -25,16 +30,20 @@ class HardwareConfig:
         ``motor_power_param`` (stock firmware, the ``motorPowerSet`` params; 4 writes a step).
       arm: ``auto`` (arm if the supervisor says the platform can be armed and is not armed),
         ``always`` or ``never``.
-      equilibrium_pwm: ``[4]`` hover PWMs m1..m4, the centre of the MPC's action box.
-      sigma: half-width of the MPC's action box around ``equilibrium_pwm`` (PWM units).
-      pwm_min / pwm_max: safe range every command is clamped to (during flight).
-      control_hz: control rate, 25..100 Hz.
+      equilibrium_pwm: ``[4]`` hover PWMs m1..m4, the reference of the takeoff and the centre
+        of the random-action box (``vehicle.equilibrium_pwm``).
+      sigma: half-width of the random-action box around ``equilibrium_pwm`` (PWM units;
+        ``vehicle.sigma``).
+      pwm_min / pwm_max: the range the vehicle accepts: every command is clamped to it during
+        flight (``vehicle.pwm_min/pwm_max``; the planner's search range is its own).
+      control_hz: control rate, 25..100 Hz (``control.hz``).
       max_flight_s: a flight ends (motors off) after this long airborne (from liftoff).
       liftoff_height: liftoff is the body this far above its resting height (m), as in the
         simulator (:mod:`sim.episode`); estimated by :mod:`mbrl_jax.hardware.airborne`.
       liftoff_window_s: a flight that has not lifted off this long after its start stops
         (``NO_LIFTOFF``, 0 s of flight). The open-loop takeoff is the root ``takeoff`` node.
-      angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg).
+      angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg;
+        ``vehicle.angle_limit_deg``).
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
       first_reading_s: before the first step of a flight whose controller observes extra
         channels (the height, the battery), wait at most this long for the link's first valid

@@ -8,6 +8,9 @@ read a config once, at factory time; the values are static under ``jit`` (changi
 The default equilibrium PWM is the analytic hover point of a 27 g Crazyflie 2.x from Förster's
 thrust curve (Förster 2015, "System Identification of the Crazyflie 2.0 Nano Quadrocopter"):
 ``F(u) = 2.130295e-11 u² + 1.032633e-6 u + 5.484560e-4`` [N], solved for ``4 F(u) = m g``.
+In the hydra tree ``p_eq`` (and the random shooter's ``sigma``) is the flown vehicle's
+(``${vehicle.equilibrium_pwm}``, :class:`mbrl_jax.config.VehicleConfig`), whose default is the
+same :data:`HOVER_PWM`.
 """
 
 from __future__ import annotations
@@ -33,10 +36,17 @@ class PlannerConfig:
       name: registry name (``random_shooter``).
       num_samples: N candidates, each constant over the horizon.
       horizon: T model steps (the ``control/`` group sets it: 12 at 25/50 Hz, 9 at 75, 6 at 100).
-      sigma: half-width of the uniform sampling box around ``p_eq``, in PWM counts.
-      p_eq: per-motor equilibrium PWM, the centre of the box (m1..m4).
-      pwm_min / pwm_max: the valid PWM range; candidates are drawn from the grid points inside it
-        (:func:`sim.pwm.sample`).
+      sigma: half-width of the uniform sampling box around ``p_eq``, in PWM counts
+        (``conf/planner/random_shooter.yaml``: the vehicle's random-action box,
+        ``${vehicle.sigma}``).
+      p_eq: per-motor equilibrium PWM, the centre of the box (m1..m4;
+        ``${vehicle.equilibrium_pwm}`` in every ``conf/planner/*.yaml``).
+      pwm_min / pwm_max: the planner's search range: candidates are drawn from (CEM, MPPI:
+        clipped to) the grid points inside it (:func:`sim.pwm.sample`), and the planned action
+        is quantised into it. A planner setting (its floor 20000 is the training data's
+        ``pwm_range`` pruning floor), not the PWM range the vehicle accepts
+        (``vehicle.pwm_min/pwm_max``, which the hardware loop clamps every command into: on the
+        authors' robot 0..60000, so a planned PWM above 60000 is flown as 60000).
       propagation: ensemble propagation, one of ``ts1``, ``tsinf``, ``expectation``, ``mean``
         (mbrl-lib / PETS names; ``mean``: every candidate through every member, costs averaged).
       num_particles: P particles per candidate for ``ts1``/``tsinf``/``expectation``; ``mean``
@@ -146,12 +156,15 @@ class CostConfig:
       action_weight: weight on ``Σ_j ((a_j - p_eq_j) / action_scale)²`` per step (0 in the paper).
       action_scale: PWM counts that make one unit of the action term.
       terminal_weight: extra weight on the state cost of the last predicted step (0: paper).
-      p_eq: reference PWMs of the action term.
+      p_eq: reference PWMs of the action term (``${vehicle.equilibrium_pwm}`` in
+        ``conf/cost/*.yaml``).
       target_height: ``hover_height`` only: the height to hold, as the height sensor reads it
-        (m from the sensor to the floor; a level body on its legs reads ~3 mm).
-      height_weight: ``hover_height``: weight on ``(zrange - target_height)²`` per step (m²).
+        (m from the sensor to the floor; a level body on its legs reads ~3 mm; the simulated
+        room is 3 m high).
+      height_weight: ``hover_height``: weight on ``(zrange - target_height)²`` per step (per
+        m²: 10 cm off weighs like 1 deg of roll and pitch at ``angle_weight`` 10).
       vz_weight: ``hover_height``: weight on the squared vertical rate ``(Δzrange · control_hz)²``
-        between consecutive predicted heights (m/s).
+        between consecutive predicted heights (per (m/s)²).
       control_hz: the model's step rate, for the vertical rate (``conf/cost/hover_height.yaml``
         takes it from ``control.hz``).
     """

@@ -21,6 +21,7 @@ from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM
 from mbrl_jax.training.checkpoint import CheckpointManager
+from sim.udp_launcher import SIM_EQUILIBRIUM_PWM
 from tests.hardware.conftest import ROOT
 
 TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
@@ -233,15 +234,23 @@ class _Silent:
 # ---- the config, composed in-process ----------------------------------------------------------
 @pytest.mark.parametrize("planner", ["random_shooter", "cem", "mppi"])
 def test_every_planner_is_centred_on_the_robots_equilibrium(planner):
-    """``conf/fly.yaml``: the planner's and cost's p_eq are ``hardware.equilibrium_pwm`` and the
-    planner's sigma is ``hardware.sigma``, interpolated (nothing is replaced at run time)."""
-    over = ["hardware=sim_udp", f"planner={planner}", "hardware.sigma=3000"]
+    """``conf/fly.yaml`` flies the vehicle named like the hardware link: the planner's, the
+    cost's and the hardware's p_eq are ``vehicle.equilibrium_pwm`` and the planner's sigma is
+    ``vehicle.sigma``, interpolated (nothing is replaced at run time); ``vehicle=`` picks
+    another."""
+    over = ["hardware=sim_udp", f"planner={planner}", "vehicle.sigma=3000"]
     cfg = freeze(compose(over, config_name="fly"))
-    assert cfg.planner.name == planner and cfg.planner.sigma == 3000.0
+    assert cfg.vehicle.name == "sim_udp" and cfg.vehicle.equilibrium_pwm == SIM_EQUILIBRIUM_PWM
+    assert cfg.planner.name == planner and cfg.planner.sigma == cfg.hardware.sigma == 3000.0
     assert cfg.planner.p_eq == cfg.cost.p_eq == cfg.hardware.equilibrium_pwm == (37376.0,) * 4
     real = freeze(compose([f"planner={planner}"], config_name="fly"))
+    assert real.vehicle.name == "crazyflie"
     assert real.planner.p_eq == real.cost.p_eq == AUTHORS_EQUILIBRIUM_PWM
     assert real.planner.sigma == real.hardware.sigma == 5000.0
+    assert (real.hardware.pwm_min, real.hardware.pwm_max) == (0.0, 60000.0)
+    mine = freeze(compose(["hardware=sim_udp", "vehicle=crazyflie"], config_name="fly"))
+    assert mine.hardware.uri.startswith("udp://")
+    assert mine.hardware.equilibrium_pwm == mine.planner.p_eq == AUTHORS_EQUILIBRIUM_PWM
 
 
 def test_fly_config_is_the_root_config_at_the_papers_sizes():
