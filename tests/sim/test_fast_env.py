@@ -28,8 +28,11 @@ def _analytic_hover(mass=0.027, g=9.81):
 
 
 def test_yaml_matches_defaults():
-    yaml = OmegaConf.to_container(OmegaConf.load("conf/sim/crazyflie.yaml"))
-    assert SimConfig(**yaml) == SimConfig()
+    """``conf/sim/crazyflie.yaml`` composes to the schema's defaults (its angle limit is the
+    simulated vehicle's, ``${vehicle.angle_limit_deg}``)."""
+    from mbrl_jax.config import compose
+
+    assert SimConfig(**OmegaConf.to_container(compose([]).sim, resolve=True)) == SimConfig()
 
 
 def test_hover_pwm_from_model_matches_analytic(clean):
