@@ -126,6 +126,10 @@ def make_rollout(
 ) -> Rollout:
     """Builds the scan-over-horizon rollout of ``model`` under ``cost``.
 
+    Composes :func:`make_propagate` (one chunk of candidates), :func:`chunked` (``lax.map`` over
+    chunks of them), the fused kernel where it applies (:func:`_kernel_score`) and
+    :func:`split_candidates` (the candidates over devices).
+
     Args:
       model: the dynamics model (or its spec); its weights come in through each call's problem.
       cost: stage/terminal cost on raw states (:mod:`mbrl_jax.planning.costs`).
@@ -153,18 +157,76 @@ def make_rollout(
         raise ValueError(f"unknown backend '{backend}'; known: ['auto', 'pallas', 'xla']")
     spec = model.spec if isinstance(model, DynamicsModel) else model
     prop = make_propagator(spec, propagation, num_particles, deterministic, precision)
-    h, s, sx, a_dim = spec.history, spec.state_dim, spec.in_state_dim, spec.action_dim
-    p = prop.particles
     t_len = int(horizon)
     if t_len < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
+    propagate = make_propagate(spec, prop, cost, t_len)
 
-    def xla_model(params, norm) -> FusedModel:
-        return pad_hidden(fuse(spec, params, norm), HIDDEN_MULTIPLE)
+    def score_all(problem: ModelProblem, actions, key):
+        return propagate(problem, actions, key, collect=False)[0]
 
-    def run(problem: ModelProblem, actions, key, collect: bool):
-        given = problem.params
-        fm = given.xla if isinstance(given, PreparedModel) else xla_model(given, problem.norm)
+    n_dev = _num_devices(devices)
+    score = chunked(score_all, _chunk_size(chunk, prop.particles, n_dev))
+    kernel = None
+    # ``auto`` leaves fp32 to the scan: fp32 dots at HIGHEST are three TF32 products in Triton
+    # (the fp32 kernel of W does not compile within 600 s offline, nor fit the H100's shared
+    # memory)
+    auto = backend == "auto" and jax.default_backend() == "gpu" and precision != "float32"
+    use_kernel = backend == "pallas" or auto
+    if use_kernel and fused.supports(spec, cost, prop.mode):
+        kernel = fused.make_fused_score(
+            spec, cost, t_len, precision=precision, interpret=jax.default_backend() != "gpu"
+        )
+        score = _kernel_score(kernel)
+    elif backend == "pallas":
+        raise ValueError("backend 'pallas' needs propagation 'mean' and a quadratic state cost")
+    if n_dev > 1:
+        score = split_candidates(score, n_dev)
+
+    def trajectories(problem: ModelProblem, actions, key):
+        ys = propagate(problem, actions, key, collect=True)[1]  # [T, P, N, S]
+        return jnp.transpose(ys, (1, 2, 0, 3))
+
+    def prepare(params, norm) -> PreparedModel:
+        if isinstance(params, PreparedModel):
+            return params
+        km = kernel.prepare_model(params, norm) if kernel is not None else None
+        return PreparedModel(xla=_xla_model(spec, params, norm), kernel=km)
+
+    predict = make_predict(spec, precision)
+    return Rollout(score, trajectories, prop, t_len, prepare, predict)
+
+
+def _xla_model(spec: DynamicsSpec, params, norm) -> FusedModel:
+    """The scan's model: normaliser folded in, hidden widths padded to :data:`HIDDEN_MULTIPLE`."""
+    return pad_hidden(fuse(spec, params, norm), HIDDEN_MULTIPLE)
+
+
+def _problem_model(spec: DynamicsSpec, problem: ModelProblem) -> FusedModel:
+    """The :class:`FusedModel` of ``problem.params``: prepared already, or made here."""
+    given = problem.params
+    return given.xla if isinstance(given, PreparedModel) else _xla_model(spec, given, problem.norm)
+
+
+def make_propagate(spec: DynamicsSpec, prop: Propagator, cost: Cost, horizon: int) -> Callable:
+    """The XLA rollout of one chunk of candidates: all at once, ``lax.scan`` over the horizon.
+
+    Args:
+      spec: the model's spec.
+      prop: the model step (:func:`~mbrl_jax.models.propagation.make_propagator`).
+      cost: stage/terminal (and optional transition) cost on raw states.
+      horizon: T.
+
+    Returns:
+      ``propagate(problem, actions [N, T, A] or [N, 1, A], key, collect) -> (costs [N],
+      states [T, P, N, S] or None)``: the mean cost over particles and, with ``collect``, the
+      predicted raw states ``s_1..s_T``.
+    """
+    h, s, sx, a_dim = spec.history, spec.state_dim, spec.in_state_dim, spec.action_dim
+    p, t_len = prop.particles, horizon
+
+    def propagate(problem: ModelProblem, actions, key, collect: bool):
+        fm = _problem_model(spec, problem)
         n, t_in, _ = actions.shape
         if t_in not in (1, t_len):
             raise ValueError(f"actions must be [N, {t_len}, A] or [N, 1, A], got {actions.shape}")
@@ -197,88 +259,116 @@ def make_rollout(
         if t_in == t_len and t_len > 1:
             xs = (jnp.swapaxes(a_norm, 0, 1), jnp.swapaxes(actions, 0, 1), keys)
             carry, ys = jax.lax.scan(body, carry, xs)
-        else:  # constant candidates: warm-up steps, then a loop with the action block hoisted
-            a_n, a_raw = a_norm[:, 0], actions[:, 0]
-            warm = min(h - 1, t_len)
-            ys = []
-            if warm:
-                ks = jax.tree.map(lambda x: x[:warm], keys)
-                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k)), carry, ks)
-                ys.append(y)
-            if t_len > warm:
-                a_full = jnp.tile(a_n, (1, h))
-                pre = prop.action_block(fm, a_full) if prop.uses_action_block else None
-                ks = jax.tree.map(lambda x: x[warm:], keys)
-                carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k), pre), carry, ks)
-                ys.append(y)
-            ys = jnp.concatenate(ys, axis=0) if collect else None
+        else:
+            carry, ys = _scan_constant(body, carry, fm, prop, a_norm[:, 0], actions[:, 0], keys,
+                                       h, t_len, collect)  # fmt: skip
         s_hist, _, acc = carry
         last = denormalize_states(fm, s_hist[..., :s])
         return (acc + cost.terminal(last)).mean(0), ys
 
-    def score_all(problem: ModelProblem, actions, key):
-        return run(problem, actions, key, collect=False)[0]
+    return propagate
 
-    n_dev = _num_devices(devices)
+
+def _scan_constant(body, carry, fm, prop, a_n, a_raw, keys, h: int, t_len: int, collect: bool):
+    """The horizon scan of candidates constant over it (``[N, 1, A]``).
+
+    ``min(H - 1, T)`` warm-up steps fill the action history with the candidate; the rest scan
+    with the first-layer action block ``W_a · [a, ..., a]`` hoisted out of the loop.
+
+    Args:
+      body: the scan step ``(carry, (a_n [N, A], a_raw [N, A], key), act_pre) -> (carry, y)``.
+      carry: the initial carry. fm: the scan's model. prop: the model step.
+      a_n, a_raw: ``[N, A]`` the candidates, normalised and raw.
+      keys: the per-step randomness (leading axis T). h: history H. t_len: T.
+      collect: concatenate the steps' outputs (``[T, ...]``) or return ``None``.
+
+    Returns:
+      ``(carry, ys)`` as :func:`jax.lax.scan` over all T steps.
+    """
+    warm = min(h - 1, t_len)
+    ys = []
+    if warm:
+        ks = jax.tree.map(lambda x: x[:warm], keys)
+        carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k)), carry, ks)
+        ys.append(y)
+    if t_len > warm:
+        a_full = jnp.tile(a_n, (1, h))
+        pre = prop.action_block(fm, a_full) if prop.uses_action_block else None
+        ks = jax.tree.map(lambda x: x[warm:], keys)
+        carry, y = jax.lax.scan(lambda c, k: body(c, (a_n, a_raw, k), pre), carry, ks)
+        ys.append(y)
+    return carry, (jnp.concatenate(ys, axis=0) if collect else None)
+
+
+def _chunk_size(chunk: int, particles: int, n_dev: int) -> int:
+    """Candidates per chunk: ``chunk``, or for ``-1`` 5000 rows per device on a CPU (else 0)."""
+    if chunk >= 0:
+        return chunk
     cpu_rows = 5000  # rows (candidates x particles) per chunk on a CPU; measured best on W
-    cpu = jax.default_backend() == "cpu"
-    c = (max(1, cpu_rows // (p * n_dev)) if cpu else 0) if chunk < 0 else chunk
+    return max(1, cpu_rows // (particles * n_dev)) if jax.default_backend() == "cpu" else 0
 
-    def score_local(problem: ModelProblem, actions, key):
+
+def chunked(score: Callable, chunk: int) -> Callable:
+    """``score`` over equal chunks of at most ``chunk`` candidates (``lax.map``; 0: no chunks).
+
+    Args:
+      score: ``(problem, actions [n, ...], key) -> [n]``.
+      chunk: the most candidates per call of ``score``; ``N`` candidates go in
+        ``m = ceil(N / chunk)`` chunks of ``ceil(N / m)`` (the last padded with its last
+        candidate; 2500 candidates in 3 x 834, not 3 x 1000), each with its own split of the key.
+
+    Returns:
+      ``(problem, actions [N, ...], key) -> [N]``.
+    """
+
+    def score_chunked(problem: ModelProblem, actions, key):
         n = actions.shape[0]
-        if not c or n <= c:
-            return score_all(problem, actions, key)
-        m = -(-n // c)
-        cc = -(-n // m)  # equal chunks: 2500 candidates in 3 x 834, not 3 x 1000 (pad 500)
+        if not chunk or n <= chunk:
+            return score(problem, actions, key)
+        m = -(-n // chunk)
+        cc = -(-n // m)
         parts = _pad_rows(actions, m * cc).reshape(m, cc, *actions.shape[1:])
         keys = jax.random.split(key, m)
-        out = jax.lax.map(lambda xs: score_all(problem, *xs), (parts, keys))
+        out = jax.lax.map(lambda xs: score(problem, *xs), (parts, keys))
         return out.reshape(-1)[:n]
 
-    score = score_local
-    kernel = None
-    # ``auto`` leaves fp32 to the scan: fp32 dots at HIGHEST are three TF32 products in Triton
-    # (the fp32 kernel of W does not compile within 600 s offline, nor fit the H100's shared
-    # memory)
-    auto = backend == "auto" and jax.default_backend() == "gpu" and precision != "float32"
-    use_kernel = backend == "pallas" or auto
-    if use_kernel and fused.supports(spec, cost, prop.mode):
-        kernel = fused.make_fused_score(
-            spec, cost, t_len, precision=precision, interpret=jax.default_backend() != "gpu"
-        )
+    return score_chunked
 
-        def score(problem: ModelProblem, actions, key):
-            given = problem.params
-            if isinstance(given, PreparedModel):
-                if given.kernel is None:
-                    raise ValueError("this PreparedModel has no kernel operands: make it with the"
-                                     " prepare of the rollout that scores it")  # fmt: skip
-                problem = problem._replace(params=given.kernel)
-            if problem.offset is not None:
-                raise ValueError("the fused kernel (backend 'pallas') adds no offset: set "
-                                 "planner.backend=xla with planner.offset_rate > 0")  # fmt: skip
-            return kernel(problem, actions, key)
 
-    elif backend == "pallas":
-        raise ValueError("backend 'pallas' needs propagation 'mean' and a quadratic state cost")
-    if n_dev > 1:
-        score = _split_candidates(score, n_dev)
+def _kernel_score(kernel) -> Callable:
+    """The fused kernel's ``score``, taking a problem whose params may be a :class:`PreparedModel`.
 
-    def trajectories(problem: ModelProblem, actions, key):
-        ys = run(problem, actions, key, collect=True)[1]  # [T, P, N, S]
-        return jnp.transpose(ys, (1, 2, 0, 3))
+    Raises (when called): ``ValueError`` for a prepared model without kernel operands, or a
+    problem with an offset (the kernel adds none).
+    """
 
-    def prepare(params, norm) -> PreparedModel:
-        if isinstance(params, PreparedModel):
-            return params
-        km = kernel.prepare_model(params, norm) if kernel is not None else None
-        return PreparedModel(xla=xla_model(params, norm), kernel=km)
+    def score(problem: ModelProblem, actions, key):
+        given = problem.params
+        if isinstance(given, PreparedModel):
+            if given.kernel is None:
+                raise ValueError("this PreparedModel has no kernel operands: make it with the"
+                                 " prepare of the rollout that scores it")  # fmt: skip
+            problem = problem._replace(params=given.kernel)
+        if problem.offset is not None:
+            raise ValueError("the fused kernel (backend 'pallas') adds no offset: set "
+                             "planner.backend=xla with planner.offset_rate > 0")  # fmt: skip
+        return kernel(problem, actions, key)
 
+    return score
+
+
+def make_predict(spec: DynamicsSpec, precision: str = "float32") -> Callable:
+    """The ensemble's mean one-step prediction (:attr:`Rollout.predict`).
+
+    Returns:
+      ``predict(problem, action [A]) -> [S]`` the mean over members of the raw next state for
+      ``action`` applied after the problem's history (``problem.offset`` is not added).
+    """
+    h, s, sx = spec.history, spec.state_dim, spec.in_state_dim
     mean_prop = make_propagator(spec, "mean", precision=precision)
 
     def predict(problem: ModelProblem, action):
-        given = problem.params
-        fm = given.xla if isinstance(given, PreparedModel) else xla_model(given, problem.norm)
+        fm = _problem_model(spec, problem)
         s_n = normalize_states(fm, problem.states).reshape(-1)
         s_hist = jnp.broadcast_to(s_n, (mean_prop.particles, 1, h * sx))
         a_all = jnp.concatenate([action[None], problem.past_actions], axis=0)
@@ -287,7 +377,7 @@ def make_rollout(
         nxt = mean_prop.step(fm, s_hist, a_hist, pre, None)  # [E, 1, S']
         return denormalize_states(fm, nxt[:, 0, :s]).mean(0)
 
-    return Rollout(score, trajectories, prop, t_len, prepare, predict)
+    return predict
 
 
 AXIS = "candidates"
@@ -312,8 +402,17 @@ def _num_devices(devices: int) -> int:
     return devices or have
 
 
-def _split_candidates(score: Callable, n_dev: int) -> Callable:
-    """``score`` with its ``[N, ...]`` candidates split over ``n_dev`` devices (``shard_map``)."""
+def split_candidates(score: Callable, n_dev: int) -> Callable:
+    """``score`` with its candidates split over ``n_dev`` local devices (``shard_map``).
+
+    Args:
+      score: ``(problem, actions [n, ...], key) -> [n]``.
+      n_dev: devices; each scores ``ceil(N / n_dev)`` candidates (the last padded with its last
+        candidate) with ``fold_in(key, device index)``; the problem is replicated.
+
+    Returns:
+      ``(problem, actions [N, ...], key) -> [N]``.
+    """
     mesh = Mesh(np.array(jax.local_devices()[:n_dev]), (AXIS,))
 
     def local(problem, actions, key):
