@@ -175,6 +175,10 @@ def fly(
 ) -> FlightResult:
     """Flies one flight and always stops the motors. Never raises for a flight-ending condition.
 
+    The steps are :class:`_Flight`'s: its construction (checks, before anything is sent),
+    :meth:`~_Flight.start`, one :meth:`~_Flight.tick` per control step until one returns a stop,
+    and :meth:`~_Flight.send_stop` in ``finally``, whatever ended the flight.
+
     Args:
       link: an open :class:`~.link.CrazyflieLink` (or anything with its methods).
       controller: see :class:`Controller`.
@@ -190,129 +194,13 @@ def fly(
       ValueError: the controller observes a channel the link does not deliver (one line; before
         anything is sent).
     """
-    channels = controller_channels(controller)
-    height_on = bool(getattr(link, "height_on", False))
-    msg = missing_channel(channels, height_on, cfg.height_sensor, getattr(link, "uri", cfg.uri))
-    if msg:
-        raise ValueError(msg)
-    observe = Observer(channels, cfg.link_timeout_s)
-    period = 1.0 / cfg.control_hz
-    monitor = StateMonitor(
-        cfg.angle_limit_deg,
-        cfg.low_battery_v,
-        cfg.low_battery_samples,
-        cfg.link_timeout_s,
-        cfg.max_frozen_samples,
-    )
-    ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm, cfg.control_hz)
-    liftoff = LiftoffDetector(cfg.liftoff_height)
-    echo_mode = cfg.command_mode == "app"
-    record = getattr(controller, "record", None)
-    lat: list[float] = []
-    late: list[float] = []
-    missed = consec = paired = n_pair = 0
-    seq, last_count = 0, -1
+    flight = _Flight(link, controller, cfg, writer, guardian, takeoff)
     stop: SafetyStop | None = None
-    t0 = time.monotonic()
     try:
-        controller.reset()
-        if channels:  # the first step observes them: wait for their first valid readings
-            waited, missing = wait_for_readings(link, channels, cfg.first_reading_s, guardian)
-            writer.event(event="first_readings", waited_s=waited, missing=list(missing))
-        link.begin_flight()
-        t0 = time.monotonic()
+        flight.start()
         k = 0
-        while True:
-            deadline = t0 + k * period
-            _sleep_until(deadline)
-            wake = time.monotonic()
-            late.append(wake - deadline)
-            _check_guardian(guardian)
-            if echo_mode and seq and cfg.pair_wait_frac > 0:
-                link.wait_for_seq(seq, deadline + cfg.pair_wait_frac * period - time.monotonic())
-            sample, count = link.newest()
-            now = time.monotonic()
-            fault = monitor.check(sample, count, now, link.lost_message)
-            if fault is not None:
-                raise fault
-            t_flight = now - t0
-            obs = np.array(sample.state, np.float32)
-            # [9 + C]: + extra channels, their hold timed on the deadline (journaled, so the
-            # dataset export applies the same hold)
-            ctrl_obs = observe(sample, deadline) if channels else obs
-            zrange = float(sample.zrange) if height_on else math.nan
-            if not height_on:
-                airborne = liftoff.update(obs, now)
-            elif math.isfinite(zrange):
-                airborne = liftoff.update(obs, now, zrange)
-            else:  # no valid reading this step: the height detector keeps its state
-                airborne = liftoff.t_liftoff is not None
-            if not airborne and t_flight >= cfg.liftoff_window_s:
-                stop = SafetyStop(StopReason.NO_LIFTOFF, f"none {t_flight:.2f} s after the start")
-                break
-            if liftoff.landed:
-                stop = SafetyStop(
-                    StopReason.LANDED,
-                    f"range.zrange {zrange * 1e3:.0f} mm, "
-                    f"{liftoff.airborne_time(now):.2f} s after liftoff",
-                )
-                break
-            if liftoff.airborne_time(now) >= cfg.max_flight_s:
-                stop = SafetyStop(StopReason.COMPLETED, f"{liftoff.airborne_time(now):.2f} s")
-                break
-            if echo_mode and seq:
-                n_pair += 1
-                paired += int(sample.seq == seq)
-            if k < len(ramp):
-                phase, raw = 0, ramp[k].astype(np.float64)
-            else:
-                phase, raw = 1, controller.act(ctrl_obs)
-            pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)
-            if fault is not None:
-                raise fault
-            pwm = quantize(pwm)
-            if phase == 0 and record is not None:
-                record(ctrl_obs, pwm.astype(np.float32))
-            seq = (seq + 1) & 0xFFFF or 1
-            link.send_pwm(pwm, seq)
-            t_send = time.monotonic()
-            guardian.pet()
-            latency = t_send - deadline
-            is_missed = latency > period
-            lat.append(latency)
-            flags = (FLAG_NEW_SAMPLE if count != last_count else 0) | (FLAG_MISSED * is_missed)
-            last_count = count
-            raw_arr = np.asarray(raw, np.float64).reshape(4)
-            writer.step(
-                StepRecord(
-                    k,
-                    seq,
-                    sample.seq,
-                    phase,
-                    flags,
-                    deadline,
-                    sample.t_host,
-                    t_send,
-                    obs,
-                    sample.vbat,
-                    pwm,
-                    raw_arr,
-                    sample.pwm,
-                    zrange,
-                )
-            )
-            writer.maybe_sync(t_send)
-            k_next = max(k + 1, int(math.floor((time.monotonic() - t0) / period)) + 1)
-            overrun = k_next - k - 1 + int(is_missed and k_next == k + 1)
-            missed += overrun
-            consec = consec + overrun if overrun else 0
-            if consec >= cfg.max_missed_deadlines:
-                raise SafetyStop(
-                    StopReason.MISSED_DEADLINES,
-                    f"{consec} in a row at {cfg.control_hz:g} Hz, last step "
-                    f"{latency * 1e3:.1f} ms after its deadline",
-                )
-            k = k_next
+        while stop is None:
+            stop, k = flight.tick(k)
     except SafetyStop as e:
         stop = e
     except Exception as e:  # noqa: BLE001 - any error must end in the stop below
@@ -323,32 +211,215 @@ def fly(
     finally:
         if stop is None:  # BaseException (KeyboardInterrupt outside the guardian, SystemExit)
             stop = SafetyStop(StopReason.SIGNAL, "interrupted")
+        stop, t_stop = flight.send_stop(stop)
+    return flight.result(flight_id, stop, t_stop)
+
+
+class _Flight:
+    """One flight's loop state: the setup, one control tick, the stop (driven by :func:`fly`).
+
+    Attributes (besides the arguments of :func:`fly`): ``channels`` the controller's extra
+    channels; ``monitor`` the state checks; ``ramp`` ``[K, 4]`` the open-loop takeoff PWMs;
+    ``liftoff`` the detector; ``lat`` / ``late`` per-step latency / wake-up lateness (s);
+    ``missed``, ``consec`` missed deadlines in all / in a row; ``paired`` of ``n_pair`` steps
+    whose state echoed the previous command; ``seq`` the last command id; ``last_count`` the
+    link's sample count at the last step; ``t0`` the flight's start (monotonic s).
+    """
+
+    def __init__(self, link, controller, cfg, writer, guardian, takeoff):
+        self.channels = channels = controller_channels(controller)
+        self.height_on = height_on = bool(getattr(link, "height_on", False))
+        msg = missing_channel(channels, height_on, cfg.height_sensor, getattr(link, "uri", cfg.uri))
+        if msg:
+            raise ValueError(msg)
+        self.link, self.controller, self.cfg = link, controller, cfg
+        self.writer, self.guardian = writer, guardian
+        self.observe = Observer(channels, cfg.link_timeout_s)
+        self.period = 1.0 / cfg.control_hz
+        self.monitor = StateMonitor(
+            cfg.angle_limit_deg,
+            cfg.low_battery_v,
+            cfg.low_battery_samples,
+            cfg.link_timeout_s,
+            cfg.max_frozen_samples,
+        )
+        self.ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm,
+                                     cfg.control_hz)  # fmt: skip
+        self.liftoff = LiftoffDetector(cfg.liftoff_height)
+        self.echo_mode = cfg.command_mode == "app"
+        self.record = getattr(controller, "record", None)
+        self.lat: list[float] = []
+        self.late: list[float] = []
+        self.missed = self.consec = self.paired = self.n_pair = 0
+        self.seq, self.last_count = 0, -1
+        self.t0 = time.monotonic()
+
+    def start(self) -> None:
+        """Resets the controller, waits for the extra channels' first readings, clears the
+        motor latch (``begin_flight``) and starts the flight's clock."""
+        self.controller.reset()
+        if self.channels:  # the first step observes them: wait for their first valid readings
+            waited, missing = wait_for_readings(self.link, self.channels, self.cfg.first_reading_s,
+                                                self.guardian)  # fmt: skip
+            self.writer.event(event="first_readings", waited_s=waited, missing=list(missing))
+        self.link.begin_flight()
+        self.t0 = time.monotonic()
+
+    def tick(self, k: int) -> tuple[SafetyStop | None, int]:
+        """Control step ``k``: wait for its deadline, check the state, act, send, journal.
+
+        Returns:
+          ``(stop, k_next)``: a normal end of the flight (``NO_LIFTOFF``, ``LANDED``,
+          ``COMPLETED``; nothing sent this step) or ``None``, and the next step's index (the
+          overrun periods skipped).
+
+        Raises:
+          SafetyStop: a fault (guardian or signal, state check, action check, missed deadlines).
+        """
+        cfg, link, period = self.cfg, self.link, self.period
+        deadline = self.t0 + k * period
+        _sleep_until(deadline)
+        wake = time.monotonic()
+        self.late.append(wake - deadline)
+        _check_guardian(self.guardian)
+        if self.echo_mode and self.seq and cfg.pair_wait_frac > 0:
+            link.wait_for_seq(self.seq, deadline + cfg.pair_wait_frac * period - time.monotonic())
+        sample, count = link.newest()
+        now = time.monotonic()
+        fault = self.monitor.check(sample, count, now, link.lost_message)
+        if fault is not None:
+            raise fault
+        obs = np.array(sample.state, np.float32)
+        # [9 + C]: + extra channels, their hold timed on the deadline (journaled, so the
+        # dataset export applies the same hold)
+        ctrl_obs = self.observe(sample, deadline) if self.channels else obs
+        zrange = float(sample.zrange) if self.height_on else math.nan
+        stop = self._flight_end(obs, zrange, now)
+        if stop is not None:
+            return stop, k
+        if self.echo_mode and self.seq:
+            self.n_pair += 1
+            self.paired += int(sample.seq == self.seq)
+        if k < len(self.ramp):
+            phase, raw = 0, self.ramp[k].astype(np.float64)
+        else:
+            phase, raw = 1, self.controller.act(ctrl_obs)
+        pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)
+        if fault is not None:
+            raise fault
+        pwm = quantize(pwm)
+        if phase == 0 and self.record is not None:
+            self.record(ctrl_obs, pwm.astype(np.float32))
+        self.seq = (self.seq + 1) & 0xFFFF or 1
+        link.send_pwm(pwm, self.seq)
+        t_send = time.monotonic()
+        self.guardian.pet()
+        latency = t_send - deadline
+        is_missed = latency > period
+        self.lat.append(latency)
+        flags = (FLAG_NEW_SAMPLE if count != self.last_count else 0) | (FLAG_MISSED * is_missed)
+        self.last_count = count
+        raw_arr = np.asarray(raw, np.float64).reshape(4)
+        self.writer.step(
+            StepRecord(
+                k,
+                self.seq,
+                sample.seq,
+                phase,
+                flags,
+                deadline,
+                sample.t_host,
+                t_send,
+                obs,
+                sample.vbat,
+                pwm,
+                raw_arr,
+                sample.pwm,
+                zrange,
+            )  # fmt: skip
+        )
+        self.writer.maybe_sync(t_send)
+        return None, self._next_step(k, latency, is_missed)
+
+    def _flight_end(self, obs, zrange: float, now: float) -> SafetyStop | None:
+        """Updates the liftoff detector; the stop of a flight that ends normally now, or None."""
+        cfg, liftoff = self.cfg, self.liftoff
+        t_flight = now - self.t0
+        if not self.height_on:
+            airborne = liftoff.update(obs, now)
+        elif math.isfinite(zrange):
+            airborne = liftoff.update(obs, now, zrange)
+        else:  # no valid reading this step: the height detector keeps its state
+            airborne = liftoff.t_liftoff is not None
+        if not airborne and t_flight >= cfg.liftoff_window_s:
+            return SafetyStop(StopReason.NO_LIFTOFF, f"none {t_flight:.2f} s after the start")
+        if liftoff.landed:
+            return SafetyStop(
+                StopReason.LANDED,
+                f"range.zrange {zrange * 1e3:.0f} mm, "
+                f"{liftoff.airborne_time(now):.2f} s after liftoff",
+            )
+        if liftoff.airborne_time(now) >= cfg.max_flight_s:
+            return SafetyStop(StopReason.COMPLETED, f"{liftoff.airborne_time(now):.2f} s")
+        return None
+
+    def _next_step(self, k: int, latency: float, is_missed: bool) -> int:
+        """Counts the missed deadlines of step ``k`` and returns the next step's index.
+
+        Raises:
+          SafetyStop: ``MISSED_DEADLINES`` after ``max_missed_deadlines`` in a row.
+        """
+        cfg = self.cfg
+        k_next = max(k + 1, int(math.floor((time.monotonic() - self.t0) / self.period)) + 1)
+        overrun = k_next - k - 1 + int(is_missed and k_next == k + 1)
+        self.missed += overrun
+        self.consec = self.consec + overrun if overrun else 0
+        if self.consec >= cfg.max_missed_deadlines:
+            raise SafetyStop(
+                StopReason.MISSED_DEADLINES,
+                f"{self.consec} in a row at {cfg.control_hz:g} Hz, last step "
+                f"{latency * 1e3:.1f} ms after its deadline",
+            )
+        return k_next
+
+    def send_stop(self, stop: SafetyStop) -> tuple[SafetyStop, float]:
+        """Stops the motors first, then pauses the guardian and journals the stop.
+
+        Returns:
+          ``(the stop that ended the flight, monotonic time the stop was sent)``: the
+          guardian's own stop where it fired no later than ``stop``.
+        """
+        link, cfg, guardian = self.link, self.cfg, self.guardian
         link.stop(fault=stop.reason.is_fault, estop=cfg.estop_on_fault)
         t_stop = time.monotonic()
         guardian.pause()
         if guardian.fired is not None and guardian.fired.t <= stop.t:
             stop = guardian.fired
-        writer.event(
+        self.writer.event(
             event="stop",
             reason=stop.reason.name,
             message=str(stop),
             t_trigger=stop.t,
             t_stop=t_stop,
-            steps=len(lat),
-            missed=missed,
-            t_liftoff=liftoff.t_liftoff,
-            airborne_s=liftoff.airborne_time(t_stop),
-            height_on=height_on,
+            steps=len(self.lat),
+            missed=self.missed,
+            t_liftoff=self.liftoff.t_liftoff,
+            airborne_s=self.liftoff.airborne_time(t_stop),
+            height_on=self.height_on,
             bad_samples=getattr(link, "bad_samples", 0),
         )
-    return FlightResult(
-        flight_id,
-        stop.reason,
-        str(stop),
-        t_stop - t0,
-        _stats(lat, late, missed, paired, n_pair),
-        stop.t,
-        t_stop,
-        writer.path,
-        liftoff.airborne_time(t_stop),
-    )
+        return stop, t_stop
+
+    def result(self, flight_id: int, stop: SafetyStop, t_stop: float) -> FlightResult:
+        """The flight's :class:`FlightResult`."""
+        return FlightResult(
+            flight_id,
+            stop.reason,
+            str(stop),
+            t_stop - self.t0,
+            _stats(self.lat, self.late, self.missed, self.paired, self.n_pair),
+            stop.t,
+            t_stop,
+            self.writer.path,
+            self.liftoff.airborne_time(t_stop),
+        )

@@ -148,45 +148,73 @@ def run_flights(
                 if between_flights is not None:
                     between_flights(fid)
                 _reset_robot(link, cfg)
-                header = dict(
-                    flight_id=fid,
-                    uri=cfg.uri,
-                    command_mode=cfg.command_mode,
-                    control_hz=cfg.control_hz,
-                    t_wall=time.time(),
-                    equilibrium_pwm=list(cfg.equilibrium_pwm),
-                    height_deck=link.height_deck if link.height_on else "",
-                    link_timeout_s=cfg.link_timeout_s,  # the channels' hold (.channels.Hold)
-                    **(journal_fields or {}),
-                )
-                writer = flightlog.FlightLogWriter(
-                    flightlog.journal_path(cfg.log_dir, fid), header, cfg.flush_interval_s
-                )
-                bad_before = link.bad_samples
-                try:
-                    result = fly(link, controller, cfg, writer, g, fid, takeoff)
-                finally:
-                    writer.close()
-                flightlog.export_npz(writer.path)
+                result = _fly_journaled(link, controller, cfg, g, fid, takeoff, journal_fields,
+                                        verbose)  # fmt: skip
                 results.append(result)
-                if verbose:
-                    s = result.stats
-                    bad = link.bad_samples - bad_before
-                    print(
-                        f"flight {fid}: {result.airborne_s:.2f} s airborne "
-                        f"({result.duration_s:.2f} s in all), {s.n_steps} steps, "
-                        f"latency p50 {s.latency_p50_ms:.1f} ms p99 {s.latency_p99_ms:.1f} ms, "
-                        f"missed {s.missed}, paired {s.paired_frac:.0%}"
-                        + (f", {bad} bad log samples dropped" if bad else "")
-                        + f" -- {result.message}",
-                        flush=True,
-                    )
                 if result.reason not in FLIGHT_ENDINGS or g.signal_received is not None:
                     break
     finally:
         if own:
             link.close()
     return results
+
+
+def _fly_journaled(
+    link: CrazyflieLink,
+    controller: Controller,
+    cfg: HardwareConfig,
+    guardian: Guardian,
+    fid: int,
+    takeoff: TakeoffProfile | None,
+    journal_fields: dict | None,
+    verbose: bool,
+) -> FlightResult:
+    """Flies flight ``fid`` (:func:`~.loop.fly`) into its journal, closes and exports it, and
+    prints its line (``verbose``)."""
+    writer = flightlog.FlightLogWriter(
+        flightlog.journal_path(cfg.log_dir, fid),
+        _journal_header(link, cfg, fid, journal_fields),
+        cfg.flush_interval_s,
+    )
+    bad_before = link.bad_samples
+    try:
+        result = fly(link, controller, cfg, writer, guardian, fid, takeoff)
+    finally:
+        writer.close()
+    flightlog.export_npz(writer.path)
+    if verbose:
+        print(_result_line(result, link.bad_samples - bad_before), flush=True)
+    return result
+
+
+def _journal_header(
+    link: CrazyflieLink, cfg: HardwareConfig, fid: int, journal_fields: dict | None
+) -> dict:
+    """The JSON header of flight ``fid``'s journal."""
+    return dict(
+        flight_id=fid,
+        uri=cfg.uri,
+        command_mode=cfg.command_mode,
+        control_hz=cfg.control_hz,
+        t_wall=time.time(),
+        equilibrium_pwm=list(cfg.equilibrium_pwm),
+        height_deck=link.height_deck if link.height_on else "",
+        link_timeout_s=cfg.link_timeout_s,  # the channels' hold (.channels.Hold)
+        **(journal_fields or {}),
+    )
+
+
+def _result_line(result: FlightResult, bad: int) -> str:
+    """One line of a flown flight: airborne time, timing, ``bad`` log samples dropped, why."""
+    s = result.stats
+    return (
+        f"flight {result.flight_id}: {result.airborne_s:.2f} s airborne "
+        f"({result.duration_s:.2f} s in all), {s.n_steps} steps, "
+        f"latency p50 {s.latency_p50_ms:.1f} ms p99 {s.latency_p99_ms:.1f} ms, "
+        f"missed {s.missed}, paired {s.paired_frac:.0%}"
+        + (f", {bad} bad log samples dropped" if bad else "")
+        + f" -- {result.message}"
+    )
 
 
 class RadioStopped(RuntimeError):
