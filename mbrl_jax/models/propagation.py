@@ -227,7 +227,15 @@ def make_propagator(
     deterministic: bool = False,
     precision: str = "float32",
 ) -> Propagator:
-    """Builds the step of ``mode`` for ``spec`` (see the module docstring for the modes)."""
+    """Builds the step of ``mode`` for ``spec`` (see the module docstring for the modes).
+
+    Long because the four steps (``mean``/``tsinf``, ``ts1``, ``expectation``) and the ``ts1``
+    randomness are closures over one trunk, activation, precision and particle count, the parts
+    they share; as module-level functions each would take all six.
+
+    Returns:
+      a :class:`Propagator` (its ``step``: ``[P, N, H·S']`` histories -> ``[P, N, S']``).
+    """
     if mode not in PROPAGATIONS:
         raise ValueError(f"unknown propagation '{mode}'; known: {list(PROPAGATIONS)}")
     e, s, sx = spec.num_members, spec.state_dim, spec.in_state_dim

@@ -192,7 +192,40 @@ def fit_stacked(
     state = trainer.init(params)
     if init_opt_state is not None:
         state = TrainState(params, init_opt_state, state.epoch)
+    state, history, best_epoch, epochs_run, val_metrics = _train_epochs(
+        trainer, cfg, state, tdata, vdata, norm, k_epoch
+    )
+    return TrainResult(
+        params=state.params,
+        normalizer=norm,
+        opt_state=state.opt_state,
+        history=history,
+        val_metrics=val_metrics,
+        best_epoch=best_epoch,
+        epochs_run=epochs_run,
+        num_train=n,
+        num_val=n_val,
+        prune_removed={},
+        fingerprint="",
+        spec=spec,
+    )
 
+
+def _train_epochs(trainer: Trainer, cfg: TrainConfig, state: TrainState, tdata, vdata, norm,
+                  k_epoch):  # fmt: skip
+    """The epoch loop of :func:`fit_stacked`: train, evaluate, keep the best, stop early.
+
+    Args:
+      trainer: the compiled epoch and evaluation. cfg: the training config.
+      state: the initial :class:`TrainState`. tdata: the train data of ``trainer``.
+      vdata: the validation data, or ``None`` (no validation, no early stopping).
+      norm: the normaliser. k_epoch: the epochs' PRNG key.
+
+    Returns:
+      ``(state, history {name: [epochs] or [epochs, S]}, best_epoch, epochs_run,
+      val_metrics)``: with early stopping and validation, the state and metrics of the best
+      epoch by ``cfg.stop_metric``; otherwise the last.
+    """
     history: dict[str, list] = {"train_loss": [], "train_nll": [], "train_mse": []}
     if vdata is not None:
         history.update(val_nll=[], val_mse=[], val_rmse=[], val_nll_dim=[])
@@ -224,26 +257,11 @@ def fit_stacked(
         if cfg.early_stopping and vdata is not None and stale >= cfg.patience:
             break
     bar.close()
-
+    history = {k: np.asarray(v) for k, v in history.items()}
     if cfg.early_stopping and vdata is not None:
         _, best_epoch, state, val_metrics = best
-    else:
-        best_epoch = epochs_run
-        val_metrics = last_vm
-    return TrainResult(
-        params=state.params,
-        normalizer=norm,
-        opt_state=state.opt_state,
-        history={k: np.asarray(v) for k, v in history.items()},
-        val_metrics=val_metrics,
-        best_epoch=best_epoch,
-        epochs_run=epochs_run,
-        num_train=n,
-        num_val=n_val,
-        prune_removed={},
-        fingerprint="",
-        spec=spec,
-    )
+        return state, history, best_epoch, epochs_run, val_metrics
+    return state, history, epochs_run, epochs_run, last_vm
 
 
 def prepare_dataset(

@@ -142,7 +142,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
     ensemble = model.ensemble
     tx = make_optimizer(hyper)
     traces: collections.Counter = collections.Counter()
-    num_members, bsz = spec.num_members, hyper.batch_size
+    num_members = spec.num_members
 
     def init(params: Params) -> TrainState:
         return TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
@@ -168,6 +168,35 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
             boot = jnp.broadcast_to(jnp.arange(rows, dtype=jnp.int32), (num_members, rows))
         boot = jnp.where(valid, boot, 0).astype(jnp.int32)
         return TrainData(x=x, y=y, n=n, boot=boot)
+
+    epoch = _make_epoch(ensemble, tx, hyper, num_members, traces)
+    evaluate = _make_evaluate(ensemble, traces)
+
+    return Trainer(
+        model=model,
+        hyper=hyper,
+        optimizer=tx,
+        init=init,
+        init_params=jax.jit(model.init),
+        encode=encode,
+        make_train_data=make_train_data,
+        epoch=epoch,
+        evaluate=evaluate,
+        traces=traces,
+    )
+
+
+def _make_epoch(ensemble, tx, hyper: TrainHyper, num_members: int, traces) -> Callable:
+    """The jitted epoch of :class:`Trainer` (``traces['epoch']`` counts its traces).
+
+    Args:
+      ensemble: the model's ensemble (``apply`` for the loss). tx: the optimizer.
+      hyper: the compile-relevant hyperparameters. num_members: E. traces: the trace counter.
+
+    Returns:
+      ``epoch(state, data, key, lr_scale=1.0) -> (state, metrics)`` (:attr:`Trainer.epoch`).
+    """
+    bsz = hyper.batch_size
 
     def loss_fn(params, x, y, w):
         loss, aux = ensemble_loss(
@@ -233,6 +262,16 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         metrics = {"loss": mean[0], "nll": mean[1], "mse": mean[2]}
         return TrainState(params, opt_state, state.epoch + 1), metrics
 
+    return epoch
+
+
+def _make_evaluate(ensemble, traces) -> Callable:
+    """The jitted validation metrics of :class:`Trainer` (``traces['evaluate']`` counts traces).
+
+    Returns:
+      ``evaluate(params, norm, data) -> dict`` (:attr:`Trainer.evaluate`).
+    """
+
     @jax.jit
     def evaluate(params: Params, norm: Normalizer, data: EvalData) -> dict:
         """Validation metrics of every member on the valid rows of ``data``.
@@ -268,18 +307,7 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
             "mse": mse,
         }
 
-    return Trainer(
-        model=model,
-        hyper=hyper,
-        optimizer=tx,
-        init=init,
-        init_params=jax.jit(model.init),
-        encode=encode,
-        make_train_data=make_train_data,
-        epoch=epoch,
-        evaluate=evaluate,
-        traces=traces,
-    )
+    return evaluate
 
 
 @functools.lru_cache(maxsize=32)
