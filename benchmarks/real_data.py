@@ -35,6 +35,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -56,6 +57,7 @@ from mbrl_jax.models.dynamics import (
     raw_targets,
 )
 from mbrl_jax.training import TrainConfig, as_train_config, dynamics_spec, fit
+from mbrl_jax.training.config import ModelConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "benchmarks", "data", "crazyflie_real_flights_train.csv")
@@ -215,11 +217,13 @@ def _parse_value(v: str):
 def variant_configs(
     variants: list[str], sets: list[str], quick: bool
 ) -> dict[str, tuple[dict, dict]]:
-    """``{variant: (model fields, train fields)}``: ``default`` from ``conf/model/pe.yaml`` and
+    """``{variant: (model fields, train fields)}``: ``default`` from ``conf/model/pe.yaml`` (over
+    :class:`ModelConfig`'s defaults) and
     ``TrainConfig()``, ``paper`` with ``conf/train/paper.yaml`` on top; ``--set`` edits
     ``default``; ``--quick`` shrinks both."""
-    with open(os.path.join(CONF, "model", "pe.yaml")) as f:
-        model_base = {k: v for k, v in yaml.safe_load(f).items() if k != "defaults"}
+    with open(os.path.join(CONF, "model", "pe.yaml")) as f:  # the YAML holds what differs
+        model_base = dataclasses.asdict(ModelConfig())
+        model_base.update({k: v for k, v in yaml.safe_load(f).items() if k != "defaults"})
     out = {}
     for v in variants:
         model, train = dict(model_base), {}
