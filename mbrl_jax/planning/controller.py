@@ -153,7 +153,7 @@ def make_policy(
             f"planner.offset_dims must index the model's {s_dim} predicted dims, got {list(dims)}"
         )
     corrected = np.zeros(s_dim, bool)
-    corrected[list(dims) if dims else slice(None)] = True
+    corrected[list(dims)] = True
     wrap = jnp.asarray(spec.wrap_mask)
     predict = jax.vmap(rollout.predict, in_axes=(BATCHED_PROBLEM_AXES, 0))
     bplanner = batch_planner(planner)
@@ -185,7 +185,8 @@ def make_policy(
         if rate > 0.0:
             resid = obs[:, :s_dim] - ps.pred
             resid = jnp.where(wrap, wrap_degrees(resid), resid)
-            resid = jnp.where(jnp.asarray(corrected), resid, 0.0)
+            if dims:  # the others keep d = 0
+                resid = jnp.where(jnp.asarray(corrected), resid, 0.0)
             offset = jnp.where(
                 ps.has_pred[:, None], (1.0 - rate) * ps.offset + rate * resid, ps.offset
             )
