@@ -135,7 +135,7 @@ def _variant_kernel(lay: fused.Layout, cost, act, loop: str, nb: int):
     """The kernel body of ``loop`` (not ``bloop``): ``kernel(const, *refs)`` for
     :func:`mbrl_jax.planning.fused.launch`; ``nb``: ``nloop``'s column blocks."""
     h, t_len, tm, sp, ap, hp = lay.h, lay.t_len, lay.tm, lay.sp, lay.ap, lay.hp
-    cd, prec, split = lay.cd, lay.prec, lay.split
+    cd, split = lay.cd, lay.split
     n_hidden = len(lay.widths)
     nloop = loop == "nloop" and n_hidden >= 2
     cat = loop == "cat"
@@ -143,13 +143,10 @@ def _variant_kernel(lay: fused.Layout, cost, act, loop: str, nb: int):
     blocks = range(split)
     cb = lay.widths[-1] // nb
     tw = 1.0 + cost.terminal_weight
-
-    def dot(x, w):
-        return jnp.dot(x.astype(cd), w, preferred_element_type=jnp.float32, precision=prec)
+    dot = fused.layout_dot(lay)
 
     def kernel(const, a_ref, wa_ref, ab_ref, s0_ref, ws_ref, *refs):
-        hid = refs[: 2 * (n_hidden - 1)]
-        wmu_ref, bmu_ref, vec_ref, zero_ref, o_ref = refs[2 * (n_hidden - 1) :]
+        hid, wmu_ref, bmu_ref, vec_ref, zero_ref, o_ref = fused.kernel_refs(refs, n_hidden)
         delta, mean, std, cw = (vec_ref[i] for i in range(4))
 
         def step(t, j, carry, step_w, z=0, za=0):

@@ -29,7 +29,7 @@ from mbrl_jax.data.history import stack_history
 from mbrl_jax.experiment.evaluation import multistep_rmse
 from mbrl_jax.models.dynamics import make_dynamics
 from mbrl_jax.training import dynamics_spec, fit
-from mbrl_jax.training.config import as_train_config
+from mbrl_jax.training.config import ModelConfig
 
 
 def score(target: str, train, test, cfg, horizon: int, seed: int) -> dict:
@@ -37,9 +37,9 @@ def score(target: str, train, test, cfg, horizon: int, seed: int) -> dict:
         num_members=cfg.model.num_members, hidden=list(cfg.model.hidden),
         extra_channels=["zrange"], extra_target=target,
     )  # fmt: skip
-    spec = dynamics_spec(mcfg)
+    spec = dynamics_spec(ModelConfig(**mcfg))
     model = make_dynamics(spec)
-    tcfg = as_train_config(cfg.train)
+    tcfg = cfg.train
     import dataclasses
 
     tcfg = dataclasses.replace(tcfg, progress=False)

@@ -57,7 +57,6 @@ from mbrl_jax.planning.controller import make_policy
 from mbrl_jax.planning.costs import make_cost, trajectory_cost
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
-from mbrl_jax.training.config import as_train_config
 from sim import constants
 from sim.episode import episode_steps, takeoff_schedule
 from sim.fast_env import make_env
@@ -277,7 +276,7 @@ def main() -> None:
             name, _, ov = lever.partition("=")
             cfg = C.freeze(C.compose(args.overrides + [o for o in ov.split(";") if o]))
             model = make_dynamics(dynamics_spec(cfg.model))
-            tcfg = dataclasses.replace(as_train_config(cfg.train), progress=False)
+            tcfg = dataclasses.replace(cfg.train, progress=False)
             flown = {"overrides": ov}
             if args.fly:
                 full = fit(model, ds, tcfg, jax.random.key(args.seed))

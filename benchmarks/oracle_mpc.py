@@ -169,9 +169,8 @@ def parse_sim(overrides: list[str]) -> SimConfig:
 def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     sim_cfg = parse_sim(args.sim)
     env = make_env(sim_cfg, hz)
-    pc = PLANNER_CONFIGS[args.planner](num_samples=n, horizon=horizon)
-    if args.sigma is not None:
-        pc.sigma = args.sigma
+    sigma = {} if args.sigma is None else {"sigma": args.sigma}
+    pc = PLANNER_CONFIGS[args.planner](num_samples=n, horizon=horizon, **sigma)
     p_eq = np.asarray(pc.p_eq, np.float32)
     cost_cfg = CostConfig(name=cost_name, control_hz=hz, target_height=args.target_height,
                           rate_weight=args.rate_weight, height_weight=args.height_weight,

@@ -56,7 +56,8 @@ from mbrl_jax.models.dynamics import (
     normalize_input,
     raw_targets,
 )
-from mbrl_jax.training import TrainConfig, as_train_config, dynamics_spec, fit
+from mbrl_jax.schema import immutable
+from mbrl_jax.training import TrainConfig, dynamics_spec, fit, validate_train_config
 from mbrl_jax.training.config import ModelConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -299,7 +300,7 @@ def main(argv=None) -> list[dict]:
         "test_flights": test_ds.num_flights,
         "device": jax.devices()[0].device_kind,
     }
-    spec0 = dynamics_spec(variant_configs(["default"], [], False)["default"][0])
+    spec0 = dynamics_spec(ModelConfig(**variant_configs(["default"], [], False)["default"][0]))
     lines, curves = [], {}
     line, curves["persistence"] = evaluate("persistence", persistence, test_ds, spec0, **common)
     lines.append(line)
@@ -309,10 +310,10 @@ def main(argv=None) -> list[dict]:
     lines.append(line)
 
     for name, (mcfg, tcfg) in variant_configs(args.variants, args.set, args.quick).items():
-        spec = dynamics_spec(mcfg)
+        spec = dynamics_spec(immutable(ModelConfig(**mcfg)))
         if spec.extra_channels:
             raise SystemExit("model.extra_channels: this benchmark feeds states only (no vbat)")
-        cfg = as_train_config(TrainConfig(**tcfg))
+        cfg = validate_train_config(immutable(TrainConfig(**tcfg)))
         model = make_dynamics(spec)
         t0 = time.perf_counter()
         r = fit(model, train_ds, cfg, jax.random.key(args.train_seed))

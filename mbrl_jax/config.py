@@ -18,12 +18,9 @@ functions of the config, never from writing into it.
 
 from __future__ import annotations
 
-import collections.abc
 import dataclasses
 import math
 import os
-import types
-import typing
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -40,6 +37,7 @@ from mbrl_jax.planning.config import (
     RandomShooterConfig,
     missing_cost_channels,
 )
+from mbrl_jax.schema import immutable, plain, schema_node
 from mbrl_jax.training.config import (
     ModelConfig,
     TrainConfig,
@@ -54,7 +52,7 @@ from sim.episode import TakeoffProfile, validate_takeoff
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class ControlConfig:
     """Control loop rate; the planner's horizon is set beside it by each ``conf/control/*.yaml``."""
 
@@ -62,7 +60,7 @@ class ControlConfig:
     hz: float = 50.0
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class VehicleConfig:
     """The flown vehicle's facts: the root ``vehicle`` node (group ``conf/vehicle/``).
 
@@ -86,8 +84,9 @@ class VehicleConfig:
       sigma: half-width of the random-action box ``equilibrium_pwm +- sigma`` (PWM counts; the
         paper's initial data and its random shooter's candidates).
       pwm_min / pwm_max: the PWM commands the vehicle accepts: the hardware loop clamps every
-        command into this range (a planner's own search range, ``planner.pwm_min/pwm_max``, is
-        a planner setting). The simulated body takes the whole 16-bit domain.
+        command into this range, and the planners search below ``pwm_max`` (``planner.pwm_max``
+        is ``${vehicle.pwm_max}``; ``planner.pwm_min``, the search floor, is a planner setting
+        that must lie inside this range). The simulated body takes the whole 16-bit domain.
       angle_limit_deg: a flight ends when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg),
         in the simulator (``sim.max_angle_deg``) and on the robot (``hardware.angle_limit_deg``).
     """
@@ -100,7 +99,7 @@ class VehicleConfig:
     angle_limit_deg: float = 40.0
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
     """The learning experiment of ``scripts/learn.py`` (Lambert et al. 2019 sec. VI).
 
@@ -141,7 +140,7 @@ class ExperimentConfig:
 FLY_CONTROLLERS = ("auto", "mpc", "pd", "hover", "random")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class FlyConfig:
     """``scripts/fly.py``'s own fields (the root ``fly`` node); the rest of its config is the
     root's groups (``conf/fly.yaml``: the planner's and cost's action box from ``vehicle``).
@@ -167,7 +166,7 @@ class FlyConfig:
     initial_flights: int = 5
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole configuration; group fields are filled by the defaults list of config.yaml."""
 
@@ -191,17 +190,17 @@ class Config:
 def register() -> ConfigStore:
     """Stores every schema; idempotent. Called on import of this module."""
     cs = ConfigStore.instance()
-    cs.store(name="base_config", node=Config)
-    cs.store(group="vehicle", name="base_vehicle", node=VehicleConfig)
-    cs.store(group="model", name="base_model", node=ModelConfig)
-    cs.store(group="planner", name="base_random_shooter", node=RandomShooterConfig)
-    cs.store(group="planner", name="base_cem", node=CEMConfig)
-    cs.store(group="planner", name="base_mppi", node=MPPIConfig)
-    cs.store(group="cost", name="base_cost", node=CostConfig)
-    cs.store(group="control", name="base_control", node=ControlConfig)
-    cs.store(group="sim", name="base_sim", node=SimConfig)
-    cs.store(group="hardware", name="base_hardware", node=HardwareConfig)
-    cs.store(group="experiment", name="base_experiment", node=ExperimentConfig)
+    cs.store(name="base_config", node=schema_node(Config))
+    cs.store(group="vehicle", name="base_vehicle", node=schema_node(VehicleConfig))
+    cs.store(group="model", name="base_model", node=schema_node(ModelConfig))
+    cs.store(group="planner", name="base_random_shooter", node=schema_node(RandomShooterConfig))
+    cs.store(group="planner", name="base_cem", node=schema_node(CEMConfig))
+    cs.store(group="planner", name="base_mppi", node=schema_node(MPPIConfig))
+    cs.store(group="cost", name="base_cost", node=schema_node(CostConfig))
+    cs.store(group="control", name="base_control", node=schema_node(ControlConfig))
+    cs.store(group="sim", name="base_sim", node=schema_node(SimConfig))
+    cs.store(group="hardware", name="base_hardware", node=schema_node(HardwareConfig))
+    cs.store(group="experiment", name="base_experiment", node=schema_node(ExperimentConfig))
     return cs
 
 
@@ -385,6 +384,13 @@ def validate(cfg: Any) -> Any:
     validate_vehicle(cfg.vehicle)
     validate_model_train(cfg.model, cfg.train)
     validate_planner(cfg.planner)
+    v, p = cfg.vehicle, cfg.planner
+    _need(
+        v.pwm_min <= p.pwm_min and p.pwm_max <= v.pwm_max,
+        "planner.pwm_min/pwm_max",
+        (p.pwm_min, p.pwm_max),
+        f"inside the vehicle's range [{v.pwm_min:g}, {v.pwm_max:g}] (vehicle.pwm_min/pwm_max)",
+    )
     validate_cost(cfg.cost, cfg.model)
     _positive("control", cfg.control, ("hz",))
     _sim_ranges(cfg.sim)
@@ -412,88 +418,26 @@ def validate(cfg: Any) -> Any:
 # ---------------------------------------------------------------------------------------------
 # freezing
 
-_FROZEN_CLASSES: dict[type, type] = {}
-
-
-def _frozen_setattr(self, name, value):
-    raise dataclasses.FrozenInstanceError(
-        f"config is frozen: cannot set '{name}' on {type(self).__name__} at run time; derive the "
-        "value with a function of the config instead"
-    )
-
-
-def _frozen_hash(self):
-    return hash((type(self).__name__, *(getattr(self, f.name) for f in dataclasses.fields(self))))
-
-
-def _frozen_class(cls: type) -> type:
-    if cls not in _FROZEN_CLASSES:
-        _FROZEN_CLASSES[cls] = type(
-            cls.__name__,
-            (cls,),
-            {
-                "__setattr__": _frozen_setattr,
-                "__delattr__": _frozen_setattr,
-                "__hash__": _frozen_hash,
-                "__module__": cls.__module__,
-                "__qualname__": cls.__qualname__,
-            },
-        )
-    return _FROZEN_CLASSES[cls]
-
-
-def _freeze_value(v):
-    if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        for f in dataclasses.fields(v):
-            object.__setattr__(v, f.name, _freeze_value(getattr(v, f.name)))
-        if type(v) not in _FROZEN_CLASSES.values():
-            object.__setattr__(v, "__class__", _frozen_class(type(v)))
-        return v
-    if isinstance(v, list | tuple):
-        return tuple(_freeze_value(x) for x in v)
-    if isinstance(v, dict):
-        return tuple(sorted((k, _freeze_value(x)) for k, x in v.items()))
-    return v
-
 
 def freeze(cfg: DictConfig | Any) -> Any:
-    """Composed ``DictConfig`` (or schema dataclass) -> validated, frozen, hashable schema objects.
+    """Composed ``DictConfig`` (or schema dataclass) -> validated, frozen, hashable schema objects
+    (tuples for lists, read-only mappings for dicts: :func:`mbrl_jax.schema.immutable`).
 
     Raises:
       ConfigError: a value out of range (see :func:`validate`).
     """
     obj = OmegaConf.to_object(cfg) if isinstance(cfg, DictConfig) else cfg
+    obj = immutable(obj)
     if isinstance(obj, Config):
         validate(obj)
-    return _freeze_value(obj)
+    return obj
 
 
 def to_yaml(cfg: Any) -> str:
     """The resolved config as YAML (for checkpoints and run directories)."""
     if isinstance(cfg, DictConfig):
         return OmegaConf.to_yaml(cfg, resolve=True)
-    return OmegaConf.to_yaml(OmegaConf.structured(_thaw(cfg)))
-
-
-def _thaw(v, hint: Any = None):
-    """Inverse of :func:`_freeze_value`; ``hint`` (the field's annotation) tells a frozen dict
-    (a tuple of ``(key, value)`` pairs) from a frozen list."""
-    if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        base = type(v).__mro__[1] if type(v) in _FROZEN_CLASSES.values() else type(v)
-        hints = typing.get_type_hints(base)
-        fields = dataclasses.fields(v)
-        return base(**{f.name: _thaw(getattr(v, f.name), hints.get(f.name)) for f in fields})
-    if isinstance(v, tuple):
-        origin, args = typing.get_origin(hint), typing.get_args(hint)
-        if origin in (typing.Union, types.UnionType):  # Optional[...]: the one that is not None
-            hint = next((a for a in args if a is not type(None)), None)
-            origin, args = typing.get_origin(hint), typing.get_args(hint)
-        if hint is dict or origin in (dict, collections.abc.Mapping):
-            value_hint = args[1] if len(args) == 2 else None
-            return {k: _thaw(x, value_hint) for k, x in v}
-        item_hint = args[0] if origin in (list, tuple, collections.abc.Sequence) and args else None
-        return [_thaw(x, item_hint) for x in v]
-    return v
+    return OmegaConf.to_yaml(OmegaConf.create(plain(cfg)))
 
 
 def compose(overrides: list[str] | None = None, config_name: str = "config") -> DictConfig:

@@ -29,6 +29,7 @@ Usage::
 from __future__ import annotations
 
 import collections
+import functools
 import math
 from collections.abc import Callable
 
@@ -40,7 +41,7 @@ import numpy as np
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, validate
-from sim.episode import check_termination, check_termination_np, rest_height
+from sim.episode import check_termination, rest_height
 from sim.mujoco_model import load_model
 from sim.pwm import quantize
 from sim.sensors import SensorModel
@@ -76,6 +77,7 @@ class CrazyflieC:
         self._drag = tuple(float(x) for x in self._p.rotor_drag)
         self._process = _chunk_processor(cfg)
         self._reset_fn = jax.jit(self._sample_reset)
+        self._terminate_fn = None  # built on the first physics-only advance
         self._zrng = np.random.default_rng(seed)  # the height sensor's noise and dropouts
         self.reset()
 
@@ -186,11 +188,7 @@ class CrazyflieC:
         if sensors:
             air, t_lift, reason = self._term_out  # computed with the last chunk
         else:
-            pos, _ = self._pose()
-            rot = self.data.xmat[self.ids.body].reshape(3, 3)
-            air, t_lift, reason = check_termination_np(
-                pos, rot, self._airborne, self._t_liftoff, self.time, self.cfg
-            )
+            air, t_lift, reason = self._terminate()
         self._airborne, self._t_liftoff, self.reason = bool(air), float(t_lift), int(reason)
         self.done = self.reason != constants.RUNNING
         if sensors:  # the height sensor: a sample completing in (t0, t] reads the pose at t0
@@ -204,6 +202,19 @@ class CrazyflieC:
         ``1 / zrange_hz``, taken at the start of the :meth:`advance` it completes in; held, like
         :meth:`observe`, through an ``advance(..., sensors=False)``."""
         return self._zrange
+
+    def _terminate(self) -> tuple[bool, float, int]:
+        """:func:`sim.episode.check_termination` of the current pose, for the physics-only path
+        (jitted for this config on first use: one dispatch per ``advance``)."""
+        if self._terminate_fn is None:
+            self._terminate_fn = jax.jit(functools.partial(check_termination, cfg=self.cfg))
+        pos, quat = self._pose()
+        f32 = jnp.float32
+        out = self._terminate_fn(
+            jnp.asarray(pos, f32), jnp.asarray(quat, f32), jnp.asarray(self._airborne),
+            f32(self._t_liftoff), f32(self.time),
+        )  # fmt: skip
+        return bool(out[0]), float(out[1]), int(out[2])
 
     def _pose(self):
         a = self.ids.root_qpos

@@ -26,16 +26,16 @@ import math
 QUANTISATION_MODES = ("fp16", "packed10", "none")
 
 
-def _inertia_default() -> list[float]:
+def _inertia_default() -> tuple[float, ...]:
     # [F15] Table, kg m^2 (row-major 3x3): [[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]]
-    return [
+    return (
         16.571710e-6, 0.830806e-6, 0.718277e-6,
         0.830806e-6, 16.655602e-6, 1.800197e-6,
         0.718277e-6, 1.800197e-6, 29.261652e-6,
-    ]  # fmt: skip
+    )  # fmt: skip
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Simulated Crazyflie 2.x. Units SI unless the name says otherwise (``_deg``, ``_dps``)."""
 
@@ -46,26 +46,22 @@ class SimConfig:
 
     # --- rigid body ---------------------------------------------------------------------------
     mass: float = 0.027  # [BC], MuJoCo Menagerie; 0.028 with decks, 0.0319 in [DM] cf2x_L250
-    inertia: list[float] = dataclasses.field(default_factory=_inertia_default)  # [F15]
+    inertia: tuple[float, ...] = _inertia_default()  # [F15]
     rotor_xy: float = 0.0325  # rotor offset along x and y; arm 0.046 m = 0.0325 * sqrt(2) [BC]
     leg_z: float = -0.015  # contact points below the COM (motor mounts); geometry estimate
     leg_radius: float = 0.003
 
     # --- actuation [F15] ----------------------------------------------------------------------
     # thrust per motor F[N] = c2 u^2 + c1 u + c0 for PWM u in 0..65535 (0 -> motor stopped)
-    thrust_poly: list[float] = dataclasses.field(
-        default_factory=lambda: [2.130295e-11, 1.032633e-6, 5.484560e-4]
-    )
-    rpm_poly: list[float] = dataclasses.field(
-        default_factory=lambda: [0.04076521, 380.8359]  # omega[rad/s] = a u + b [F15]
-    )
+    thrust_poly: tuple[float, ...] = (2.130295e-11, 1.032633e-6, 5.484560e-4)
+    rpm_poly: tuple[float, ...] = (0.04076521, 380.8359)  # omega[rad/s] = a u + b [F15]
     torque_per_thrust: float = 0.005964552  # yaw drag torque / thrust [BC] thrustToTorque
     # first-order lag of each rotor's thrust. [L19]: ~25 ms for +-5000 PWM around hover (~250 ms
     # for a full step, which a linear lag does not model); [DM] identifies 0.136 s, Bitcraze quote
     # 0->25k rpm in ~180 ms. MuJoCo's filterexact actuator carries the same state.
     motor_tau: float = 0.025
     pwm_bits: int = 8  # only the high byte of the 16-bit PWM is effective [L19]
-    thrust_scale: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.0, 1.0, 1.0])
+    thrust_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     thrust_scale_std: float = 0.03  # per-motor random thrust asymmetry drawn at reset (fraction)
     collision_shift: float = 0.0  # on a crash, one random motor's thrust scale shifts by this
     rotor_drag: bool = True
@@ -75,7 +71,7 @@ class SimConfig:
     # --- battery (1S LiPo 250 mAh) ------------------------------------------------------------
     battery_v_full: float = 4.2
     battery_v_empty: float = 3.0
-    battery_v0_range: list[float] = dataclasses.field(default_factory=lambda: [3.95, 4.15])
+    battery_v0_range: tuple[float, ...] = (3.95, 4.15)
     battery_capacity_ah: float = 0.25  # Bitcraze 250 mAh cell
     battery_r_int: float = 0.1  # ohm, internal resistance (sag under load); estimate
     battery_amps_per_newton: float = 8.0  # ~2.1 A at hover thrust (7 min on 250 mAh); estimate
@@ -119,7 +115,7 @@ class SimConfig:
     zrange_drop_prob: float = 0.02  # an invalid sample holds the last reading
 
     # --- room and episodes ------------------------------------------------------------------
-    room_size: list[float] = dataclasses.field(default_factory=lambda: [4.0, 4.0, 3.0])
+    room_size: tuple[float, ...] = (4.0, 4.0, 3.0)
     body_radius: float = 0.05  # clearance used for wall/ceiling checks
     max_angle_deg: float = 40.0  # [L19] stop at |pitch| or |roll| > 40 deg
     max_time_s: float = 10.0  # cap on airborne time (sim.episode)

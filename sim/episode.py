@@ -44,8 +44,8 @@ def check_termination(pos, quat, was_airborne, t_liftoff, time, cfg: SimConfig):
 
     ``pos [3]``, ``quat [4]`` the true pose; ``was_airborne`` and ``t_liftoff`` the episode
     state before the step. Reason 0 while running; priority: angle, crash, room, cap, no liftoff.
-    Shared by every backend so they end flights alike (pure ``jnp``, no reductions: they fuse
-    badly in the batched step).
+    The one rule of every backend, so they end flights alike (pure ``jnp``, no reductions: they
+    fuse badly in the batched step; the C backend jits it for one world).
     """
     any_of = functools.partial(functools.reduce, jnp.logical_or)
     rpy = dyn.euler_from_quat(quat)
@@ -72,34 +72,6 @@ def check_termination(pos, quat, was_airborne, t_liftoff, time, cfg: SimConfig):
     return airborne, t_liftoff, reason
 
 
-def check_termination_np(pos, rot, was_airborne: bool, t_liftoff: float, time: float,
-                         cfg: SimConfig) -> tuple[bool, float, int]:  # fmt: skip
-    """:func:`check_termination` in numpy for one world (``rot [3, 3]`` body to world), for the
-    C backend's physics-only path (no JAX dispatch per step); parity-tested against it."""
-    roll = math.atan2(rot[2, 1], rot[2, 2])
-    pitch = math.asin(float(np.clip(-rot[2, 0], -1.0, 1.0)))
-    lifts = not was_airborne and pos[2] >= rest_height(cfg) + cfg.liftoff_height
-    air = bool(was_airborne or lifts)
-    t_liftoff = time if lifts else t_liftoff
-    legs_z = pos[2] + dyn.make_params(cfg).leg_pos.astype(float) @ rot[2]
-    half = np.asarray(cfg.room_size[:2]) / 2 - cfg.body_radius
-    if max(abs(roll), abs(pitch)) > math.radians(cfg.max_angle_deg):
-        return air, t_liftoff, constants.ANGLE_LIMIT
-    if was_airborne and np.any(legs_z < cfg.leg_radius + 1e-3):
-        return air, t_liftoff, constants.CRASH
-    if (
-        np.any(np.abs(pos[:2]) > half)
-        or pos[2] > cfg.room_size[2] - cfg.body_radius
-        or not np.all(np.isfinite(pos))
-    ):
-        return air, t_liftoff, constants.LEFT_ROOM
-    if air and time - t_liftoff >= cfg.max_time_s - 1e-4:
-        return air, t_liftoff, constants.TIME_CAP
-    if not air and time >= cfg.liftoff_window_s - 1e-4:
-        return air, t_liftoff, constants.NO_LIFTOFF
-    return air, t_liftoff, constants.RUNNING
-
-
 def airborne_time(airborne, t_liftoff, time):
     """Flight time (s): time since liftoff, 0 before it (any array module, broadcasting)."""
     return (time - t_liftoff) * airborne
@@ -113,7 +85,7 @@ def episode_steps(cfg: SimConfig, control_hz: float) -> int:
 # --- the takeoff ---------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class TakeoffProfile:
     """The open-loop takeoff: PWMs as fractions of the vehicle's equilibrium PWMs ``p_eq``.
 

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from mbrl_jax.config import CONF_DIR, VehicleConfig, compose, freeze, to_yaml
+from mbrl_jax.config import (
+    CONF_DIR,
+    Config,
+    ConfigError,
+    VehicleConfig,
+    compose,
+    freeze,
+    to_yaml,
+)
 from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM, HardwareConfig
 from mbrl_jax.planning.config import (
     HOVER_PWM,
@@ -19,6 +27,7 @@ from mbrl_jax.planning.config import (
     MPPIConfig,
     RandomShooterConfig,
 )
+from mbrl_jax.schema import schema_node
 from mbrl_jax.training.config import ModelConfig
 from sim import pwm
 from sim.config import SimConfig
@@ -27,8 +36,9 @@ from sim.episode import takeoff_schedule
 
 @pytest.mark.parametrize("experiment", ["learn_hover", "tiny", "paper", "hover_height"])
 def test_to_yaml_of_a_frozen_config_equals_the_composed_one(experiment):
-    # dict fields (train.prune_params, a dict of dicts) freeze to tuples of pairs and must come
-    # back as mappings, lists as lists: the run directory's config.yaml is what a reader trusts
+    # dict fields (train.prune_params, a dict of dicts) freeze to read-only mappings and tuples
+    # and must come back as mappings and lists: the run directory's config.yaml is what a reader
+    # trusts
     composed = compose([f"experiment={experiment}"])
     text = to_yaml(freeze(composed))
     assert OmegaConf.to_container(OmegaConf.create(text)) == OmegaConf.to_container(
@@ -63,12 +73,17 @@ def test_hover_height_preset_plans_with_mppi_on_more_random_data():
 
 def test_frozen_config_refuses_writes_and_hashes():
     cfg = freeze(compose(["experiment=tiny"]))
-    with pytest.raises(dataclasses.FrozenInstanceError, match="frozen"):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="seed"):
         cfg.seed = 3
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.planner.num_samples = 1
     assert hash(cfg) == hash(freeze(compose(["experiment=tiny"])))
-    assert isinstance(cfg.train.prune_params, tuple)
+    assert isinstance(cfg.model.hidden, tuple)
+    with pytest.raises(TypeError):
+        cfg.train.prune_params["pwm_range"] = {}
+    with pytest.raises(TypeError):  # a class-level schema check: no class swapping at freeze
+        schema_node(type("Loose", (), {}))
+    assert type(cfg) is Config and type(cfg.sim) is SimConfig
 
 
 # ---- the vehicle node: one owner of the vehicle's facts ------------------------------------------
@@ -103,14 +118,23 @@ def test_vehicle_equilibrium_reaches_planner_cost_hardware_and_takeoff(config_na
     assert np.all((ramp.max(axis=0) <= peak) & (ramp.max(axis=0) > peak - 256)), ramp
 
 
-def test_vehicle_limits_reach_sim_and_hardware_but_not_the_planners_search_range():
+@pytest.mark.parametrize("planner", ["random_shooter", "cem", "mppi"])
+def test_vehicle_limits_reach_sim_hardware_and_the_planners_search_ceiling(planner):
     """The angle limit ends a flight in the simulator and on the robot; the PWM range the vehicle
-    accepts is the hardware loop's clamp, and the planner keeps its own search range."""
+    accepts is the hardware loop's clamp and every planner's search ceiling; the planner's search
+    floor is its own setting, refused outside the vehicle's range."""
     cfg = freeze(compose(["vehicle.angle_limit_deg=30", "vehicle.pwm_max=50000",
-                          "vehicle.sigma=4000"]))  # fmt: skip
+                          "vehicle.sigma=4000", f"planner={planner}"]))  # fmt: skip
     assert cfg.sim.max_angle_deg == cfg.hardware.angle_limit_deg == 30.0
     assert (cfg.hardware.pwm_min, cfg.hardware.pwm_max) == (0.0, 50000.0)
-    assert (cfg.planner.pwm_min, cfg.planner.pwm_max) == (20000.0, 65535.0)
+    assert (cfg.planner.pwm_min, cfg.planner.pwm_max) == (20000.0, 50000.0)
+    assert freeze(compose([f"planner={planner}"])).planner.pwm_max == 65535.0  # the sim's range
+    with pytest.raises(ConfigError, match="planner.pwm_min/pwm_max.*inside the vehicle's range"):
+        freeze(compose(["vehicle.pwm_max=50000", f"planner={planner}", "planner.pwm_max=60000"]))
+    with pytest.raises(ConfigError, match="planner.pwm_min/pwm_max"):
+        freeze(compose(["vehicle.pwm_min=25000", f"planner={planner}"]))
+    if planner != "random_shooter":
+        return
     assert cfg.planner.sigma == cfg.hardware.sigma == 4000.0  # the random shooter's box
     mppi = freeze(compose(["planner=mppi", "vehicle.sigma=4000"]))
     assert mppi.planner.sigma == 3000.0  # learn.py: MPPI's own noise

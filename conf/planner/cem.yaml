@@ -5,3 +5,4 @@ defaults:
   - _self_
 
 p_eq: ${vehicle.equilibrium_pwm}
+pwm_max: ${vehicle.pwm_max}  # search only what the vehicle accepts

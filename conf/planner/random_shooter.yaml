@@ -6,3 +6,4 @@ defaults:
 
 p_eq: ${vehicle.equilibrium_pwm}
 sigma: ${vehicle.sigma}
+pwm_max: ${vehicle.pwm_max}  # search only what the vehicle accepts

@@ -52,7 +52,6 @@ from mbrl_jax.experiment.report import (
 from mbrl_jax.models.dynamics import make_dynamics
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
-from mbrl_jax.training.config import as_train_config
 from sim.zranger import zrange_at_rest
 
 HEIGHT_COSTS = ("hover_height",)  # costs holding cost.target_height: the table reports |h - h*|
@@ -231,7 +230,7 @@ class Experiment:
         init = None if (prev is None or self.cfg.experiment.retrain_from_scratch) else prev
         tcfg = self.cfg.train
         if not progress:  # a new config object, the frozen one stays as it is
-            tcfg = dataclasses.replace(as_train_config(tcfg), progress=False)
+            tcfg = dataclasses.replace(tcfg, progress=False)
         return fit(self.model, dataset, tcfg, k, init_params=init)
 
     def collect(self, r: int, params, norm, offset: int, bar=None) -> Collected:

@@ -20,7 +20,7 @@ import math
 AUTHORS_EQUILIBRIUM_PWM = (36334.0, 36847.0, 39682.0, 33483.0)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class HardwareConfig:
     """Link, loop and safety settings of hardware flights.
 

@@ -10,8 +10,6 @@ is never worse than the shifted warm start under the model.
 
 from __future__ import annotations
 
-import copy
-
 import jax
 import jax.numpy as jnp
 
@@ -33,7 +31,6 @@ def make_cem(cfg: CEMConfig, score, action_dim: int = 4) -> Planner:
       :class:`~mbrl_jax.planning.base.Planner`; ``plan`` returns the best sample seen (or the final
       elite mean with ``return_mean_elites``); the state keeps the final elite mean.
     """
-    cfg = copy.deepcopy(cfg)  # a snapshot: later edits of the caller's config change nothing
     if not 1 <= cfg.num_elites <= cfg.num_samples:
         raise ValueError(f"num_elites must be in [1, num_samples], got {cfg.num_elites}")
     t_len, n, k_el = cfg.horizon, cfg.num_samples, cfg.num_elites

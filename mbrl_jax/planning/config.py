@@ -28,7 +28,7 @@ def _eq() -> tuple[float, ...]:
     return (HOVER_PWM,) * 4
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """Fields every sampling planner has (the random shooter uses exactly these).
 
@@ -96,12 +96,12 @@ class PlannerConfig:
     offset_dims: tuple[int, ...] = ()
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class RandomShooterConfig(PlannerConfig):
     """The paper's random shooter (Lambert et al. 2019 sec. V); fields of :class:`PlannerConfig`."""
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class CEMConfig(PlannerConfig):
     """Cross-entropy method over time-varying sequences ``[T, 4]`` (PETS, Chua et al. 2018).
 
@@ -124,7 +124,7 @@ class CEMConfig(PlannerConfig):
     return_mean_elites: bool = False
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class MPPIConfig(PlannerConfig):
     """Model-predictive path integral control (Williams et al. 2017; the filtered form of
     Nagabandi et al. 2019, PDDM) over time-varying sequences ``[T, 4]``.
@@ -145,7 +145,7 @@ class MPPIConfig(PlannerConfig):
     beta: float = 0.7
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class CostConfig:
     """Planning cost (registry name ``name``; see :mod:`mbrl_jax.planning.costs`).
 

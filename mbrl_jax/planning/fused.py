@@ -392,6 +392,22 @@ def activation(spec: DynamicsSpec, act: str, interpret: bool):
     return ACTIVATIONS[spec.activation]
 
 
+def layout_dot(lay: Layout) -> Callable:
+    """``dot(x, w)``: ``x`` cast to the layout's compute dtype, f32 accumulation, its precision."""
+
+    def dot(x, w):
+        return jnp.dot(x.astype(lay.cd), w, preferred_element_type=jnp.float32, precision=lay.prec)
+
+    return dot
+
+
+def kernel_refs(refs: tuple, n_hidden: int):
+    """The kernel's refs after ``a, wa, ab, s0, ws``: ``(hidden [(w, b)...] flat, wmu, bmu,
+    vec, zero, out)`` (:func:`launch`'s operand order)."""
+    hid = refs[: 2 * (n_hidden - 1)]
+    return (hid, *refs[2 * (n_hidden - 1) :])
+
+
 def _kernel(lay: Layout, cost: Cost, act: Callable):
     """The kernel body of :func:`make_fused_score`: ``kernel(const, *refs)`` for :func:`launch`.
 
@@ -401,18 +417,15 @@ def _kernel(lay: Layout, cost: Cost, act: Callable):
     layer's action weights and bias are read at an opaque index inside the loop, so their
     loop-invariant products (``[rows, F]`` f32) are not hoisted into registers.
     """
-    h, t_len, tm, sp, cd, prec = lay.h, lay.t_len, lay.tm, lay.sp, lay.cd, lay.prec
+    h, t_len, tm, sp, cd = lay.h, lay.t_len, lay.tm, lay.sp, lay.cd
     n_hidden = len(lay.widths)
     blocks = range(lay.split)
     bloop = n_hidden >= 2  # with one hidden layer: a plain loop over the blocks
     tw = 1.0 + cost.terminal_weight
-
-    def dot(x, w):
-        return jnp.dot(x.astype(cd), w, preferred_element_type=jnp.float32, precision=prec)
+    dot = layout_dot(lay)
 
     def kernel(const, a_ref, wa_ref, ab_ref, s0_ref, ws_ref, *refs):
-        hid = refs[: 2 * (n_hidden - 1)]
-        wmu_ref, bmu_ref, vec_ref, zero_ref, o_ref = refs[2 * (n_hidden - 1) :]
+        hid, wmu_ref, bmu_ref, vec_ref, zero_ref, o_ref = kernel_refs(refs, n_hidden)
         delta, mean, std, cw = (vec_ref[i] for i in range(4))
 
         def step(t, j, carry, step_w, za=0):

@@ -11,8 +11,6 @@ plan shifted by one step; sample 0 is always the unperturbed nominal. Iterations
 
 from __future__ import annotations
 
-import copy
-
 import jax
 import jax.numpy as jnp
 
@@ -46,7 +44,6 @@ def make_mppi(cfg: MPPIConfig, score, action_dim: int = 4) -> Planner:
       :class:`~mbrl_jax.planning.base.Planner`; ``plan`` returns the final nominal sequence's first
       action with the weighted cost of the last iteration; the state keeps the nominal.
     """
-    cfg = copy.deepcopy(cfg)  # a snapshot: later edits of the caller's config change nothing
     if cfg.temperature <= 0:
         raise ValueError(f"temperature must be > 0, got {cfg.temperature}")
     t_len, n = cfg.horizon, cfg.num_samples

@@ -8,8 +8,6 @@ candidates go to the score function as ``[N, 1, A]`` so the rollout can hoist th
 
 from __future__ import annotations
 
-import copy
-
 import jax
 import jax.numpy as jnp
 
@@ -32,7 +30,6 @@ def make_random_shooter(cfg: RandomShooterConfig, score, action_dim: int = 4) ->
       :class:`~mbrl_jax.planning.base.Planner`; ``plan`` returns the argmin candidate, its cost,
       and keeps it (repeated ``[T, A]``) as the state's ``mean`` for inspection.
     """
-    cfg = copy.deepcopy(cfg)  # a snapshot: later edits of the caller's config change nothing
 
     def init() -> PlannerState:
         return initial_state(cfg, action_dim)

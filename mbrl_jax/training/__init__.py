@@ -4,10 +4,11 @@ from mbrl_jax.training.config import (
     ModelConfig,
     TrainConfig,
     TrainHyper,
-    as_train_config,
     dynamics_spec,
     prune_rules,
+    train_config_from_dict,
     train_hyper,
+    validate_train_config,
 )
 from mbrl_jax.training.fit import (
     TrainResult,
@@ -36,7 +37,6 @@ __all__ = [
     "TrainResult",
     "TrainState",
     "Trainer",
-    "as_train_config",
     "dynamics_spec",
     "fit",
     "fit_stacked",
@@ -47,5 +47,7 @@ __all__ = [
     "prepare_dataset",
     "prune_rules",
     "split_validation",
+    "train_config_from_dict",
     "train_hyper",
+    "validate_train_config",
 ]

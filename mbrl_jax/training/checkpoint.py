@@ -27,6 +27,7 @@ import dataclasses
 import json
 import logging
 import os
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -37,7 +38,11 @@ from etils import epath
 
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, make_dynamics
 from mbrl_jax.models.ensemble import Params
-from mbrl_jax.training.config import TrainConfig, as_train_config
+from mbrl_jax.training.config import (
+    TrainConfig,
+    train_config_from_dict,
+    validate_train_config,
+)
 from mbrl_jax.training.trainer import make_optimizer
 
 FORMAT = "mbrl_jax.checkpoint"
@@ -95,7 +100,7 @@ class Checkpoint(NamedTuple):
 def _jsonable(v: Any) -> Any:
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return {f.name: _jsonable(getattr(v, f.name)) for f in dataclasses.fields(v)}
-    if isinstance(v, dict):
+    if isinstance(v, Mapping):
         return {str(k): _jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
         return [_jsonable(x) for x in v]
@@ -247,7 +252,7 @@ class CheckpointManager:
             normalizer=result.normalizer,
             spec=result.spec,
             opt_state=result.opt_state,
-            train_config=as_train_config(train_config),
+            train_config=validate_train_config(train_config),
             fingerprint=kwargs.pop("fingerprint", result.fingerprint),
             metrics=metrics,
             **kwargs,
@@ -302,7 +307,9 @@ class CheckpointManager:
         try:
             spec = spec_from_dict(meta["spec"])
             model = make_dynamics(spec)
-            train_cfg = as_train_config(meta["train_config"]) if meta.get("train_config") else None
+            train_cfg = (
+                train_config_from_dict(meta["train_config"]) if meta.get("train_config") else None
+            )
         except Exception as e:
             raise CheckpointError(
                 f"{where}: bad spec or train_config in 'meta' ({_one_line(e)})"

@@ -5,9 +5,9 @@ Defaults are the paper's (Lambert et al. 2019 sec. IV): an ensemble of 2x250 swi
 4-step history, Euler angles predicted as a change of state, trained with Adam at lr 5e-4, batch
 32, 60 epochs. Nothing here imports hydra or jax; a config is read once, at factory time.
 
-A config may arrive as the dataclass, as a hydra ``DictConfig`` or as one frozen by
-:func:`mbrl_jax.config.freeze` (lists become tuples, dicts tuples of ``(key, value)`` pairs);
-:func:`as_train_config` and :func:`dynamics_spec` accept all three.
+Both schemas are frozen dataclasses (:mod:`mbrl_jax.schema`); the functions here take the
+dataclass itself (built directly or by :func:`mbrl_jax.config.freeze`) and refuse other forms
+with a ``TypeError``.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from mbrl_jax.data.dataset import ACTION_DIM, EULER, STATE_DIM
 from mbrl_jax.data.history import CHANNELS, predicted_channels
 from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
+from mbrl_jax.schema import immutable
 
 NORMALIZER_MODES = ("recompute", "keep")
 VAL_SPLITS = ("flights", "rows")
@@ -29,7 +30,7 @@ ACTION_SCALINGS = ("minmax", "standard")
 LR_SCHEDULES = ("constant", "cosine")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """The probabilistic ensemble and its input/output layout (``conf/model/*.yaml``).
 
@@ -52,13 +53,11 @@ class ModelConfig:
     """
 
     num_members: int = 5
-    hidden: list[int] = dataclasses.field(default_factory=lambda: [250, 250])
+    hidden: tuple[int, ...] = (250, 250)
     activation: str = "swish"
     history: int = 4
-    extra_channels: list[str] = dataclasses.field(default_factory=list)
-    delta_dims: list[int] = dataclasses.field(
-        default_factory=lambda: list(range(EULER.start, EULER.stop))
-    )
+    extra_channels: tuple[str, ...] = ()
+    delta_dims: tuple[int, ...] = tuple(range(EULER.start, EULER.stop))
     extra_target: str = "delta"
     init_max_logvar: float = 0.5
     init_min_logvar: float = -10.0
@@ -69,7 +68,7 @@ class ModelConfig:
 EXTRA_TARGETS = ("delta", "absolute")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """How :func:`mbrl_jax.training.fit` trains a model (the ``train`` node of the config).
 
@@ -143,9 +142,10 @@ class TrainConfig:
     normalizer: str = "recompute"
     min_std: float = 1e-3
     action_scaling: str = "minmax"
-    prune: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_RULES))
+    prune: tuple[str, ...] = tuple(DEFAULT_RULES)
     prune_params: dict[str, dict[str, Any]] = dataclasses.field(
-        default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()}
+        default_factory=lambda: {k: dict(v) for k, v in DEFAULT_RULES.items()},
+        hash=False,  # a mapping does not hash; equality still compares it
     )
     control_hz: float | None = None
     progress: bool = True
@@ -165,57 +165,30 @@ class TrainHyper:
     bootstrap: bool = True
 
 
-def _plain(v: Any) -> Any:
-    """DictConfig / frozen tuples -> plain Python containers."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        DictConfig = ListConfig = ()  # noqa: N806
-    if DictConfig and isinstance(v, DictConfig | ListConfig):
-        return OmegaConf.to_container(v, resolve=True)
-    return v
+def train_config_from_dict(fields: Mapping[str, Any]) -> TrainConfig:
+    """A mapping of :class:`TrainConfig` fields (a checkpoint's JSON) -> a validated, immutable
+    :class:`TrainConfig`. Raises ``ValueError`` naming unknown keys or the first bad value."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(f"TrainConfig: unknown keys {unknown}; known: {sorted(known)}")
+    return validate_train_config(immutable(TrainConfig(**fields)))
 
 
-def _as_dict(v: Any) -> dict:
-    """A mapping, or a frozen tuple of ``(key, value)`` pairs, -> dict (one level)."""
-    v = _plain(v)
-    if isinstance(v, Mapping):
-        return dict(v)
-    if isinstance(v, tuple | list) and all(isinstance(p, tuple) and len(p) == 2 for p in v):
-        return dict(v)
-    raise TypeError(f"expected a mapping, got {v!r}")
+def _expect(cfg: Any, cls: type) -> None:
+    if not isinstance(cfg, cls):
+        raise TypeError(
+            f"expected a {cls.__name__} (build one, or freeze the composed config with "
+            f"mbrl_jax.config.freeze), got {type(cfg).__name__}"
+        )
 
 
-def _fields_of(cfg: Any, cls: type) -> dict[str, Any]:
-    cfg = _plain(cfg)
-    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
-        return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-    if isinstance(cfg, Mapping):
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown keys {unknown}; known: {sorted(known)}")
-        return dict(cfg)
-    raise TypeError(f"expected a {cls.__name__}, a mapping or a DictConfig, got {type(cfg)}")
-
-
-def as_train_config(cfg: Any = None) -> TrainConfig:
-    """Any accepted form (dataclass, frozen, ``DictConfig``, mapping, ``None``) -> a validated
-    plain :class:`TrainConfig` with list/dict fields."""
+def validate_train_config(cfg: TrainConfig | None = None) -> TrainConfig:
+    """``cfg`` (``None``: the defaults), checked. Raises ``TypeError`` for anything but a
+    :class:`TrainConfig` and ``ValueError`` naming the first field with an invalid value."""
     if cfg is None:
         return TrainConfig()
-    f = _fields_of(cfg, TrainConfig)
-    if "prune" in f:
-        f["prune"] = [str(r) for r in _plain(f["prune"])]
-    if "prune_params" in f:
-        f["prune_params"] = {k: _as_dict(v) for k, v in _as_dict(f["prune_params"]).items()}
-    out = TrainConfig(**f)
-    validate_train_config(out)
-    return out
-
-
-def validate_train_config(cfg: TrainConfig) -> None:
-    """Raises ``ValueError`` naming the first field with an invalid value."""
+    _expect(cfg, TrainConfig)
     checks = [
         ("epochs", cfg.epochs >= 1, ">= 1"),
         ("batch_size", cfg.batch_size >= 1, ">= 1"),
@@ -248,11 +221,12 @@ def validate_train_config(cfg: TrainConfig) -> None:
     for rule in list(cfg.prune) + list(cfg.prune_params):
         if rule not in RULES:
             raise ValueError(f"TrainConfig.prune: unknown rule '{rule}'; known: {sorted(RULES)}")
+    return cfg
 
 
-def train_hyper(cfg: Any) -> TrainHyper:
+def train_hyper(cfg: TrainConfig | None) -> TrainHyper:
     """The compile-relevant hyperparameters of a train config."""
-    cfg = as_train_config(cfg)
+    cfg = validate_train_config(cfg)
     return TrainHyper(
         lr=float(cfg.lr),
         batch_size=int(cfg.batch_size),
@@ -271,39 +245,43 @@ def lr_scale(cfg: TrainConfig, epoch: int) -> float:
     return 1.0
 
 
-def prune_rules(cfg: Any) -> dict[str, dict[str, Any]]:
+def prune_rules(cfg: TrainConfig | None) -> dict[str, dict[str, Any]]:
     """``{rule: kwargs}`` in the order of ``cfg.prune``, for :func:`mbrl_jax.data.prune.prune`."""
-    cfg = as_train_config(cfg)
+    cfg = validate_train_config(cfg)
     return {name: dict(cfg.prune_params.get(name, {})) for name in cfg.prune}
 
 
-def dynamics_spec(model_cfg: Any = None) -> DynamicsSpec:
-    """A :class:`ModelConfig` (any accepted form) -> the model's static :class:`DynamicsSpec`."""
-    f = _fields_of(ModelConfig() if model_cfg is None else model_cfg, ModelConfig)
-    extra = tuple(str(c) for c in _plain(f.get("extra_channels", ())))
+def dynamics_spec(model_cfg: ModelConfig | None = None) -> DynamicsSpec:
+    """A :class:`ModelConfig` (``None``: the defaults) -> the model's static :class:`DynamicsSpec`.
+
+    Raises ``TypeError`` for anything but a ``ModelConfig`` and ``ValueError`` naming the first
+    field that cannot build a model."""
+    m = ModelConfig() if model_cfg is None else model_cfg
+    _expect(m, ModelConfig)
+    extra = tuple(str(c) for c in m.extra_channels)
     _check_extra(extra)
     predicted = predicted_channels(extra)
-    target = str(f.get("extra_target", "delta"))
-    if target not in EXTRA_TARGETS:
-        raise ValueError(f"ModelConfig.extra_target = '{target}': expected one of {EXTRA_TARGETS}")
-    base = int(f.get("state_dim", STATE_DIM))
-    delta = tuple(int(d) for d in _plain(f.get("delta_dims", ModelConfig().delta_dims)))
-    bad = [d for d in delta if not 0 <= d < base]
+    if m.extra_target not in EXTRA_TARGETS:
+        raise ValueError(
+            f"ModelConfig.extra_target = '{m.extra_target}': expected one of {EXTRA_TARGETS}"
+        )
+    delta = tuple(int(d) for d in m.delta_dims)
+    bad = [d for d in delta if not 0 <= d < m.state_dim]
     if bad:
-        raise ValueError(f"ModelConfig.delta_dims: {bad} outside [0, {base})")
-    if target == "delta":  # the predicted channels sit right after the logged dims
-        delta = delta + tuple(range(base, base + len(predicted)))
+        raise ValueError(f"ModelConfig.delta_dims: {bad} outside [0, {m.state_dim})")
+    if m.extra_target == "delta":  # the predicted channels sit right after the logged dims
+        delta = delta + tuple(range(m.state_dim, m.state_dim + len(predicted)))
     spec = DynamicsSpec(
-        history=int(f.get("history", 4)),
+        history=int(m.history),
         extra_channels=extra,
         delta_dims=delta,
-        num_members=int(f.get("num_members", 5)),
-        hidden=tuple(int(h) for h in _plain(f.get("hidden", (250, 250)))),
-        activation=str(f.get("activation", "swish")),
-        init_max_logvar=float(f.get("init_max_logvar", 0.5)),
-        init_min_logvar=float(f.get("init_min_logvar", -10.0)),
-        state_dim=base + len(predicted),
-        action_dim=int(f.get("action_dim", ACTION_DIM)),
+        num_members=int(m.num_members),
+        hidden=tuple(int(h) for h in m.hidden),
+        activation=str(m.activation),
+        init_max_logvar=float(m.init_max_logvar),
+        init_min_logvar=float(m.init_min_logvar),
+        state_dim=m.state_dim + len(predicted),
+        action_dim=int(m.action_dim),
     )
     validate_spec(spec)
     return spec

@@ -31,7 +31,12 @@ from mbrl_jax.data.history import Stacked, stack_history, unread_rows
 from mbrl_jax.data.prune import prune
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
 from mbrl_jax.models.ensemble import Params
-from mbrl_jax.training.config import TrainConfig, as_train_config, lr_scale, prune_rules
+from mbrl_jax.training.config import (
+    TrainConfig,
+    lr_scale,
+    prune_rules,
+    validate_train_config,
+)
 from mbrl_jax.training.trainer import (
     EvalData,
     Trainer,
@@ -165,7 +170,7 @@ def fit_stacked(
     Returns:
       a :class:`TrainResult`.
     """
-    cfg = as_train_config(cfg)
+    cfg = validate_train_config(cfg)
     spec = model.spec
     trainer = get_trainer(model, cfg)
     k_split, k_init, k_boot, k_epoch = jax.random.split(key, 4)
@@ -274,7 +279,7 @@ def prepare_dataset(
 
 def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
     """:func:`prepare_dataset` plus the ``[m]`` flight id of each stacked row."""
-    cfg = as_train_config(cfg)
+    cfg = validate_train_config(cfg)
     pruned, removed = prune(dataset, prune_rules(cfg), control_hz=cfg.control_hz)
     stacked = stack_history(pruned, spec.history, tuple(spec.extra_channels))
     if stacked.next_states.shape[-1] != spec.state_dim:
@@ -311,7 +316,7 @@ def fit(
     Returns:
       a :class:`TrainResult` with ``prune_removed`` and the dataset's ``fingerprint`` filled in.
     """
-    cfg = as_train_config(cfg)
+    cfg = validate_train_config(cfg)
     stacked, removed, flights = _prepare(dataset, model.spec, cfg)
     if len(stacked.rows) == 0:
         raise ValueError(

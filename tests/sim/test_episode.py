@@ -17,8 +17,6 @@ from sim.c_env import CrazyflieC
 from sim.config import SimConfig, hover_thrust
 from sim.episode import (
     TakeoffProfile,
-    check_termination,
-    check_termination_np,
     episode_steps,
     rest_height,
     takeoff_fraction,
@@ -139,24 +137,6 @@ def test_time_cap_counts_airborne_time_only():
     assert float(states.flight_time[end]) == pytest.approx(0.4, abs=1e-4)
     assert float(states.time[end]) == pytest.approx(0.7, abs=1e-4)
     assert episode_steps(SimConfig(), 50) == 550  # 1 s window + 10 s airborne cap
-
-
-def test_numpy_rule_matches_the_jax_rule():
-    rng = np.random.default_rng(0)
-    cfg = SimConfig(room_size=[2.0, 2.0, 1.5])
-    rest = rest_height(cfg)
-    for _ in range(300):
-        pos = np.array([*rng.uniform(-1.0, 1.0, 2), rest + rng.uniform(-0.005, 0.12)])
-        eul = rng.normal(0, 0.5, 3)
-        quat = np.asarray(dyn.quat_from_euler(jnp.asarray(eul, jnp.float32)), np.float64)
-        quat /= np.linalg.norm(quat)
-        was, t_l, t = bool(rng.integers(2)), 0.2, float(rng.choice([0.5, 1.0, 10.3]))
-        a = check_termination(jnp.asarray(pos, jnp.float32), jnp.asarray(quat, jnp.float32),
-                              jnp.asarray(was), jnp.float32(t_l), jnp.float32(t), cfg)  # fmt: skip
-        rot = np.asarray(dyn.quat_to_mat(jnp.asarray(quat, jnp.float32)), np.float64)
-        b = check_termination_np(pos, rot, was, t_l, t, cfg)
-        assert (bool(a[0]), int(a[2])) == (b[0], b[2]), (pos, eul, was, t)
-        assert float(a[1]) == pytest.approx(b[1])
 
 
 def test_takeoff_schedule_shapes_and_grid():

@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from omegaconf import OmegaConf
 
 from sim import constants
 from sim import dynamics as dyn
@@ -30,9 +29,9 @@ def _analytic_hover(mass=0.027, g=9.81):
 def test_yaml_matches_defaults():
     """``conf/sim/crazyflie.yaml`` composes to the schema's defaults (its angle limit is the
     simulated vehicle's, ``${vehicle.angle_limit_deg}``)."""
-    from mbrl_jax.config import compose
+    from mbrl_jax.config import compose, freeze
 
-    assert SimConfig(**OmegaConf.to_container(compose([]).sim, resolve=True)) == SimConfig()
+    assert freeze(compose([])).sim == SimConfig()
 
 
 def test_hover_pwm_from_model_matches_analytic(clean):

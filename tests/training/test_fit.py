@@ -8,12 +8,12 @@ from mbrl_jax.data.history import stack_history
 from mbrl_jax.models.dynamics import DynamicsSpec, fit_normalizer, make_dynamics
 from mbrl_jax.training import (
     TrainConfig,
-    as_train_config,
     fit,
     fit_stacked,
     format_metrics,
     get_trainer,
     split_validation,
+    validate_train_config,
 )
 from mbrl_jax.training.config import lr_scale
 
@@ -81,7 +81,7 @@ def test_cosine_schedule_scales_each_epochs_step():
     assert [lr_scale(cos, k) for k in range(4)] == pytest.approx([1.0, 0.8535534, 0.5, 0.1464466])
     assert lr_scale(TrainConfig(epochs=4), 3) == 1.0
     with pytest.raises(ValueError, match="lr_schedule = 'linear': must be one of"):
-        as_train_config({"lr_schedule": "linear"})
+        validate_train_config(TrainConfig(lr_schedule="linear"))
     trainer = get_trainer(MODEL9, TrainConfig(lr=LR9))
     st = stack_history(synthetic_flights(num_flights=2, steps=20, seed=4), MODEL9.spec.history)
     x, y = trainer.encode(fit_normalizer(MODEL9.spec, st), st.states, st.actions, st.next_states)
