@@ -123,6 +123,14 @@ class TrainConfig:
         at ``lr * (1 + cos(pi k / epochs)) / 2`` (Loshchilov & Hutter 2017, one value an epoch),
         so the last epochs take small steps and the returned parameters sit near a minimum
         instead of wherever constant-step Adam's noise left them (see :func:`lr_scale`).
+      rollout_steps: K, the horizon of the multi-step loss: each training row is also rolled
+        forward K-1 more steps open loop (every member feeding back its own mean prediction,
+        with the logged PWMs of the following rows of its flight), and the squared error of
+        each predicted state against the logged one, in normalised state units (mean over
+        dims and steps), is added to the loss times ``rollout_weight``. Rows whose flight
+        ends (or is pruned) before step K contribute the steps they have. 1 (default, the
+        paper): the one-step loss only.
+      rollout_weight: coefficient of the multi-step term (unused when ``rollout_steps`` is 1).
     """
 
     epochs: int = 60
@@ -150,6 +158,8 @@ class TrainConfig:
     control_hz: float | None = None
     progress: bool = True
     lr_schedule: str = "constant"
+    rollout_steps: int = 1
+    rollout_weight: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,6 +173,8 @@ class TrainHyper:
     mse_weight: float = 0.0
     bound_penalty: float = 0.01
     bootstrap: bool = True
+    rollout_steps: int = 1
+    rollout_weight: float = 1.0
 
 
 def _plain(v: Any) -> Any:
@@ -241,6 +253,8 @@ def validate_train_config(cfg: TrainConfig) -> None:
         ),
         ("normalizer", cfg.normalizer in NORMALIZER_MODES, f"one of {list(NORMALIZER_MODES)}"),
         ("lr_schedule", cfg.lr_schedule in LR_SCHEDULES, f"one of {list(LR_SCHEDULES)}"),
+        ("rollout_steps", cfg.rollout_steps >= 1, ">= 1"),
+        ("rollout_weight", cfg.rollout_weight >= 0, ">= 0"),
     ]
     for name, ok, what in checks:
         if not ok:
@@ -261,6 +275,8 @@ def train_hyper(cfg: Any) -> TrainHyper:
         mse_weight=float(cfg.mse_weight),
         bound_penalty=float(cfg.bound_penalty),
         bootstrap=bool(cfg.bootstrap),
+        rollout_steps=int(cfg.rollout_steps),
+        rollout_weight=float(cfg.rollout_weight),
     )
 
 

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mbrl_jax.data.dataset import TransitionDataset
-from mbrl_jax.data.history import Stacked, stack_history, unread_rows
+from mbrl_jax.data.history import Stacked, history_rows, stack_history, unread_rows
 from mbrl_jax.data.prune import prune
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
 from mbrl_jax.models.ensemble import Params
@@ -128,6 +128,42 @@ def split_validation(
     return select_rows(data, np.sort(perm[n_val:])), select_rows(data, np.sort(perm[:n_val]))
 
 
+def next_rows(dataset: TransitionDataset, rows: np.ndarray) -> np.ndarray:
+    """``[m]`` int64: the dataset row of the step after each of ``rows`` in its flight, -1 where
+    the flight ends there or the next step is missing (pruned, a gap)."""
+    prev = history_rows(dataset, 2)[:, 1]
+    nxt = np.full(len(dataset), -1, np.int64)
+    has = prev >= 0
+    nxt[prev[has]] = np.flatnonzero(has)
+    return nxt[np.asarray(rows, np.int64)]
+
+
+def successor_table(
+    data: Stacked, part: Stacked, successors: np.ndarray, steps: int, size: int
+) -> np.ndarray:
+    """``[size, steps]`` int32: the positions in ``part`` of the next ``steps`` steps of each of
+    its rows (-1 where absent from ``part``; rows ``>= len(part.rows)`` are padding, all -1).
+
+    Args:
+      data: the stacked rows ``successors`` belongs to (``rows`` ascending).
+      part: a subset of ``data`` (a split; ``rows`` ascending).
+      successors: ``[len(data.rows)]`` dataset row of each row's next step, -1 none
+        (:func:`next_rows`).
+      steps: how many steps ahead. size: the padded row count.
+    """
+    rows = np.asarray(part.rows, np.int64)
+    succ = np.asarray(successors, np.int64)[np.searchsorted(data.rows, rows)]
+    pos = np.clip(np.searchsorted(rows, succ), 0, max(len(rows) - 1, 0))
+    ok = (succ >= 0) & (rows[pos] == succ) if len(rows) else np.zeros(0, bool)
+    nxt = np.where(ok, pos, -1)
+    table = np.full((size, steps), -1, np.int32)
+    cur = np.arange(len(rows))
+    for k in range(steps):
+        cur = np.where(cur >= 0, nxt[np.maximum(cur, 0)], -1)
+        table[: len(rows), k] = cur
+    return table
+
+
 def _eval_data(trainer: Trainer, norm: Normalizer, data: Stacked, bucket: int) -> EvalData:
     n = len(data.rows)
     rows = bucket_size(n, bucket)
@@ -147,6 +183,7 @@ def fit_stacked(
     init_opt_state: Any | None = None,
     val_data: Stacked | None = None,
     groups: np.ndarray | None = None,
+    successors: np.ndarray | None = None,
 ) -> TrainResult:
     """Trains ``model`` on stacked rows (steps 3-5 of the module doc).
 
@@ -161,6 +198,9 @@ def fit_stacked(
       val_data: an explicit validation set; then ``cfg.val_fraction`` is ignored.
       groups: ``[m]`` flight of each row, for ``cfg.val_split == 'flights'`` (without it the
         split is by rows).
+      successors: ``[m]`` dataset row of each row's next step in its flight, -1 none
+        (:func:`next_rows`; ``data.rows`` index the same dataset): required by the multi-step
+        loss (``cfg.rollout_steps > 1``), which follows them; :func:`fit` passes them.
 
     Returns:
       a :class:`TrainResult`.
@@ -185,7 +225,12 @@ def fit_stacked(
 
     rows = bucket_size(n, cfg.bucket_rows)
     x, y = trainer.encode(norm, *pad_rows((train.states, train.actions, train.next_states), rows))
-    tdata = trainer.make_train_data(x, y, jnp.asarray(n, jnp.int32), k_boot)
+    succ = None
+    if cfg.rollout_steps > 1:
+        if successors is None:
+            raise ValueError("rollout_steps > 1 needs the rows' successors (fit passes them)")
+        succ = successor_table(data, train, successors, cfg.rollout_steps - 1, rows)
+    tdata = trainer.make_train_data(x, y, jnp.asarray(n, jnp.int32), k_boot, succ, norm)
     vdata = _eval_data(trainer, norm, val, cfg.bucket_rows) if n_val else None
 
     params = trainer.init_params(k_init) if init_params is None else init_params
@@ -268,12 +313,13 @@ def prepare_dataset(
     dataset: TransitionDataset, spec: DynamicsSpec, cfg: TrainConfig | Any
 ) -> tuple[Stacked, dict[str, int]]:
     """Steps 1-2 of the module doc: pruned, history-stacked rows and ``{rule: rows removed}``."""
-    stacked, removed, _ = _prepare(dataset, spec, cfg)
+    stacked, removed, _, _ = _prepare(dataset, spec, cfg)
     return stacked, removed
 
 
 def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
-    """:func:`prepare_dataset` plus the ``[m]`` flight id of each stacked row."""
+    """:func:`prepare_dataset` plus the ``[m]`` flight id and :func:`next_rows` of each stacked
+    row (in the pruned dataset, which ``stacked.rows`` index)."""
     cfg = as_train_config(cfg)
     pruned, removed = prune(dataset, prune_rules(cfg), control_hz=cfg.control_hz)
     stacked = stack_history(pruned, spec.history, tuple(spec.extra_channels))
@@ -284,7 +330,7 @@ def _prepare(dataset: TransitionDataset, spec: DynamicsSpec, cfg: Any):
             f"{list(spec.predicted_channels)}): build the spec with training.dynamics_spec"
         )
     removed |= unread_rows(pruned, tuple(spec.extra_channels))
-    return stacked, removed, pruned.flight_ids[stacked.rows]
+    return stacked, removed, pruned.flight_ids[stacked.rows], next_rows(pruned, stacked.rows)
 
 
 def fit(
@@ -312,7 +358,7 @@ def fit(
       a :class:`TrainResult` with ``prune_removed`` and the dataset's ``fingerprint`` filled in.
     """
     cfg = as_train_config(cfg)
-    stacked, removed, flights = _prepare(dataset, model.spec, cfg)
+    stacked, removed, flights, successors = _prepare(dataset, model.spec, cfg)
     if len(stacked.rows) == 0:
         raise ValueError(
             f"no row of {len(dataset)} has a full history of {model.spec.history} steps after "
@@ -327,6 +373,7 @@ def fit(
         init_normalizer=init_normalizer,
         init_opt_state=init_opt_state,
         groups=flights,
+        successors=successors,
     )
     return result._replace(prune_removed=removed, fingerprint=dataset.fingerprint())
 

@@ -74,12 +74,19 @@ class TrainData(NamedTuple):
       n: ``[]`` int32, number of valid rows.
       boot: ``[E, N]`` int32; member ``e``'s ``k``-th sample is row ``boot[e, k]`` for ``k < n``
         (entries ``>= n`` are 0 and carry zero weight).
+      succ: ``[N, K-1]`` int32, the rows of the next ``K-1`` steps of each row's flight (-1
+        where absent), for the multi-step loss (``TrainHyper.rollout_steps`` = K > 1); ``None``
+        otherwise.
+      norm: the normaliser of ``x`` and ``y`` (the multi-step loss converts predicted targets
+        to next inputs with it); ``None`` without the multi-step loss.
     """
 
     x: jax.Array
     y: jax.Array
     n: jax.Array
     boot: jax.Array
+    succ: jax.Array | None = None
+    norm: Normalizer | None = None
 
 
 class EvalData(NamedTuple):
@@ -156,9 +163,21 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         return x, y
 
     @jax.jit
-    def make_train_data(x, y, n, key) -> TrainData:
-        """Pads nothing (``x`` is already bucketed); draws the ``[E, N]`` bootstrap indices."""
+    def make_train_data(x, y, n, key, succ=None, norm=None) -> TrainData:
+        """Pads nothing (``x`` is already bucketed); draws the ``[E, N]`` bootstrap indices.
+
+        ``succ [N, K-1]`` and ``norm`` are required with the multi-step loss (K > 1), ignored
+        without it."""
         traces["make_train_data"] += 1
+        if hyper.rollout_steps > 1:
+            if succ is None or norm is None:
+                raise ValueError("rollout_steps > 1: make_train_data needs succ and norm")
+            if succ.shape != (x.shape[0], hyper.rollout_steps - 1):
+                raise ValueError(
+                    f"succ: shape {succ.shape}, expected ({x.shape[0]}, {hyper.rollout_steps - 1})"
+                )
+        else:
+            succ = norm = None
         rows = x.shape[0]
         n = jnp.asarray(n, jnp.int32)
         valid = jnp.arange(rows) < n
@@ -167,9 +186,10 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
         else:
             boot = jnp.broadcast_to(jnp.arange(rows, dtype=jnp.int32), (num_members, rows))
         boot = jnp.where(valid, boot, 0).astype(jnp.int32)
-        return TrainData(x=x, y=y, n=n, boot=boot)
+        succ = None if succ is None else jnp.asarray(succ, jnp.int32)
+        return TrainData(x=x, y=y, n=n, boot=boot, succ=succ, norm=norm)
 
-    epoch = _make_epoch(ensemble, tx, hyper, num_members, traces)
+    epoch = _make_epoch(ensemble, spec, tx, hyper, num_members, traces)
     evaluate = _make_evaluate(ensemble, traces)
 
     return Trainer(
@@ -186,11 +206,13 @@ def make_trainer(model: DynamicsModel, cfg: Any = None) -> Trainer:
     )
 
 
-def _make_epoch(ensemble, tx, hyper: TrainHyper, num_members: int, traces) -> Callable:
+def _make_epoch(ensemble, spec, tx, hyper: TrainHyper, num_members: int, traces) -> Callable:
     """The jitted epoch of :class:`Trainer` (``traces['epoch']`` counts its traces).
 
     Args:
-      ensemble: the model's ensemble (``apply`` for the loss). tx: the optimizer.
+      ensemble: the model's ensemble (``apply`` for the loss). spec: the model's
+        :class:`~mbrl_jax.models.dynamics.DynamicsSpec` (the multi-step loss's layout).
+      tx: the optimizer.
       hyper: the compile-relevant hyperparameters. num_members: E. traces: the trace counter.
 
     Returns:
@@ -198,12 +220,14 @@ def _make_epoch(ensemble, tx, hyper: TrainHyper, num_members: int, traces) -> Ca
     """
     bsz = hyper.batch_size
 
-    def loss_fn(params, x, y, w):
+    def loss_fn(params, x, y, w, roll):
         loss, aux = ensemble_loss(
             ensemble, params, x, y, weight=w, bound_penalty=hyper.bound_penalty
         )
         if hyper.mse_weight > 0:  # the mean's squared error beside the NLL (mean over dims)
             loss = loss + hyper.mse_weight * aux["mse"]
+        if roll is not None:
+            loss = loss + hyper.rollout_weight * rollout_mse(ensemble, spec, params, x, *roll)
         return loss, aux
 
     def sgd_step(carry, rows, w, key, data: TrainData, lr_scale):
@@ -216,7 +240,12 @@ def _make_epoch(ensemble, tx, hyper: TrainHyper, num_members: int, traces) -> Ca
             x, y = data.x[rows], data.y[rows]  # [E, B, D], [E, B, S]
             if hyper.input_noise > 0:
                 x = x + hyper.input_noise * jax.random.normal(key, x.shape, x.dtype)
-            (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w)
+            roll = None
+            if hyper.rollout_steps > 1:
+                nxt = data.succ[rows]  # [E, B, K-1]
+                at = jnp.maximum(nxt, 0)
+                roll = (data.norm, data.x[at], data.y[at], w[..., None] * (nxt >= 0))
+            (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, y, w, roll)
             updates, o = tx.update(grads, o, p)
             # Adam's step is linear in lr: scaling the update is the schedule, moments untouched
             updates = jax.tree.map(lambda u: u * lr_scale, updates)
@@ -263,6 +292,70 @@ def _make_epoch(ensemble, tx, hyper: TrainHyper, num_members: int, traces) -> Ca
         return TrainState(params, opt_state, state.epoch + 1), metrics
 
     return epoch
+
+
+def next_state_normalized(spec, norm: Normalizer, state_n, target_n):
+    """``[..., S]`` normalised next state from a normalised state ``[..., S]`` and target.
+
+    :func:`~mbrl_jax.models.dynamics.next_from_target` in normalised units, without wrapping
+    (as the planners' fused rollout)."""
+    s = spec.state_dim
+    mean, std = norm.state_mean[:s], norm.state_std[:s]
+    target = target_n * norm.target_std + norm.target_mean
+    state = state_n * std + mean
+    nxt = jnp.where(jnp.asarray(spec.delta_mask), state + target, target)
+    return (nxt - mean) / std
+
+
+def shift_input(spec, x_prev, x_logged, state_n):
+    """The next normalised input ``[..., D]``: ``state_n [..., S]`` (predicted) becomes the
+    newest state slot, the older slots move back by one step from ``x_prev``; the PWMs and the
+    input-only channels of the newest slot come from ``x_logged``, the logged next input."""
+    h, sp, s = spec.history, spec.in_state_dim, spec.state_dim
+    lead = x_prev.shape[:-1]
+    prev = x_prev[..., : h * sp].reshape(*lead, h, sp)
+    slot0 = jnp.concatenate([state_n, x_logged[..., s:sp]], axis=-1)
+    states = jnp.concatenate([slot0[..., None, :], prev[..., :-1, :]], axis=-2)
+    return jnp.concatenate([states.reshape(*lead, h * sp), x_logged[..., h * sp :]], axis=-1)
+
+
+def rollout_mse(ensemble, spec, params: Params, x, norm: Normalizer, xs, ys, ws):
+    """Squared error of every member's own open-loop rollout over the steps after the first.
+
+    Each member predicts ``s_{t+1}`` from its input, feeds its mean back as the newest state of
+    the next input (:func:`shift_input`, the logged PWMs of the following row) and so on; step
+    ``j`` is compared with the logged ``s_{t+j+1}`` in normalised *state* units (errors of
+    integrated angles grow with ``j``; the state's spread, not the per-step change's, scales
+    them).
+
+    Args:
+      x: ``[E, B, D]`` normalised inputs of the start rows.
+      norm: the normaliser of ``x`` and ``ys``.
+      xs: ``[E, B, K-1, D]`` the logged inputs of the next ``K-1`` rows of each start row.
+      ys: ``[E, B, K-1, S]`` their normalised targets.
+      ws: ``[E, B, K-1]`` weights (0 where the step is absent, or for padding).
+
+    Returns:
+      ``[]`` the weighted mean over members, rows and steps of the mean over dims.
+    """
+    s = spec.state_dim
+
+    def predict(x_in):
+        mean, _ = ensemble.apply(params, x_in)
+        return next_state_normalized(spec, norm, x_in[..., :s], mean)
+
+    def step(x_j, logged):
+        """From ``x_j`` (history ending at ŝ_{t+j}): the error on s_{t+j+1}, and x_{j+1}."""
+        x_cmp, y_cmp, w, x_shift = logged
+        pred = predict(x_j)
+        true = next_state_normalized(spec, norm, x_cmp[..., :s], y_cmp)
+        return shift_input(spec, x_j, x_shift, pred), (((pred - true) ** 2).mean(-1) * w).sum()
+
+    ahead = lambda a: jnp.moveaxis(a, 2, 0)  # [K-1, E, B, ...]: the step axis first
+    x1 = shift_input(spec, x, xs[:, :, 0], predict(x))
+    shifts = jnp.concatenate([xs[:, :, 1:], xs[:, :, -1:]], axis=2)  # the last is not used
+    _, errs = jax.lax.scan(step, x1, (ahead(xs), ahead(ys), ahead(ws), ahead(shifts)))
+    return errs.sum() / jnp.maximum(ws.sum(), 1.0)
 
 
 def _make_evaluate(ensemble, traces) -> Callable:
