@@ -103,7 +103,7 @@ class PhasedFileScheduling(LoadScopeScheduling):
                 if is_realtime(next(iter(self.workqueue))):
                     break
                 self._assign_work_unit(node)
-        if not is_realtime(next(iter(self.workqueue))):
+        if not self.workqueue or not is_realtime(next(iter(self.workqueue))):
             return
         # phase 2: only real-time files are queued. One worker (the one with the least left)
         # takes them all once no other worker has a test left; the others shut down now

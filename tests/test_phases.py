@@ -51,20 +51,21 @@ class Worker:
         return self.name
 
 
-def collection() -> list[str]:
+def collection(realtime: bool = True) -> list[str]:
     ids = []
-    for path, n in {**COMPUTE, **REALTIME}.items():
+    for path, n in {**COMPUTE, **(REALTIME if realtime else {})}.items():
         ids += [f"{path}::test_{i}" for i in range(n)]
     return ids
 
 
-def run(workers: int, crash_after: int | None = None):
+def run(workers: int, crash_after: int | None = None, realtime: bool = True):
     """Runs the collection on ``workers`` simulated workers: ``[(tick, worker, id)]`` in the
     order the scheduler was told of each completion.
 
-    ``crash_after``: the first worker dies after that many tests (its held tests go back)."""
+    ``crash_after``: the first worker dies after that many tests (its held tests go back).
+    ``realtime=False``: compute files only (a run of a few test files)."""
     sched = PhasedFileScheduling(Config(workers))
-    ids = collection()
+    ids = collection(realtime)
     nodes = [Worker(f"gw{i}") for i in range(workers)]
     for node in nodes:
         sched.add_node(node)
@@ -109,6 +110,14 @@ def test_every_test_runs_once_and_real_time_runs_alone_after_compute(workers):
     )
     if workers > 1:  # the compute phase used more than one worker
         assert len({w for _, w, i in ran if not is_realtime(i)}) > 1
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_a_run_without_real_time_files_drains_and_ends(workers):
+    """The last compute files handed out leave the queue empty: the scheduler must not look for
+    a real-time file in it (it raised StopIteration there, an INTERNALERROR of pytest)."""
+    ran = run(workers, realtime=False)
+    assert sorted(i for _, _, i in ran) == sorted(collection(realtime=False))
 
 
 def test_compute_files_are_spread_whole_over_the_workers():
