@@ -126,6 +126,39 @@ def _random_flight_policy(p_eq: tuple[float, ...], sigma: float) -> FlightPolicy
     return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
 
 
+def pd_random_flight_policy(
+    p_eq, sigma: float, kp: float = 150.0, kd: float = 15.0, kd_yaw: float = 10.0,
+    limit: float = 8000.0,
+) -> FlightPolicy:  # fmt: skip
+    """Random actions around an attitude PD: closed-loop flights that hold level and yaw.
+
+    Per step, per motor, uniform on the 256 grid in ``c ± sigma`` where ``c`` is the command of
+    :class:`mbrl_jax.hardware.pd.AttitudePD` (``p_eq`` plus the mixed torques
+    ``-kp roll - kd wx``, ``-kp pitch - kd wy``, ``-kd_yaw wz``, each clipped to ``±limit``) for
+    the observed ``[B, 9]`` state. ``sigma = 0`` flies the PD alone. Equal arguments give the
+    same (compiled) policy.
+    """
+    p_eq = tuple(float(x) for x in np.broadcast_to(np.asarray(p_eq, np.float64), (4,)))
+    gains = (float(kp), float(kd), float(kd_yaw), float(limit))
+    return _pd_random_flight_policy(p_eq, float(sigma), gains)
+
+
+@functools.lru_cache(maxsize=16)
+def _pd_random_flight_policy(p_eq: tuple[float, ...], sigma: float, gains: tuple) -> FlightPolicy:
+    from mbrl_jax.hardware.pd import MIX
+
+    centre, mix = jnp.asarray(p_eq, jnp.float32), jnp.asarray(MIX, jnp.float32)
+    kp, kd, kd_yaw, limit = gains
+
+    def step(state, obs, key):
+        wx, wy, wz, roll, pitch = (obs[:, i] for i in range(5))
+        torque = jnp.stack([-kp * roll - kd * wx, -kp * pitch - kd * wy, -kd_yaw * wz], axis=1)
+        c = centre + jnp.clip(torque, -limit, limit) @ mix.T  # [B, 4]
+        return state, pwm.sample(key, c, sigma) if sigma > 0 else c
+
+    return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
+
+
 def mpc_flight_policy(policy, channels: tuple[str, ...] = ()) -> FlightPolicy:
     """Wraps :func:`mbrl_jax.planning.controller.make_policy`'s policy for :func:`fly`;
     ``channels``: its model's ``extra_channels``, appended to the observation."""
@@ -268,6 +301,7 @@ def collect_random(
     chunk: int = 25,
     progress: Callable[[int, int], None] | None = None,
     flight_id_offset: int = 0,
+    policy: FlightPolicy | None = None,
 ) -> tuple[ds_lib.TransitionDataset, list[Trajectory]]:
     """Random-action data: exactly ``num_points`` rows from whole batches of flights.
 
@@ -277,6 +311,8 @@ def collect_random(
     exist; the last flights are cut. The paper: 124 points at 25 Hz, 394 at 50 Hz.
 
     Args:
+      policy: a stateless :class:`FlightPolicy` to fly instead (e.g.
+        :func:`pd_random_flight_policy`); ``p_eq`` still sets the takeoff ramp.
       takeoff: ``[K, 4]`` ramp; default the default :class:`sim.episode.TakeoffProfile` of ``p_eq``.
       max_steps: default :func:`sim.episode.episode_steps` of the env's config.
       chunk / progress: as :func:`fly`'s.
@@ -289,7 +325,8 @@ def collect_random(
         takeoff = takeoff_schedule(TakeoffProfile(), p_eq, env.control_hz)
     if max_steps is None:
         max_steps = episode_steps(env.cfg, env.control_hz)
-    policy = random_flight_policy(p_eq, sigma)
+    if policy is None:
+        policy = random_flight_policy(p_eq, sigma)
     parts, trajs, total = [], [], 0
     while total < num_points:
         i = len(trajs)
