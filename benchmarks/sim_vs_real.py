@@ -46,12 +46,13 @@ CONTROLLERS = ("random", "pd")
 PD_GAINS = (50.0, 8.0, 10.0)  # kp PWM/deg, kd PWM/(deg/s), kd_yaw PWM/(deg/s): stable at 25 Hz
 
 
-def sim_config(sets: list[str]):
-    """``(SimConfig, composed config)`` of ``control=25hz`` with ``FIELD=VALUE`` overrides."""
+def sim_config(sets: list[str], sim: str = "crazyflie"):
+    """``(SimConfig, composed config)`` of ``control=25hz sim=<sim>`` (a ``conf/sim/`` file)
+    with ``FIELD=VALUE`` overrides."""
     from mbrl_jax.config import compose
     from sim.config import SimConfig
 
-    cfg = compose(["control=25hz"])
+    cfg = compose(["control=25hz", f"sim={sim}"])
     fields = OmegaConf.to_container(cfg.sim, resolve=True)
     for s in sets:
         k, _, v = s.partition("=")
@@ -63,20 +64,20 @@ def sim_config(sets: list[str]):
 
 def sim_random_flights(
     sets: list[str], num_points: int, seed: int, controller: str = "random",
-    gains: tuple[float, ...] = PD_GAINS, sigma: float | None = None,
+    gains: tuple[float, ...] = PD_GAINS, sigma: float | None = None, sim: str = "crazyflie",
 ) -> TransitionDataset:  # fmt: skip
     """``num_points`` simulated transitions at 25 Hz (takeoff ramp, then the controller).
 
     ``controller``: ``random`` (uniform PWMs in ``p_eq ± sigma``, open loop, the paper's initial
     data) or ``pd`` (the same perturbations around :class:`mbrl_jax.hardware.pd.AttitudePD` with
     ``gains = (kp, kd, kd_yaw)``: closed loop on roll, pitch and yaw rate, as the real flights'
-    MPC is). ``sigma``: default ``planner.sigma``.
+    MPC is). ``sigma``: default ``planner.sigma``. ``sim``: the ``conf/sim/`` file.
     """
     from mbrl_jax.experiment import flights
     from sim.fast_env import make_env
     from sim.pwm import hover_pwm
 
-    sim_cfg, cfg = sim_config(sets)
+    sim_cfg, cfg = sim_config(sets, sim)
     env = make_env(sim_cfg, HZ)
     sigma = float(cfg.planner.sigma) if sigma is None else float(sigma)
     p_eq = hover_pwm(sim_cfg)
@@ -207,6 +208,7 @@ def main(argv=None) -> list[dict]:
     """Runs the comparison for every ``--seed``; returns one JSON line (dict) per seed."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sim-set", nargs="*", default=[], help="SimConfig FIELD=VALUE overrides")
+    p.add_argument("--sim", default="crazyflie", help="conf/sim/ file (e.g. calibrated)")
     p.add_argument("--points", type=int, default=3000, help="simulated transitions")
     p.add_argument("--seed", type=int, nargs="+", default=[0],
                    help="sim flight seeds (each also seeds the ridge folds)")  # fmt: skip
@@ -225,12 +227,12 @@ def main(argv=None) -> list[dict]:
     for seed in args.seed:
         real = statistics(real_flights(), spec, seed)
         sim_ds = sim_random_flights(args.sim_set, args.points, seed, args.controller,
-                                    tuple(args.pd_gains), args.sigma)  # fmt: skip
+                                    tuple(args.pd_gains), args.sigma, args.sim)  # fmt: skip
         sim = statistics(sim_ds, spec, seed)
         ratio = sim["ridge_rmse"] / real["ridge_rmse"]
         ratios.append(ratio)
-        line = {"sim_set": args.sim_set, "seed": seed, "controller": args.controller,
-                "device": jax.devices()[0].device_kind}  # fmt: skip
+        line = {"sim": args.sim, "sim_set": args.sim_set, "seed": seed,
+                "controller": args.controller, "device": jax.devices()[0].device_kind}  # fmt: skip
         if args.controller == "pd":
             line["pd_gains"] = list(args.pd_gains)
         line["real"], line["sim"] = _rounded(real), _rounded(sim)
@@ -243,7 +245,7 @@ def main(argv=None) -> list[dict]:
         print_table(real, sim, ratio,
                     f"25 Hz, seed {seed}: real (MPC) {real['flights']} flights / {real['rows']} "
                     f"inputs, sim ({args.controller}) {sim['flights']} / {sim['rows']}; "
-                    f"overrides {args.sim_set or 'none'}")  # fmt: skip
+                    f"sim={args.sim}, overrides {args.sim_set or 'none'}")  # fmt: skip
     if len(ratios) > 1:
         r = np.array(ratios)
         print(f"\nratio over seeds {args.seed}: mean (min-max)")
