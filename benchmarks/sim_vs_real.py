@@ -1,22 +1,28 @@
-"""One-step statistics of the simulated Crazyflie next to the real one (random actions, 25 Hz).
+"""One-step statistics of the simulated Crazyflie next to the real one (25 Hz).
 
 Real: every flight of the authors' log (``benchmarks/data/``). The file holds no flight of
 random actions only: in each of its 128 flights the rows without an MPC objective (``-1``) are
-the 3-12 steps of the open-loop takeoff ramp, and the MPC flies the rest. Sim: random-action flights
-of the simulated Crazyflie at 25 Hz through its public API (``sim.fast_env.make_env``,
+the 3-12 steps of the open-loop takeoff ramp, and the MPC flies the rest. Sim: flights of the
+simulated Crazyflie at 25 Hz through its public API (``sim.fast_env.make_env``,
 ``mbrl_jax.experiment.flights.collect_random``: takeoff ramp, then per-step uniform PWMs on the
-256 grid, ``planner.sigma`` around the hover PWM), with ``conf/sim/crazyflie.yaml`` and any
-``--sim-set FIELD=VALUE`` overrides (nothing in ``sim/`` is edited).
+256 grid, ``planner.sigma`` around the hover PWM (``--controller random``, open loop) or around
+the command of an attitude PD that holds roll, pitch and yaw rate (``--controller pd``, closed
+loop like the real flights), with ``conf/sim/<--sim>.yaml`` and any ``--sim-set FIELD=VALUE``
+overrides (nothing in ``sim/`` is edited). Sim rows that meet the floor, a wall or the ceiling
+are left out (:func:`collision_rows`: the real log holds no impact), and yaw is unwrapped within
+flights (:func:`unwrap_yaw`).
 
 Per state dim (Euler angles as one-step deltas, rates and accelerations absolute, as the model
 predicts them), for each source: ``std`` of the target, ``lag1`` autocorrelation of the logged
 signal within flights, ``persist`` and ``ridge`` NRMSE (ridge on the model's 52 inputs, scored
 out of fold over 4 by-flight folds), ``ridge_rmse`` the ridge residual in raw units, and the
-ratio sim/real of that residual (``ratio``; the calibration target is 0.67-1.5).
+ratio sim/real of that residual (``ratio``; the calibration target is 0.67-1.5). Each ``--seed``
+seeds the sim flights and both sources' folds; with several, a summary of the ratios follows.
 
 Usage::
 
-    python -m benchmarks.sim_vs_real
+    python -m benchmarks.sim_vs_real --seed 0 1 2 --controller pd
+    python -m benchmarks.sim_vs_real --sim calibrated --seed 0 1 2 --controller pd
     python -m benchmarks.sim_vs_real --sim-set accel_vibration=1.2 gyro_vibration_dps=3.0
 """
 
@@ -231,7 +237,7 @@ def main(argv=None) -> list[dict]:
         sim = statistics(sim_ds, spec, seed)
         ratio = sim["ridge_rmse"] / real["ridge_rmse"]
         ratios.append(ratio)
-        line = {"sim": args.sim, "sim_set": args.sim_set, "seed": seed,
+        line = {"sim_file": args.sim, "sim_set": args.sim_set, "seed": seed,
                 "controller": args.controller, "device": jax.devices()[0].device_kind}  # fmt: skip
         if args.controller == "pd":
             line["pd_gains"] = list(args.pd_gains)

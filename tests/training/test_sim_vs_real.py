@@ -77,6 +77,7 @@ def test_closed_loop_run_reports_every_dim(capsys):
                       "--sim-set", "accel_vibration=2.0"])  # fmt: skip
     assert line["controller"] == "pd" and line["pd_gains"] == list(S.PD_GAINS)
     assert line["seed"] == 3 and line["sim_set"] == ["accel_vibration=2.0"]
+    assert line["sim_file"] == "crazyflie"
     for src in ("real", "sim"):
         assert set(line[src]["ridge_rmse"]) == set(line["ratio"])
     assert line["real"]["flights"] == 128 and line["sim"]["rows"] > 100
