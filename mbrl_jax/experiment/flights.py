@@ -145,15 +145,12 @@ def pd_random_flight_policy(
 
 @functools.lru_cache(maxsize=16)
 def _pd_random_flight_policy(p_eq: tuple[float, ...], sigma: float, gains: tuple) -> FlightPolicy:
-    from mbrl_jax.hardware.pd import MIX
+    from mbrl_jax.hardware.pd import pd_command
 
-    centre, mix = jnp.asarray(p_eq, jnp.float32), jnp.asarray(MIX, jnp.float32)
-    kp, kd, kd_yaw, limit = gains
+    centre = jnp.asarray(p_eq, jnp.float32)
 
     def step(state, obs, key):
-        wx, wy, wz, roll, pitch = (obs[:, i] for i in range(5))
-        torque = jnp.stack([-kp * roll - kd * wx, -kp * pitch - kd * wy, -kd_yaw * wz], axis=1)
-        c = centre + jnp.clip(torque, -limit, limit) @ mix.T  # [B, 4]
+        c = pd_command(obs, centre, *gains, xp=jnp).astype(jnp.float32)  # [B, 4]
         return state, pwm.sample(key, c, sigma) if sigma > 0 else c
 
     return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)

@@ -22,6 +22,16 @@ MIX = np.array(
 )  # [4 motors, (r, p, y)]
 
 
+def pd_command(obs, equilibrium_pwm, kp: float, kd: float, kd_yaw: float, limit: float, xp=np):
+    """The attitude PD's PWMs ``[..., 4]`` for observations ``obs [..., 9]`` (deg/s, deg):
+    ``equilibrium_pwm`` plus the mixed torques ``-kp roll - kd wx``, ``-kp pitch - kd wy``,
+    ``-kd_yaw wz``, each clipped to ``±limit``. ``xp``: ``numpy`` (the host loop's
+    :class:`AttitudePD`) or ``jax.numpy`` (batched simulated flights), one rule for both."""
+    wx, wy, wz, roll, pitch = (obs[..., i] for i in range(5))
+    torque = xp.stack([-kp * roll - kd * wx, -kp * pitch - kd * wy, -kd_yaw * wz], axis=-1)
+    return equilibrium_pwm + xp.clip(torque, -limit, limit) @ MIX.T
+
+
 class HoverController:
     """Always ``pwm`` (``[4]``): open-loop hover, e.g. to measure the equilibrium PWMs."""
 
@@ -57,11 +67,8 @@ class AttitudePD:
 
     def act(self, obs) -> np.ndarray:
         """``obs [9]`` (deg/s, deg, m/s^2) -> ``pwm [4]``."""
-        wx, wy, wz, roll, pitch = (float(v) for v in np.asarray(obs)[:5])
-        torque = np.array(
-            [-self.kp * roll - self.kd * wx, -self.kp * pitch - self.kd * wy, -self.kd_yaw * wz]
-        )
-        return self.eq + MIX @ np.clip(torque, -self.limit, self.limit)
+        obs = np.asarray(obs, np.float64)
+        return pd_command(obs, self.eq, self.kp, self.kd, self.kd_yaw, self.limit)
 
 
 class RandomActions:
