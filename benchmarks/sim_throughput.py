@@ -70,15 +70,19 @@ for b in batches:
 
         def call():
             sim.step(steps)
-    else:  # from the floor: the takeoff ramp (rotor speed fractions of hover), then hover
+    else:  # from the floor: the takeoff ramp (rotor speed fractions of hover), then a climb
+        # at 1.05 x hover rotor speed: crazyflow's rotors start at rest and lag, so neither the
+        # 0.2 s ramp nor the hover speed after it lifts the body off the floor (measured: z
+        # stays at -1 mm); with 1.05 x it leaves the floor within ~0.3 s of the call
         ramp = [jnp.full((b, 1, 4), hover * (f0 + (f1 - f0) * (k + 1) / k_ramp))
                 for k in range(k_ramp)]
+        climb = jnp.full((b, 1, 4), 1.05 * hover)
 
         def call():
             for c in ramp:
                 sim.rotor_vel_control(c)
                 sim.step(sub)
-            sim.rotor_vel_control(cmd)
+            sim.rotor_vel_control(climb)
             sim.step(steps - k_ramp * sub)
     for _ in range(2):  # compile; recompile once the data is committed to the device
         if start == "floor":
@@ -95,12 +99,13 @@ for b in batches:
         jax.block_until_ready(sim.data)
         ts.append(time.perf_counter() - t0)
     z = float(jnp.mean(sim.data.states.pos[:, 0, 2]))
+    airborne = float(jnp.mean(sim.data.states.pos[:, 0, 2] > 0.05))
     dev = jax.devices()[0].device_kind
     name = "crazyflow" if start == "air" else "crazyflow_floor"
     print(json.dumps({"backend": name, "B": b, "physics_steps_per_s": b * steps / min(ts),
                       "median_physics_steps_per_s": b * steps / float(np.median(ts)),
                       "device": dev, "jax": jax.__version__, "steps_per_call": steps,
-                      "z_after": z, "start": start}), flush=True)
+                      "z_after": z, "airborne_frac": airborne, "start": start}), flush=True)
     if start == "floor":
         continue
     sim.rotor_vel_control(cmd)
