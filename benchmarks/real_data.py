@@ -47,7 +47,7 @@ import yaml
 
 from mbrl_jax.data.dataset import PITCH, ROLL, STATE_NAMES, TransitionDataset
 from mbrl_jax.data.dynamicslearn import import_csv
-from mbrl_jax.data.history import Stacked, history_rows, stack_history
+from mbrl_jax.data.history import Stacked, future_rows, history_rows, stack_history
 from mbrl_jax.models.dynamics import (
     DynamicsSpec,
     fit_normalizer,
@@ -74,20 +74,6 @@ def split_flights(ds: TransitionDataset, test_fraction: float, seed: int):
     n_test = max(1, int(round(test_fraction * ids.size)))
     is_test = np.isin(ds.flight_ids, perm[:n_test])
     return ds.select(~is_test), ds.select(is_test)
-
-
-def future_rows(ds: TransitionDataset, horizon: int) -> np.ndarray:
-    """``[n, horizon]``: row of step ``t+1 .. t+horizon`` of each row's flight, -1 if absent."""
-    prev = history_rows(ds, 2)[:, 1]
-    nxt = np.full(len(ds), -1, np.int64)
-    has = prev >= 0
-    nxt[prev[has]] = np.flatnonzero(has)
-    out = np.empty((len(ds), horizon), np.int64)
-    out[:, 0] = nxt
-    for k in range(1, horizon):
-        b = out[:, k - 1]
-        out[:, k] = np.where(b >= 0, nxt[np.maximum(b, 0)], -1)
-    return out
 
 
 # -- predictors: f(state_hist [B, H, 9], action_hist [B, H, 4]) -> s_{t+1} [B, 9] -------------

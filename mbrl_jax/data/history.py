@@ -159,6 +159,24 @@ def history_rows(ds: TransitionDataset, history: int) -> np.ndarray:
     return lag
 
 
+def future_rows(ds: TransitionDataset, horizon: int) -> np.ndarray:
+    """``[n, horizon]`` int64: row of ``t+1, ..., t+horizon`` of each row's flight, -1 where
+    that step is missing (after the flight's end, or pruned; the steps after a missing one too).
+    The forward twin of :func:`history_rows`."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    prev = previous_rows(ds)
+    nxt = np.full(len(ds), -1, np.int64)
+    has = prev >= 0
+    nxt[prev[has]] = np.flatnonzero(has)
+    out = np.empty((len(ds), horizon), np.int64)
+    out[:, 0] = nxt
+    for k in range(1, horizon):
+        ahead = out[:, k - 1]
+        out[:, k] = np.where(ahead >= 0, nxt[np.maximum(ahead, 0)], -1)
+    return out
+
+
 def valid_history_mask(ds: TransitionDataset, history: int) -> np.ndarray:
     """``[n]`` bool: rows whose previous ``history-1`` steps are rows of the same flight.
 

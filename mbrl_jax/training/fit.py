@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mbrl_jax.data.dataset import TransitionDataset
-from mbrl_jax.data.history import Stacked, history_rows, stack_history, unread_rows
+from mbrl_jax.data.history import Stacked, future_rows, stack_history, unread_rows
 from mbrl_jax.data.prune import prune
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, fit_normalizer
 from mbrl_jax.models.ensemble import Params
@@ -136,11 +136,7 @@ def split_validation(
 def next_rows(dataset: TransitionDataset, rows: np.ndarray) -> np.ndarray:
     """``[m]`` int64: the dataset row of the step after each of ``rows`` in its flight, -1 where
     the flight ends there or the next step is missing (pruned, a gap)."""
-    prev = history_rows(dataset, 2)[:, 1]
-    nxt = np.full(len(dataset), -1, np.int64)
-    has = prev >= 0
-    nxt[prev[has]] = np.flatnonzero(has)
-    return nxt[np.asarray(rows, np.int64)]
+    return future_rows(dataset, 1)[np.asarray(rows, np.int64), 0]
 
 
 def successor_table(

@@ -7,6 +7,7 @@ from mbrl_jax.data import dataset as D
 from mbrl_jax.data.history import (
     channel_readings,
     flatten_input,
+    future_rows,
     history_rows,
     next_state_channels,
     ordered_channels,
@@ -126,6 +127,20 @@ def test_previous_rows():
     shuffled = ds.select(np.array([4, 2, 0, 3, 1]))
     # shuffled rows: 0=(f1,s1) 1=(f0,s2) 2=(f0,s0) 3=(f1,s0) 4=(f0,s1)
     np.testing.assert_array_equal(D.previous_rows(shuffled), [3, 4, -1, -1, 2])
+
+
+def test_future_rows_follow_each_flight_and_stop_at_its_end_or_a_gap():
+    ds = _flights([3, 2])  # rows 0-2: flight 0 steps 0-2; rows 3-4: flight 1 steps 0-1
+    np.testing.assert_array_equal(
+        future_rows(ds, 2), [[1, 2], [2, -1], [-1, -1], [4, -1], [-1, -1]]
+    )
+    gap = ds.select(np.array([0, 2, 3, 4]))  # flight 0's step 1 pruned
+    np.testing.assert_array_equal(future_rows(gap, 1)[:, 0], [-1, -1, 3, -1])
+    for k in range(1, 3):  # the inverse of the history: t+k's history holds t at lag k
+        fut, lag = future_rows(ds, k)[:, -1], history_rows(ds, k + 1)[:, -1]
+        np.testing.assert_array_equal(lag[fut[fut >= 0]], np.flatnonzero(fut >= 0))
+    with pytest.raises(ValueError, match="horizon"):
+        future_rows(ds, 0)
 
 
 def test_zrange_is_a_predicted_channel_with_the_next_rows_reading():
