@@ -117,14 +117,13 @@ def collision_rows(
       cfg: the flights' ``SimConfig``.
     """
     from sim.constants import LEFT_ROOM
-    from sim.dynamics import make_params
+    from sim.dynamics import leg_heights, make_params, quat_to_mat
 
-    legs = make_params(cfg).leg_pos.astype(np.float64)  # [4, 3]
+    params = make_params(cfg)
     cut = {}
     for i, t in enumerate(trajs):
-        w, x, y, z = np.moveaxis(np.asarray(t.quat, np.float64), -1, 0)
-        row = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
-        low = np.asarray(t.pos)[..., 2] + (row @ legs.T).min(-1)  # [T, B] lowest leg after step
+        legs = leg_heights(np.asarray(t.pos), quat_to_mat(np.asarray(t.quat)), params)
+        low = np.min(np.stack([np.asarray(z) for z in legs]), axis=0)  # [T, B] lowest leg
         touch = np.asarray(t.airborne) & (low < cfg.leg_radius + margin)
         touch = np.logical_or.accumulate(touch, axis=0)
         for b in range(touch.shape[1]):
@@ -229,9 +228,9 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--out", default=None, help="append the JSON lines to this file")
     args = p.parse_args(argv)
     spec = DynamicsSpec()
-    lines, ratios = [], []
+    lines, ratios, real_ds = [], [], real_flights()
     for seed in args.seed:
-        real = statistics(real_flights(), spec, seed)
+        real = statistics(real_ds, spec, seed)  # the seed picks the ridge folds
         sim_ds = sim_random_flights(args.sim_set, args.points, seed, args.controller,
                                     tuple(args.pd_gains), args.sigma, args.sim)  # fmt: skip
         sim = statistics(sim_ds, spec, seed)
