@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -50,35 +51,46 @@ from sim import dynamics as dyn
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import EnvState, make_env
+from sim.flow import flow_counts
 from sim.sensors import DEG
 from sim.zranger import slant_range
 
 
-def state_vector(s: EnvState, score: str, cfg: SimConfig) -> jax.Array:
-    """``[..., 10]`` the cost's input for env state ``s``: the 9 logged dims and the height.
+def state_vector(s: EnvState, score: str, cfg: SimConfig, flow: bool = False) -> jax.Array:
+    """``[..., 10]`` the cost's input for env state ``s``: the 9 logged dims and the height
+    (``[..., 12]`` with ``flow``: then the optical flow ``flow_x``, ``flow_y``).
 
-    ``obs``: what the log block delivers and the height sensor reads; ``true``: body rates
-    (deg/s), Euler angles (deg) and the noise-free slant range (m) of the true body state.
+    ``obs``: what the log block delivers and the sensors read; ``true``: body rates (deg/s),
+    Euler angles (deg), the noise-free slant range (m) and flow (counts) of the true state.
     """
     if score == "obs":
-        return jnp.concatenate([s.obs, s.zrange[..., None]], axis=-1)
+        extra = [s.zrange[..., None]] + [s.flow] * flow
+        return jnp.concatenate([s.obs, *extra], axis=-1)
     rpy = jax.vmap(dyn.euler_from_quat)(s.quat.reshape(-1, 4)).reshape(s.quat.shape[:-1] + (3,))
     r22 = jax.vmap(lambda q: dyn.quat_to_mat(q)[2, 2])(s.quat.reshape(-1, 4))
     r22 = r22.reshape(s.quat.shape[:-1])
     h = slant_range(s.pos[..., 2], r22, cfg)
     zeros = jnp.zeros(s.pos.shape[:-1] + (3,))
-    return jnp.concatenate([s.omega * DEG, rpy * DEG, zeros, h[..., None]], axis=-1)
+    out = jnp.concatenate([s.omega * DEG, rpy * DEG, zeros, h[..., None]], axis=-1)
+    if not flow:
+        return out
+    q, v, w = (x.reshape(-1, x.shape[-1]) for x in (s.quat, s.vel, s.omega))
+    counts = partial(flow_counts, cfg=dataclasses.replace(cfg, flow_noise_px=0.0))
+    f = jax.vmap(counts)(s.pos.reshape(-1, 3)[:, 2], v, q, w, jnp.zeros((q.shape[0], 2)))
+    return jnp.concatenate([out, f.reshape(s.quat.shape[:-1] + (2,))], axis=-1)
 
 
 def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
-                      vel_weight: float = 0.0, acc_weight: float = 0.0):  # fmt: skip
+                      vel_weight: float = 0.0, acc_weight: float = 0.0,
+                      flow: bool = False):  # fmt: skip
     """``score(state, actions [N, T | 1, A], key) -> [N]``: each candidate's cost when rolled
     through ``env.step`` from ONE world's true ``state`` (a ``[N, 1, A]`` block is constant).
 
     ``vel_weight``: a diagnostic term no logged state allows, ``w |v_xy|²`` (m/s) of the true
     horizontal velocity: how the oracle does when the cost can see drift. ``acc_weight``:
     ``w (ax² + ay²)`` of the scored state's body-frame specific force (m/s², logged: rotor drag
-    makes it a drift signal).
+    makes it a drift signal). ``flow``: the scored state carries the optical flow (a cost
+    with ``flow_weight`` reads it).
     """
 
     def roll(s0: EnvState, seq):
@@ -86,7 +98,7 @@ def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
             s, prev_x, acc = c
             pwm = seq[jnp.minimum(t, seq.shape[0] - 1)]
             s2 = env.step(s, pwm)
-            x = state_vector(s2, score, env.cfg)
+            x = state_vector(s2, score, env.cfg, flow)
             ended = s2.done & (s2.reason != constants.TIME_CAP)
             stage = cost.stage(x, pwm) + vel_weight * jnp.sum(s2.vel[:2] ** 2)
             stage = stage + acc_weight * jnp.sum(x[6:8] ** 2)
@@ -94,7 +106,7 @@ def make_oracle_score(env, horizon: int, cost, score: str, done_penalty: float,
                 stage = stage + cost.transition(prev_x, x)
             return (s2, x, acc + stage + done_penalty * ended), None
 
-        x0 = state_vector(s0, score, env.cfg)
+        x0 = state_vector(s0, score, env.cfg, flow)
         init = (s0, x0, jnp.zeros(()))
         (s, x, acc), _ = jax.lax.scan(body, init, jnp.arange(horizon))
         return acc + cost.terminal(x)
@@ -174,12 +186,21 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     p_eq = np.asarray(pc.p_eq, np.float32)
     cost_cfg = CostConfig(name=cost_name, control_hz=hz, target_height=args.target_height,
                           rate_weight=args.rate_weight, height_weight=args.height_weight,
-                          vz_weight=args.vz_weight)  # fmt: skip
-    cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
+                          vz_weight=args.vz_weight, flow_weight=args.flow_weight)  # fmt: skip
+    flow = bool(args.flow_weight)
+    channels = ("zrange", "flow_x", "flow_y") if flow else ("zrange",)
+    cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=channels, state_dim=9 + len(channels)))
     planner = make_planner(
         pc,
         make_oracle_score(
-            env, horizon, cost, args.score, args.done_penalty, args.vel_weight, args.acc_weight
+            env,
+            horizon,
+            cost,
+            args.score,
+            args.done_penalty,
+            args.vel_weight,
+            args.acc_weight,
+            flow,
         ),
     )
     takeoff = takeoff_schedule(TakeoffProfile(), p_eq, hz)
@@ -195,7 +216,7 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
         height_weight=args.height_weight, vz_weight=args.vz_weight, vel_weight=args.vel_weight
     )
     row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
-    row.update(acc_weight=args.acc_weight, wall_s=round(wall, 1))
+    row.update(acc_weight=args.acc_weight, flow_weight=args.flow_weight, wall_s=round(wall, 1))
     row.update(summarize(traj, sim_cfg, args.target_height))
     return row
 
@@ -213,6 +234,7 @@ def main() -> None:
     ap.add_argument("--rate-weight", type=float, default=1.0)
     ap.add_argument("--vel-weight", type=float, default=0.0, help="true |v_xy|^2 (diagnostic)")
     ap.add_argument("--acc-weight", type=float, default=0.0, help="logged ax^2 + ay^2")
+    ap.add_argument("--flow-weight", type=float, default=0.0, help="optical flow, per count^2")
     ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
     ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
     ap.add_argument("--target-height", type=float, default=0.5)

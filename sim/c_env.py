@@ -42,6 +42,7 @@ from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, validate
 from sim.episode import check_termination, rest_height
+from sim.flow import flow_counts, frame_due
 from sim.mujoco_model import load_model
 from sim.pwm import quantize
 from sim.sensors import SensorModel
@@ -79,6 +80,7 @@ class CrazyflieC:
         self._reset_fn = jax.jit(self._sample_reset)
         self._terminate_fn = None  # built on the first physics-only advance
         self._zrng = np.random.default_rng(seed)  # the height sensor's noise and dropouts
+        self._frng = np.random.default_rng([seed, 1])  # the optical flow's noise
         self.reset()
 
     def warmup(self) -> None:
@@ -132,6 +134,7 @@ class CrazyflieC:
         self._last_obs = (first, _quantise_vbat(self._v_oc))
         self._drop_u = 1.0
         self._zrange = zrange_at_rest(self.cfg)
+        self._flow = np.zeros(2, np.float32)
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
         """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
@@ -175,6 +178,7 @@ class CrazyflieC:
             return
         a = self.ids.root_qpos  # cos(tilt) from qpos: xmat lags one substep after mj_step
         t0, z0 = self.time, float(self.data.qpos[a + 2])
+        pose0 = self._flow_pose() if sensors else None
         qx, qy = float(self.data.qpos[a + 4]), float(self.data.qpos[a + 5])
         r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         if not sensors:
@@ -195,6 +199,27 @@ class CrazyflieC:
             # (skipped with the IMU when sensors=False: the reading holds, see the docstring)
             z, u = self._zrng.standard_normal(), self._zrng.uniform()
             self._zrange = zrange_step_np(self._zrange, z0, r22, t0, self.time, z, u, self.cfg)
+            noise = self._frng.standard_normal(2)
+            if frame_due(t0, self.time, self.cfg, xp=np):  # the optical flow, same rule
+                self._flow = flow_counts(*pose0, noise, self.cfg, xp=np)
+
+    def _flow_pose(self):
+        """``(z, world vel, quat, body rates)`` now, as :func:`sim.flow.flow_counts` takes them."""
+        a, v = self.ids.root_qpos, self.ids.root_qvel
+        q, qv = self.data.qpos, self.data.qvel
+        return (
+            float(q[a + 2]),
+            qv[v : v + 3].copy(),
+            q[a + 3 : a + 7].copy(),
+            qv[v + 3 : v + 6].copy(),
+        )
+
+    @property
+    def flow(self) -> np.ndarray:
+        """``[2]`` the optical-flow reading now (counts a frame, :mod:`sim.flow`): the last frame
+        completed, read at the start of the :meth:`advance` it completes in; held through an
+        ``advance(..., sensors=False)``."""
+        return self._flow.copy()
 
     @property
     def zrange(self) -> float:

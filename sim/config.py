@@ -114,6 +114,11 @@ class SimConfig:
     zrange_max_m: float = 4.0  # VL53L1x long distance mode
     zrange_drop_prob: float = 0.02  # an invalid sample holds the last reading
 
+    # --- optical flow: Flow v2 deck, PMW3901 (sim/flow.py) ----------------------------------
+    flow_hz: float = 100.0  # [BC] flowdeck task period 10 ms
+    flow_noise_px: float = 2.0  # std in raw counts: [BC] the firmware's flowStdFixed
+    flow_min_height_m: float = 0.08  # the PMW3901 focuses from ~80 mm; lower reads 0 counts
+
     # --- room and episodes ------------------------------------------------------------------
     room_size: tuple[float, ...] = (4.0, 4.0, 3.0)
     body_radius: float = 0.05  # clearance used for wall/ceiling checks

@@ -28,6 +28,7 @@ from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, latency_split, substeps, validate
 from sim.episode import check_termination
+from sim.flow import flow_step
 from sim.pwm import quantize
 from sim.sensors import (
     DEG,
@@ -48,6 +49,7 @@ class EnvState:
 
     Attributes:
       zrange: height sensor reading (m, whole mm; :mod:`sim.zranger`), sampled at its own rate.
+      flow: ``[2]`` optical-flow reading (counts a frame; :mod:`sim.flow`), its own rate.
       obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
         quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
       vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
@@ -66,6 +68,7 @@ class EnvState:
     obs: jnp.ndarray
     vbat: jnp.ndarray
     zrange: jnp.ndarray
+    flow: jnp.ndarray
     applied_pwm: jnp.ndarray
     time: jnp.ndarray
     step_count: jnp.ndarray
@@ -89,6 +92,16 @@ class EnvState:
     def flight_time(self) -> jnp.ndarray:
         """Airborne time (s): since liftoff, 0 before it."""
         return jnp.where(self.airborne, self.time - self.t_liftoff, 0.0)
+
+    @property
+    def flow_x(self) -> jnp.ndarray:
+        """The ``flow_x`` channel (``flow[..., 0]``)."""
+        return self.flow[..., 0]
+
+    @property
+    def flow_y(self) -> jnp.ndarray:
+        """The ``flow_y`` channel (``flow[..., 1]``)."""
+        return self.flow[..., 1]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -295,6 +308,7 @@ def _reset(b: _Setup, key) -> EnvState:
         obs=obs,
         vbat=quantise_vbat(v_oc),
         zrange=jnp.float32(zrange_at_rest(cfg)),
+        flow=jnp.zeros(2, jnp.float32),
         applied_pwm=jnp.zeros(4),
         time=jnp.zeros(()),
         step_count=jnp.zeros((), jnp.int32),
@@ -426,10 +440,13 @@ def _step(b: _Setup, unroll: int | bool, s: EnvState, pwm) -> EnvState:
                                                     b.cfg)  # fmt: skip
     zrange = zrange_step(s.zrange, s.pos[2], dyn.quat_to_mat(s.quat)[2, 2], s.time, t, s.key,
                          s.step_count, 3 * n_sub + 2, b.cfg)  # fmt: skip
+    flow = flow_step(s.flow, s.pos[2], s.vel, s.quat, s.omega, s.time, t, s.key, s.step_count,
+                     3 * n_sub + 4, b.cfg)  # fmt: skip
     new = EnvState(
         obs=delivered,
         vbat=quantise_vbat(c.vbat),
         zrange=zrange,
+        flow=flow,
         applied_pwm=queue[1],
         time=t,
         step_count=s.step_count + 1,

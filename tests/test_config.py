@@ -34,7 +34,9 @@ from sim.config import SimConfig
 from sim.episode import takeoff_schedule
 
 
-@pytest.mark.parametrize("experiment", ["learn_hover", "tiny", "paper", "hover_height"])
+@pytest.mark.parametrize(
+    "experiment", ["learn_hover", "tiny", "paper", "hover_height", "hover_flow"]
+)
 def test_to_yaml_of_a_frozen_config_equals_the_composed_one(experiment):
     # dict fields (train.prune_params, a dict of dicts) freeze to read-only mappings and tuples
     # and must come back as mappings and lists: the run directory's config.yaml is what a reader
@@ -69,6 +71,20 @@ def test_hover_height_preset_plans_with_mppi_on_more_random_data():
     paper = freeze(compose(["experiment=hover_height_paper"]))
     assert (paper.planner.name, paper.planner.num_samples) == ("random_shooter", 5000)
     assert main.planner.offset_rate == paper.planner.offset_rate == 0.0
+
+
+def test_hover_flow_preset_is_hover_height_with_the_flow_and_its_cost_term():
+    flow = freeze(compose(["experiment=hover_flow"]))
+    height = freeze(compose(["experiment=hover_height"]))
+    assert flow.model.extra_channels == ("zrange", "flow_x", "flow_y")
+    assert flow.cost.flow_weight == 3000.0 and height.cost.flow_weight == 0.0
+    assert flow.planner == height.planner and flow.experiment.name == "hover_flow"
+    assert flow.experiment.initial_points == height.experiment.initial_points
+    # the flow term without the flow channels is refused before anything runs
+    with pytest.raises(ConfigError, match="flow_weight > 0 needs the model's flow_x channel"):
+        freeze(compose(["experiment=hover_height", "cost.flow_weight=10"]))
+    with pytest.raises(ConfigError, match="cost.flow_weight"):
+        freeze(compose(["experiment=hover_flow", "cost.flow_weight=-1"]))
 
 
 def test_frozen_config_refuses_writes_and_hashes():

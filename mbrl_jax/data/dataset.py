@@ -51,9 +51,11 @@ FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "timestamps": (np.dtype(np.float64), ()),
     "vbat": (np.dtype(np.float32), ()),
     "zrange": (np.dtype(np.float32), ()),
+    "flow_x": (np.dtype(np.float32), ()),
+    "flow_y": (np.dtype(np.float32), ()),
 }
 # fields a file may lack (written before the field existed): they load as NaN, "not logged"
-OPTIONAL_FIELDS = ("zrange",)
+OPTIONAL_FIELDS = ("zrange", "flow_x", "flow_y")
 
 # what numpy and zipfile raise on a damaged archive or member: a flipped bit can turn the zip
 # headers into a claim of another compression method (NotImplementedError, zlib.error), an
@@ -91,6 +93,8 @@ class TransitionDataset(NamedTuple):
       vbat: ``[n]`` float32, battery voltage in volts at ``s_t`` (an optional extra input channel).
       zrange: ``[n]`` float32, the height sensor's reading at ``s_t`` in metres (Z-ranger/Flow
         deck ``range.zrange``, logged in mm); NaN where no deck was fitted.
+      flow_x, flow_y: ``[n]`` float32, the optical flow at ``s_t`` (Flow v2 deck, counts a
+        frame: the firmware's ``dpixelx`` / ``dpixely``, :mod:`sim.flow`); NaN where not logged.
     """
 
     states: np.ndarray
@@ -102,6 +106,8 @@ class TransitionDataset(NamedTuple):
     timestamps: np.ndarray
     vbat: np.ndarray
     zrange: np.ndarray
+    flow_x: np.ndarray
+    flow_y: np.ndarray
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.states.shape[0])
@@ -168,11 +174,13 @@ def make_dataset(
     timestamps=None,
     vbat=None,
     zrange=None,
+    flow_x=None,
+    flow_y=None,
 ) -> TransitionDataset:
     """Builds a validated dataset, casting to the schema dtypes and filling optional fields.
 
     ``steps`` defaults to the row's index within its flight, ``seq_ids`` to ``steps % 65536``,
-    ``timestamps`` to zeros and ``vbat`` and ``zrange`` to NaN (not logged).
+    ``timestamps`` to zeros and ``vbat``, ``zrange`` and the flow to NaN (not logged).
     """
     states = np.asarray(states, np.float32)
     n = states.shape[0] if states.ndim else 0
@@ -197,12 +205,17 @@ def make_dataset(
         seq_ids=np.asarray(seq_ids, np.int32),
         timestamps=np.zeros(n) if timestamps is None else np.asarray(timestamps, np.float64),
         vbat=np.full(n, np.nan, np.float32) if vbat is None else np.asarray(vbat, np.float32),
-        zrange=(
-            np.full(n, np.nan, np.float32) if zrange is None else np.asarray(zrange, np.float32)
-        ),
+        zrange=_optional(zrange, n),
+        flow_x=_optional(flow_x, n),
+        flow_y=_optional(flow_y, n),
     )
     validate(ds)
     return ds
+
+
+def _optional(x, n: int) -> np.ndarray:
+    """``[n]`` float32 of an optional channel: NaN (not logged) for None."""
+    return np.full(n, np.nan, np.float32) if x is None else np.asarray(x, np.float32)
 
 
 def empty_dataset() -> TransitionDataset:

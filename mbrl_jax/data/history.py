@@ -7,7 +7,8 @@ two flights or jumps over missing data.
 
 Extra state channels (``model.extra_channels``) are per-row dataset fields appended to the 9-dim
 state. A *predicted* channel (``zrange``, the height sensor) is part of the model's predicted
-state: its next value is the reading of the row one step later in the same flight, so a row
+state (so are ``flow_x`` / ``flow_y``, the optical flow, :mod:`sim.flow`): its next value is
+the reading of the row one step later in the same flight, so a row
 without that successor has no target and is skipped. An *input* channel (``vbat``) is input
 only, carried forward constant in rollouts. Whatever order they are named in, the state vector
 holds ``[9 logged dims, predicted channels, input channels]`` (:func:`ordered_channels`), so the
@@ -28,7 +29,13 @@ import numpy as np
 from mbrl_jax.data.dataset import TransitionDataset, previous_rows
 
 # extra state channel -> whether the model predicts it (else it is an input only)
-CHANNELS: dict[str, bool] = {"zrange": True, "vbat": False}
+CHANNELS: dict[str, bool] = {"zrange": True, "flow_x": True, "flow_y": True, "vbat": False}
+# what a channel's missing readings mean, for the errors
+SENSORS: dict[str, str] = {
+    "zrange": "no height sensor logged",
+    "flow_x": "no optical flow logged",
+    "flow_y": "no optical flow logged",
+}
 
 
 def check_channels(extra_channels) -> None:
@@ -88,7 +95,7 @@ def state_channels(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()) 
         if not np.all(np.isfinite(v)):
             raise ValueError(
                 f"extra channel '{name}' requested but the dataset has NaN {name} rows"
-                + (" (no height sensor logged)" if name == "zrange" else "")
+                + (f" ({SENSORS[name]})" if name in SENSORS else "")
             )
         cols.append(v)
     return np.concatenate(cols, axis=1).astype(np.float32)
@@ -105,7 +112,7 @@ def channel_readings(ds: TransitionDataset, extra_channels: tuple[str, ...] = ()
         if len(ds) and not finite.any():
             raise ValueError(
                 f"extra channel '{name}' requested but the dataset has no {name} reading"
-                + (" (no height sensor logged)" if name == "zrange" else "")
+                + (f" ({SENSORS[name]})" if name in SENSORS else "")
             )
         keep &= finite
     return keep

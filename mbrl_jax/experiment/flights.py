@@ -48,6 +48,7 @@ class Trajectory(NamedTuple):
       airborne: ``[T, B]`` the row is valid and the body had lifted off when obs_t was taken.
       height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
       zrange: ``[T, B]`` the height sensor's reading (m) at obs_t.
+      flow: ``[T, B, 2]`` the optical-flow reading (counts a frame, :mod:`sim.flow`) at obs_t.
       reason: ``[B]`` int32 termination reason (``sim.constants.REASONS``; 0 = still flying).
       flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
@@ -64,6 +65,7 @@ class Trajectory(NamedTuple):
     airborne: Any
     height: Any
     zrange: Any
+    flow: Any
     reason: Any
     flight_time: Any
     num_steps: Any
@@ -73,13 +75,13 @@ def step_record(s, s2, pwm_cmd, rest: float) -> tuple:
     """The per-step fields of a :class:`Trajectory` (up to ``reason``) for the step ``s -> s2``
     of batched env states under ``pwm_cmd [B, 4]`` (``rest``: the resting height)."""
     return (s.obs, pwm_cmd, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat,
-            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange)  # fmt: skip
+            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange, s.flow)  # fmt: skip
 
 
 def observation(s, channels: tuple[str, ...] = ()) -> jax.Array:
     """``[B, 9 + len(channels)]`` a policy's observation of the batched env state ``s``: the
-    logged state and the extra channels' readings (``zrange``, ``vbat``: fields of
-    :class:`sim.fast_env.EnvState`) in state-vector order
+    logged state and the extra channels' readings (``zrange``, ``flow_x``, ``vbat``: fields or
+    properties of :class:`sim.fast_env.EnvState`) in state-vector order
     (:func:`mbrl_jax.data.history.ordered_channels`)."""
     cols = [s.obs] + [getattr(s, c)[:, None] for c in ordered_channels(channels)]
     return jnp.concatenate(cols, axis=1) if len(cols) > 1 else s.obs
@@ -362,6 +364,8 @@ def trajectory_to_dataset(
         timestamps=rows(traj.time).astype(np.float64),
         vbat=rows(traj.vbat),
         zrange=rows(traj.zrange),
+        flow_x=rows(traj.flow[..., 0]),
+        flow_y=rows(traj.flow[..., 1]),
     )
 
 

@@ -46,7 +46,7 @@ SOURCES: dict[str, tuple[str, str]] = {
 }
 # a resting reading of each channel, for compiling a controller before the flights (any finite
 # value would do: only the shapes are traced)
-RESTING: dict[str, float] = {"zrange": 0.003, "vbat": 3.9}
+RESTING: dict[str, float] = {"zrange": 0.003, "flow_x": 0.0, "flow_y": 0.0, "vbat": 3.9}
 
 
 def controller_channels(controller) -> tuple[str, ...]:
@@ -79,6 +79,13 @@ def missing_channel(
       where: the URI (starts the message).
       found: what the link found instead (``deck.bcZRanger2 = 0, ...``), if known.
     """
+    flow = [c for c in ("flow_x", "flow_y") if c in tuple(channels)]
+    if flow:  # sim/flow.py models the deck; the link does not log it yet
+        return (
+            f"{where}: the model observes the optical flow ({', '.join(flow)} in its "
+            "extra_channels), which the hardware link does not log yet (the Flow v2 deck's "
+            "motion.deltaX / motion.deltaY): fly a model without flow_x and flow_y"
+        )
     if "zrange" not in tuple(channels) or height_on:
         return None
     head = f"{where}: the model observes the height (zrange in its extra_channels)"

@@ -171,6 +171,13 @@ class CostConfig:
         between consecutive predicted heights (per (m/s)²).
       control_hz: the model's step rate, for the vertical rate (``conf/cost/hover_height.yaml``
         takes it from ``control.hz``).
+      flow_weight: ``hover_height``: weight on the squared horizontal speed over the floor that
+        the predicted optical flow gives, ``v = zrange (flow / k + rotation)``, the body's own
+        rotation taken out (per (m/s)², :mod:`sim.flow`; ~1 count a frame is 0.1 m/s at
+        0.5 m): the drift. 0 (the default) reads no flow channel, > 0 needs ``flow_x`` and
+        ``flow_y`` in the model.
+      flow_counts_per_rad: ``k``, counts a frame per rad/s of rotation (the Flow v2 deck's
+        100 Hz frames: 4.883, :func:`sim.flow.counts_per_rad`).
     """
 
     name: str = "hover"
@@ -185,19 +192,30 @@ class CostConfig:
     height_weight: float = 1000.0
     vz_weight: float = 100.0
     control_hz: float = 50.0
+    flow_weight: float = 0.0
+    flow_counts_per_rad: float = 4.883
 
 
 # cost name -> the model's extra channels it reads (the cost cannot be built without them)
 COST_CHANNELS: dict[str, tuple[str, ...]] = {"hover_height": ("zrange",)}
 
 
-def missing_cost_channels(cost_name: str, extra_channels) -> str | None:
-    """A one-line error when cost ``cost_name`` needs a channel ``extra_channels`` lacks."""
-    need = [c for c in COST_CHANNELS.get(cost_name, ()) if c not in tuple(extra_channels)]
+def cost_channels(cfg: CostConfig) -> tuple[str, ...]:
+    """The model's extra channels cost ``cfg`` reads (its name's, and the flow if weighted)."""
+    flow = ("flow_x", "flow_y") if cfg.name == "hover_height" and cfg.flow_weight else ()
+    return COST_CHANNELS.get(cfg.name, ()) + flow
+
+
+def missing_cost_channels(cfg: CostConfig, extra_channels) -> str | None:
+    """A one-line error when cost ``cfg`` needs a channel ``extra_channels`` lacks."""
+    cost_name = cfg.name
+    need = [c for c in cost_channels(cfg) if c not in tuple(extra_channels)]
     if not need:
         return None
     return (
-        f"cost '{cost_name}' needs the model's {need[0]} channel: set "
+        f"cost '{cost_name}'"
+        + (" with flow_weight > 0" if need[0].startswith("flow") else "")
+        + f" needs the model's {need[0]} channel: set "
         f"model.extra_channels=[{', '.join([*extra_channels, *need])}]"
     )
 

@@ -19,6 +19,7 @@ channel (the height ``zrange``, m) at :meth:`~mbrl_jax.models.dynamics.DynamicsS
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -121,26 +122,43 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     ``stage = hover(s') + w_h (h' - h*)² (+ action term)``, ``transition = w_v ((h' - h) f)²``,
     ``terminal = terminal_weight · (hover(s_T) + w_h (h_T - h*)²)``, with ``h`` the predicted
     height sensor reading (``zrange``, m), ``h*`` = ``cfg.target_height``, ``w_h`` / ``w_v`` =
-    ``cfg.height_weight`` / ``cfg.vz_weight`` and ``f`` = ``cfg.control_hz``.
+    ``cfg.height_weight`` / ``cfg.vz_weight`` and ``f`` = ``cfg.control_hz``. With
+    ``cfg.flow_weight`` ``w_f > 0`` the stage adds ``w_f |v'|²``, the horizontal speed over the
+    floor from the predicted optical flow (:mod:`sim.flow`), ``v_x = h (flow_x / k + wy)``,
+    ``v_y = h (flow_y / k - wx)`` (rates in rad/s, ``k`` = ``cfg.flow_counts_per_rad``): the
+    drift the other terms cannot see.
 
     Raises:
-      ValueError: ``spec`` is missing or its model has no ``zrange`` channel (one line).
+      ValueError: ``spec`` is missing or its model lacks ``zrange`` (or, with ``flow_weight``,
+        ``flow_x`` / ``flow_y``) (one line).
     """
     if spec is None:
         raise ValueError("cost 'hover_height' needs the model's spec to find its height channel")
-    msg = missing_cost_channels("hover_height", spec.extra_channels)
+    msg = missing_cost_channels(cfg, spec.extra_channels)
     if msg:
         raise ValueError(msg)
     k = spec.channel_index("zrange")
     hover = make_hover_cost(cfg)
     target, w_h, w_v = float(cfg.target_height), float(cfg.height_weight), float(cfg.vz_weight)
-    hz = float(cfg.control_hz)
+    hz, w_f = float(cfg.control_hz), float(cfg.flow_weight)
+    k_flow = float(cfg.flow_counts_per_rad)
+    rad = math.pi / 180.0
+    kf = (spec.channel_index("flow_x"), spec.channel_index("flow_y")) if w_f else ()
 
     def height_cost(state):
         return w_h * (state[..., k] - target) ** 2
 
+    def flow_cost(state):
+        if not w_f:
+            return 0.0
+        # the firmware's flow model (sim.flow) solved for the speed: the rotation part of the
+        # flow is the rate term's business, and the slant range turns the angle rate into m/s
+        vx = (state[..., kf[0]] / k_flow + rad * state[..., 1]) * state[..., k]
+        vy = (state[..., kf[1]] / k_flow - rad * state[..., 0]) * state[..., k]
+        return w_f * (vx**2 + vy**2)
+
     def stage(state, action):
-        return hover.stage(state, action) + height_cost(state)
+        return hover.stage(state, action) + height_cost(state) + flow_cost(state)
 
     def transition(state, next_state):
         return w_v * ((next_state[..., k] - state[..., k]) * hz) ** 2

@@ -149,20 +149,21 @@ def test_save_refuses_invalid_dataset(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def test_zrange_round_trips_and_an_older_file_reads_nan(tmp_path):
-    ds = _ds()._replace(zrange=np.linspace(0.003, 0.8, 12).astype(np.float32))
+@pytest.mark.parametrize("name", ["zrange", "flow_x", "flow_y"])
+def test_a_deck_channel_round_trips_and_an_older_file_reads_nan(tmp_path, name):
+    assert name in D.OPTIONAL_FIELDS
+    ds = _ds()._replace(**{name: np.linspace(0.003, 0.8, 12).astype(np.float32)})
     D.save(tmp_path / "z.npz", ds)
     back = D.load(tmp_path / "z.npz")
-    np.testing.assert_array_equal(back.zrange, ds.zrange)
-    assert back.fingerprint() == ds.fingerprint()
+    np.testing.assert_array_equal(getattr(back, name), getattr(ds, name))
+    assert back.fingerprint() == ds.fingerprint() != _ds().fingerprint()
     # a file written before the field existed: no deck, NaN; its fingerprint is unchanged
-    old = {k: v for k, v in _fields(_ds()).items() if k != "zrange"}
+    old = {k: v for k, v in _fields(_ds()).items() if k != name}
     _write_npz(tmp_path / "old.npz", **old)
     got = D.load(tmp_path / "old.npz")
-    assert got.zrange.dtype == np.float32 and np.all(np.isnan(got.zrange))
+    assert getattr(got, name).dtype == np.float32 and np.all(np.isnan(getattr(got, name)))
     assert got.fingerprint() == _ds().fingerprint()
-    assert D.make_dataset(np.zeros((2, 9)), np.zeros((2, 4)), np.zeros((2, 9)), 0).zrange.shape == (
-        2,
-    )
-    with pytest.raises(D.DatasetFormatError, match="field 'zrange'"):
-        D.validate(ds._replace(zrange=np.zeros(12, np.float64)))
+    made = D.make_dataset(np.zeros((2, 9)), np.zeros((2, 4)), np.zeros((2, 9)), 0)
+    assert getattr(made, name).shape == (2,) and np.all(np.isnan(getattr(made, name)))
+    with pytest.raises(D.DatasetFormatError, match=f"field '{name}'"):
+        D.validate(ds._replace(**{name: np.zeros(12, np.float64)}))

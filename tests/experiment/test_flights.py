@@ -32,25 +32,28 @@ def _recorder(p_eq, channels) -> flights.FlightPolicy:
     )
 
 
-def test_policy_observation_carries_the_height_reading_and_vbat():
-    """The chunk shows the policy ``[obs, zrange, vbat]`` (the state-vector order, whatever order
-    the channels are named in), open loop and closed."""
+def test_policy_observation_carries_the_height_flow_and_vbat():
+    """The chunk shows the policy ``[obs, zrange, flow_x, flow_y, vbat]`` (the state-vector
+    order, whatever order the channels are named in), open loop and closed."""
     cfg = SimConfig(zrange_drop_prob=0.0)
     env = make_env(cfg, 50)
     p_eq = hover_pwm(cfg)
     takeoff = takeoff_schedule(TakeoffProfile(), p_eq, 50)  # 13 steps: then the policy
     assert len(takeoff) < STEPS
-    policy = _recorder(jnp.asarray(p_eq), ("zrange", "vbat"))
+    policy = _recorder(jnp.asarray(p_eq), ("zrange", "vbat", "flow_x", "flow_y"))
     advance = jax.jit(flights.make_chunk(env, policy, takeoff, STEPS))
     k_reset, k_run = jax.random.split(jax.random.key(0))
-    ps0 = (jnp.int32(0), jnp.zeros((STEPS, B, 11), jnp.float32))
+    ps0 = (jnp.int32(0), jnp.zeros((STEPS, B, 13), jnp.float32))
     s0 = jax.vmap(env.reset)(jax.random.split(k_reset, B))
     carry, outs = advance(flights.FlightCarry(s0, ps0, k_run, jnp.int32(0)))
     traj = flights.Trajectory(*outs, reason=None, flight_time=None, num_steps=None)
     seen = np.asarray(carry.policy_state[1])
     np.testing.assert_array_equal(seen[..., :9], np.asarray(traj.obs))
     np.testing.assert_array_equal(seen[..., 9], np.asarray(traj.zrange))
-    np.testing.assert_array_equal(seen[..., 10], np.asarray(traj.vbat))
+    np.testing.assert_array_equal(seen[..., 10:12], np.asarray(traj.flow))
+    np.testing.assert_array_equal(seen[..., 12], np.asarray(traj.vbat))
+    f = np.asarray(traj.flow)
+    assert np.all(f == np.round(f)) and np.any(f != 0)  # whole counts, live once airborne
     z = np.asarray(traj.zrange)
     assert np.all((z > 0.0) & (z < 0.5)) and np.unique(z).size > 1  # a live reading, in metres
     # the observation of a bare env state: the same order
@@ -88,6 +91,9 @@ def test_flights_compile_once_fly_the_ramp_and_stop_at_done():
         np.testing.assert_array_equal(traj.valid[:, b], np.arange(len(traj.obs)) < n[b])
     ds = flights.trajectory_to_dataset(traj, flight_id_offset=10)
     assert len(ds) == n.sum() and set(np.unique(ds.flight_ids)) == {10, 11, 12}
+    first = np.flatnonzero(ds.flight_ids == 10)  # flight-major: flight 0's rows, then 1's
+    np.testing.assert_array_equal(ds.flow_x[first], traj.flow[: n[0], 0, 0])
+    np.testing.assert_array_equal(ds.flow_y[first], traj.flow[: n[0], 0, 1])
     skipped = flights.trajectory_to_dataset(traj, skip_steps=len(ramp))
     assert len(skipped) == n.sum() - 3 * len(ramp) and skipped.steps.min() == len(ramp)
 

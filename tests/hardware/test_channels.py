@@ -71,6 +71,10 @@ def test_missing_channel_names_the_fix():
     off = missing_channel(("zrange",), False, "off", "udp://x")
     assert off.startswith("udp://x: the model observes the height") and "height_sensor=off" in off
     assert "attach one" in missing_channel(("zrange",), False, "auto", "udp://x", "d = 0")
+    # the optical flow is simulated (sim/flow.py) but not logged by the link: refused, named
+    flow = missing_channel(("zrange", "flow_x", "flow_y"), True, "auto", "udp://x")
+    assert flow.startswith("udp://x: the model observes the optical flow (flow_x, flow_y")
+    assert "motion.deltaX" in flow and "without flow_x and flow_y" in flow
 
 
 # ---- the first readings of a flight -----------------------------------------------------------

@@ -1,4 +1,5 @@
 import dataclasses
+import math
 
 import jax.numpy as jnp
 import numpy as np
@@ -130,6 +131,39 @@ def test_hover_height_needs_the_height_channel():
     hover = make_cost(CostConfig(), _height_spec())
     s = jnp.zeros(10).at[9].set(3.0)
     assert float(hover.stage(s, jnp.zeros(4))) == 0.0
+
+
+def test_hover_height_flow_term_scores_the_speed_over_the_floor_not_the_rotation():
+    from mbrl_jax.models.dynamics import DynamicsSpec
+    from sim.config import SimConfig
+    from sim.flow import counts_per_rad, flow_counts
+
+    spec = DynamicsSpec(extra_channels=("zrange", "flow_x", "flow_y"), state_dim=12)
+    cfg = CostConfig(name="hover_height", target_height=0.5, flow_weight=3000.0, rate_weight=0.0,
+                     vz_weight=0.0)  # fmt: skip
+    assert cfg.flow_counts_per_rad == pytest.approx(counts_per_rad(SimConfig()), rel=1e-4)
+    cost = make_cost(cfg, spec)
+    base = make_cost(dataclasses.replace(cfg, flow_weight=0.0), spec)
+
+    def state(vel, omega):
+        """A level body at 0.5 m as the sensors read it: gyro (deg/s), zrange, flow counts."""
+        z = 0.5 + SimConfig().leg_z
+        f = flow_counts(0.5, jnp.asarray(vel), jnp.array([1.0, 0, 0, 0]), jnp.asarray(omega),
+                        jnp.zeros(2), SimConfig())  # fmt: skip
+        gyro = jnp.asarray(omega) * 180.0 / math.pi
+        return jnp.concatenate([gyro, jnp.zeros(5), jnp.array([9.81, z]), f])
+
+    def flow_part(s):
+        return float(cost.stage(s, jnp.zeros(4)) - base.stage(s, jnp.zeros(4)))
+
+    # 0.3 m/s of drift costs ~3000 * 0.09 (whole counts: within their rounding)
+    assert flow_part(state([0.3, 0.0, 0.0], [0, 0, 0])) == pytest.approx(270.0, rel=0.12)
+    assert flow_part(state([0.0, -0.3, 0.0], [0, 0, 0])) == pytest.approx(270.0, rel=0.12)
+    # a body turning in place makes flow but no drift: the term is ~0 (rounding only)
+    assert flow_part(state([0.0, 0.0, 0.0], [0.8, -0.6, 0.0])) < 3000 * 0.03**2
+    assert flow_part(state([0.0, 0.0, 0.0], [0, 0, 0])) == 0.0
+    with pytest.raises(ValueError, match=r"flow_weight > 0 needs the model's flow_x channel"):
+        make_cost(cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
 
 
 def test_shipped_costs_weigh_rates_as_configured():
