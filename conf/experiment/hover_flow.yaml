@@ -5,8 +5,11 @@
 # predicted flow gives (cost.flow_weight, per (m/s)^2).
 # Why: flights of experiment=hover_height end by drifting out of the 4x4 m room (nothing in an
 # IMU + height state sees horizontal velocity); with the true simulator as the model the same
-# term from the simulated flow reading keeps 2-3 flights of 3 in the room for 8 s where the cost
-# without it leaves in ~2 s (benchmarks/oracle_mpc.py --flow-weight, benchmarks/RESULTS.md).
+# term on the simulated flow reading doubles the airborne time (2.1 -> 4.0 s of 8, 5.8 s at
+# flow_weight 30000; benchmarks/oracle_mpc.py --flow-weight).
+# Measured with the learned model (benchmarks/RESULTS.md, "The optical flow as a drift signal"):
+# NOT better than experiment=hover_height yet: R5 1.9 s against 4.7 s (3 seeds) at 3000, 4.5 s
+# at cost.flow_weight=300; kept as the lever to improve.
 # The hardware link does not log the flow yet: fly.py refuses such a model with one line.
 defaults:
   - hover_height
