@@ -91,10 +91,11 @@ def test_fast_env_at_rest_reads_no_flow_and_in_flight_reads_its_drift():
     env = make_env(cfg, 50)
     s0 = env.reset(jax.random.key(0))
     hover = jnp.tile(jnp.asarray(hover_pwm(cfg)), (25, 1))
-    rest = jax.jit(lambda s: rollout(env, s, hover * 0.3))(s0)  # on its legs, motors low
+    fly = jax.jit(lambda s, seq: rollout(env, s, seq))  # one compile for both flights
+    rest = fly(s0, hover * 0.3)  # on its legs, motors low
     assert np.all(np.asarray(rest.flow) == 0.0)
     moving = in_air(s0, z=0.5, thrust=cfg.mass * 9.81 / 4, vel=(0.4, 0.0, 0.0))
-    states = jax.jit(lambda s: rollout(env, s, hover))(moving)
+    states = fly(moving, hover)
     k = counts_per_rad(cfg)
     # each reading is the frame of the pose at its step's start
     h = np.asarray(states.pos[:-1, 2]) + cfg.leg_z
