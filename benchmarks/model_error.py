@@ -109,12 +109,39 @@ def windows(ds, spec, horizon: int, takeoff_steps: int):
     return st, target, out
 
 
-def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases) -> dict[str, dict]:
-    """Per phase: open-loop errors of each member's trajectory and the predicted/realised cost."""
+def flow_skill(pred, true, fk, hk, k_flow: float) -> dict:
+    """The optical flow's errors (counts, both axes pooled) after 1 and ``T`` steps against the
+    spread of the truth, and the same for the drift speed the cost reads from it,
+    ``v = zrange (flow / k + rotation)`` (:func:`mbrl_jax.planning.costs.make_hover_height_cost`);
+    ``pred`` ``[W, E, T, S]``, ``true`` ``[W, 1, T, S]``. A ratio near 1: no skill."""
+    rad = np.pi / 180.0
+
+    def speed(x):
+        vx = (x[..., fk[0]] / k_flow + rad * x[..., 1]) * x[..., hk]
+        vy = (x[..., fk[1]] / k_flow - rad * x[..., 0]) * x[..., hk]
+        return np.stack([vx, vy], axis=-1)
+
+    f_err = pred[..., fk] - true[..., fk]
+    v_err, v_true = speed(pred) - speed(true), speed(true)
+    out = {}
+    for t, tag in ((0, "1"), (-1, "T")):
+        out[f"flow_rmse_{tag}"] = float(np.sqrt(np.mean(f_err[:, :, t] ** 2)))
+        out[f"flow_true_std_{tag}"] = float(np.std(true[:, :, t][..., fk]))
+        out[f"v_rmse_{tag}"] = float(np.sqrt(np.mean(v_err[:, :, t] ** 2)))
+        out[f"v_true_std_{tag}"] = float(np.std(v_true[:, :, t]))
+    return out
+
+
+def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases,
+          k_flow: float = 4.883) -> dict[str, dict]:  # fmt: skip
+    """Per phase: open-loop errors of each member's trajectory and the predicted/realised cost
+    (and, for a model with the optical flow, :func:`flow_skill`; ``k_flow``: its counts a frame
+    per rad/s, ``cost.flow_counts_per_rad``)."""
     spec = model.spec
     run = _member_open_loop(model)
     st, target, wins = windows(ds, spec, horizon, takeoff_steps)
     hk = spec.channel_index("zrange") if "zrange" in spec.predicted_channels else None
+    fk = [spec.channel_index(c) for c in ("flow_x", "flow_y") if c in spec.predicted_channels]
     acc: dict[str, list] = {p: [] for p in phases}
     for i, row, k in wins:
         phase = next((p for p, (lo, hi) in phases.items() if lo <= k < hi), None)
@@ -142,6 +169,8 @@ def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases) -> dict
             r[f"{name}_rmse_T"] = float(np.sqrt(np.mean(err[:, :, -1, d] ** 2)))
         if hk is not None:
             r["h_rmse_T_mm"] = 1000 * float(np.sqrt(np.mean(err[:, :, -1, hk] ** 2)))
+        if len(fk) == 2 and hk is not None:  # the optical flow and the drift speed it gives
+            r.update(flow_skill(pred, true, fk, hk, k_flow))
         tilt = lambda x: np.abs(x[..., -1, 3:5])  # noqa: E731
         r["tilt_bias_T"] = float(np.mean(tilt(pred) - tilt(true)))  # < 0: model understates tilt
         r["true_tilt_T"] = float(np.mean(tilt(true)))
@@ -247,9 +276,12 @@ def main() -> None:
     def report(model_name, r, model, params, norm, cfg, extra=None):
         cost = make_cost(cfg.cost, model.spec)
         test = ds.select(r_of_row == r)
-        res = score(model, params, norm, test, cost, args.horizon, k_to, phases)
+        k_flow = float(cfg.cost.flow_counts_per_rad)
+        res = score(model, params, norm, test, cost, args.horizon, k_to, phases, k_flow)
         res.update(
-            score(model, params, norm, rand, cost, args.horizon, k_to, {"random": (0, 10**9)})
+            score(
+                model, params, norm, rand, cost, args.horizon, k_to, {"random": (0, 10**9)}, k_flow
+            )  # fmt: skip
         )
         for phase, m in res.items():
             row = dict(bench="model_error", model=model_name, rollout=r, phase=phase, **m)
