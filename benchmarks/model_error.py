@@ -54,7 +54,7 @@ from mbrl_jax.experiment.flights import (
 from mbrl_jax.models.dynamics import make_dynamics
 from mbrl_jax.planning.base import p_eq_array
 from mbrl_jax.planning.controller import make_policy
-from mbrl_jax.planning.costs import make_cost, trajectory_cost
+from mbrl_jax.planning.costs import flow_speed, make_cost, trajectory_cost
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
 from sim import constants
@@ -114,12 +114,9 @@ def flow_skill(pred, true, fk, hk, k_flow: float) -> dict:
     spread of the truth, and the same for the drift speed the cost reads from it,
     ``v = zrange (flow / k + rotation)`` (:func:`mbrl_jax.planning.costs.make_hover_height_cost`);
     ``pred`` ``[W, E, T, S]``, ``true`` ``[W, 1, T, S]``. A ratio near 1: no skill."""
-    rad = np.pi / 180.0
 
     def speed(x):
-        vx = (x[..., fk[0]] / k_flow + rad * x[..., 1]) * x[..., hk]
-        vy = (x[..., fk[1]] / k_flow - rad * x[..., 0]) * x[..., hk]
-        return np.stack([vx, vy], axis=-1)
+        return np.stack(flow_speed(x, fk, hk, k_flow), axis=-1)
 
     f_err = pred[..., fk] - true[..., fk]
     v_err, v_true = speed(pred) - speed(true), speed(true)

@@ -234,7 +234,7 @@ def main() -> None:
     ap.add_argument("--rate-weight", type=float, default=1.0)
     ap.add_argument("--vel-weight", type=float, default=0.0, help="true |v_xy|^2 (diagnostic)")
     ap.add_argument("--acc-weight", type=float, default=0.0, help="logged ax^2 + ay^2")
-    ap.add_argument("--flow-weight", type=float, default=0.0, help="optical flow, per count^2")
+    ap.add_argument("--flow-weight", type=float, default=0.0, help="flow drift, per (m/s)^2")
     ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
     ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
     ap.add_argument("--target-height", type=float, default=0.5)

@@ -168,9 +168,9 @@ class CrazyflieC:
         ``sensors=False`` skips every sensor and runs ``mj_step(m, d, n)`` between command
         changes (battery and drag held per segment): the physics-only fast path for benchmarks.
         Physics, the battery's charge and the termination rules advance; the readings do not:
-        :meth:`observe` (IMU, battery reading) and :attr:`zrange` keep the values of the last
-        advance that ran the sensors, and no sensor noise is drawn, so the readings of a call
-        never mix two times. The next ``sensors=True`` call resumes them from the pose at its
+        :meth:`observe` (IMU, battery reading), :attr:`zrange` and :attr:`flow` keep the values of
+        the last advance that ran the sensors, and no sensor noise is drawn, so the readings of a
+        call never mix two times. The next ``sensors=True`` call resumes them from the pose at its
         start (a height sample completing in it reads that pose, not a skipped one).
         """
         n = int(round(seconds * self.cfg.physics_hz))

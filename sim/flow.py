@@ -36,7 +36,6 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
-import numpy as np
 
 from sim.config import SimConfig
 from sim.sensors import normals_from_words, random_pairs
@@ -73,8 +72,7 @@ def flow_counts(pos_z, vel, quat, omega, noise, cfg: SimConfig, xp=jnp):
     fx = k * (vbx * cos_t / xp.maximum(h, 1e-3) - omega[1]) + cfg.flow_noise_px * noise[0]
     fy = k * (vby * cos_t / xp.maximum(h, 1e-3) + omega[0]) + cfg.flow_noise_px * noise[1]
     seen = (h >= cfg.flow_min_height_m) & (r22 > COS_MAX_TILT)
-    out = xp.stack([fx, fy]) if xp is jnp else np.array([fx, fy], np.float64)
-    return xp.where(seen, xp.round(out), 0.0).astype(xp.float32)
+    return xp.where(seen, xp.round(xp.stack([fx, fy])), 0.0).astype(xp.float32)
 
 
 def frame_due(t0, t1, cfg: SimConfig, xp=jnp):

@@ -204,7 +204,7 @@ def make_dataset(
         steps=np.asarray(steps, np.int32),
         seq_ids=np.asarray(seq_ids, np.int32),
         timestamps=np.zeros(n) if timestamps is None else np.asarray(timestamps, np.float64),
-        vbat=np.full(n, np.nan, np.float32) if vbat is None else np.asarray(vbat, np.float32),
+        vbat=_optional(vbat, n),
         zrange=_optional(zrange, n),
         flow_x=_optional(flow_x, n),
         flow_y=_optional(flow_y, n),
@@ -214,7 +214,7 @@ def make_dataset(
 
 
 def _optional(x, n: int) -> np.ndarray:
-    """``[n]`` float32 of an optional channel: NaN (not logged) for None."""
+    """``[n]`` float32 of a channel that may not be logged: NaN for None."""
     return np.full(n, np.nan, np.float32) if x is None else np.asarray(x, np.float32)
 
 

@@ -116,6 +116,18 @@ def make_level_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
     return _attitude_cost(cfg, 0.0)
 
 
+def flow_speed(state, kf: tuple[int, int], kh: int, k_flow: float):
+    """``(v_x, v_y)`` the speed over the floor (m/s) that a state's optical flow gives: the
+    firmware's flow model (:mod:`sim.flow`) solved for it, ``v_x = h (flow_x / k + wy)``,
+    ``v_y = h (flow_y / k - wx)``, with the gyro in deg/s, ``h`` the height reading (dim ``kh``),
+    the flow at dims ``kf`` and ``k`` counts a frame per rad/s. The body's own rotation is taken
+    out (it is the rate term's business). Plain arithmetic: ``jnp`` or ``numpy`` states."""
+    rad = math.pi / 180.0
+    vx = (state[..., kf[0]] / k_flow + rad * state[..., 1]) * state[..., kh]
+    vy = (state[..., kf[1]] / k_flow - rad * state[..., 0]) * state[..., kh]
+    return vx, vy
+
+
 def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) -> Cost:
     """Hover at a height: the paper's hover terms plus a height and a vertical-rate term.
 
@@ -142,7 +154,6 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     target, w_h, w_v = float(cfg.target_height), float(cfg.height_weight), float(cfg.vz_weight)
     hz, w_f = float(cfg.control_hz), float(cfg.flow_weight)
     k_flow = float(cfg.flow_counts_per_rad)
-    rad = math.pi / 180.0
     kf = (spec.channel_index("flow_x"), spec.channel_index("flow_y")) if w_f else ()
 
     def height_cost(state):
@@ -151,10 +162,7 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     def flow_cost(state):
         if not w_f:
             return 0.0
-        # the firmware's flow model (sim.flow) solved for the speed: the rotation part of the
-        # flow is the rate term's business, and the slant range turns the angle rate into m/s
-        vx = (state[..., kf[0]] / k_flow + rad * state[..., 1]) * state[..., k]
-        vy = (state[..., kf[1]] / k_flow - rad * state[..., 0]) * state[..., k]
+        vx, vy = flow_speed(state, kf, k, k_flow)
         return w_f * (vx**2 + vy**2)
 
     def stage(state, action):
