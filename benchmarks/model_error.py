@@ -139,6 +139,7 @@ def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases,
     st, target, wins = windows(ds, spec, horizon, takeoff_steps)
     hk = spec.channel_index("zrange") if "zrange" in spec.predicted_channels else None
     fk = [spec.channel_index(c) for c in ("flow_x", "flow_y") if c in spec.predicted_channels]
+    vk = [spec.channel_index(c) for c in ("vel_x", "vel_y") if c in spec.predicted_channels]
     acc: dict[str, list] = {p: [] for p in phases}
     for i, row, k in wins:
         phase = next((p for p, (lo, hi) in phases.items() if lo <= k < hi), None)
@@ -168,6 +169,10 @@ def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases,
             r["h_rmse_T_mm"] = 1000 * float(np.sqrt(np.mean(err[:, :, -1, hk] ** 2)))
         if len(fk) == 2 and hk is not None:  # the optical flow and the drift speed it gives
             r.update(flow_skill(pred, true, fk, hk, k_flow))
+        if len(vk) == 2:  # the onboard velocity estimate (sim/velocity.py), m/s
+            for t, tag in ((0, "1"), (-1, "T")):
+                r[f"vel_rmse_{tag}"] = float(np.sqrt(np.mean(err[:, :, t][..., vk] ** 2)))
+                r[f"vel_true_std_{tag}"] = float(np.std(true[:, :, t][..., vk]))
         tilt = lambda x: np.abs(x[..., -1, 3:5])  # noqa: E731
         r["tilt_bias_T"] = float(np.mean(tilt(pred) - tilt(true)))  # < 0: model understates tilt
         r["true_tilt_T"] = float(np.mean(tilt(true)))

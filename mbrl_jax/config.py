@@ -309,7 +309,7 @@ def validate_planner(p: Any, group: str = "planner") -> None:
 def validate_cost(c: Any, model: Any = None, group: str = "cost") -> None:
     """The cost's ranges and, given the model group, the state channels the cost reads."""
     weights = ("angle_weight", "rate_weight", "yaw_weight", "action_weight", "terminal_weight")
-    _non_negative(group, c, (*weights, "height_weight", "vz_weight", "flow_weight"))
+    _non_negative(group, c, (*weights, "height_weight", "vz_weight", "flow_weight", "drift_weight"))
     _positive(group, c, ("action_scale", "target_height", "control_hz", "flow_counts_per_rad"))
     _need(len(c.p_eq) == 4, f"{group}.p_eq", list(c.p_eq), "4 PWMs")
     missing = model is not None and missing_cost_channels(c, model.extra_channels)
@@ -336,6 +336,7 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
     _non_negative(group, s, ("zrange_noise_m", "zrange_noise_frac"))
     _positive(group, s, ("flow_hz",))
     _non_negative(group, s, ("flow_noise_px", "flow_min_height_m"))
+    _need(0 <= s.vel_est_gain <= 1, f"{group}.vel_est_gain", s.vel_est_gain, "in [0, 1]")
     _need(0 <= s.zrange_drop_prob < 1, f"{group}.zrange_drop_prob", s.zrange_drop_prob, "in [0, 1)")
     _need(1 <= s.pwm_bits <= 16, f"{group}.pwm_bits", s.pwm_bits, "in 1..16")
     for n in ("gyro_lpf_hz", "accel_lpf_hz"):  # a 2-pole filter needs a cutoff below Nyquist

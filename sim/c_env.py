@@ -46,6 +46,7 @@ from sim.flow import flow_counts, frame_due
 from sim.mujoco_model import load_model
 from sim.pwm import quantize
 from sim.sensors import SensorModel
+from sim.velocity import velocity_step
 from sim.zranger import zrange_at_rest, zrange_step_np
 
 CHUNK = 32  # substeps of IMU samples processed per jitted call, at most
@@ -135,6 +136,7 @@ class CrazyflieC:
         self._drop_u = 1.0
         self._zrange = zrange_at_rest(self.cfg)
         self._flow = np.zeros(2, np.float32)
+        self._vel_est = np.zeros(2, np.float32)
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
         """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
@@ -168,10 +170,11 @@ class CrazyflieC:
         ``sensors=False`` skips every sensor and runs ``mj_step(m, d, n)`` between command
         changes (battery and drag held per segment): the physics-only fast path for benchmarks.
         Physics, the battery's charge and the termination rules advance; the readings do not:
-        :meth:`observe` (IMU, battery reading), :attr:`zrange` and :attr:`flow` keep the values of
-        the last advance that ran the sensors, and no sensor noise is drawn, so the readings of a
-        call never mix two times. The next ``sensors=True`` call resumes them from the pose at its
-        start (a height sample completing in it reads that pose, not a skipped one).
+        :meth:`observe` (IMU, battery reading), :attr:`zrange`, :attr:`flow` and :attr:`vel_est`
+        keep the values of the last advance that ran the sensors, and no sensor noise is drawn,
+        so the readings of a call never mix two times. The next ``sensors=True`` call resumes
+        them from the pose at its start (a height sample completing in it reads that pose, not a
+        skipped one).
         """
         n = int(round(seconds * self.cfg.physics_hz))
         if self.done or n <= 0:
@@ -179,6 +182,7 @@ class CrazyflieC:
         a = self.ids.root_qpos  # cos(tilt) from qpos: xmat lags one substep after mj_step
         t0, z0 = self.time, float(self.data.qpos[a + 2])
         pose0 = self._flow_pose() if sensors else None
+        q_est0 = np.asarray(self._sens.q_est, np.float64) if sensors else None
         qx, qy = float(self.data.qpos[a + 4]), float(self.data.qpos[a + 5])
         r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         if not sensors:
@@ -200,8 +204,15 @@ class CrazyflieC:
             z, u = self._zrng.standard_normal(), self._zrng.uniform()
             self._zrange = zrange_step_np(self._zrange, z0, r22, t0, self.time, z, u, self.cfg)
             noise = self._frng.standard_normal(2)
-            if frame_due(t0, self.time, self.cfg, xp=np):  # the optical flow, same rule
+            fresh = bool(frame_due(t0, self.time, self.cfg, xp=np))
+            if fresh:  # the optical flow, same rule
                 self._flow = flow_counts(*pose0, noise, self.cfg, xp=np)
+            sens = self._sens  # the onboard velocity estimate on the readings just taken
+            self._vel_est = velocity_step(
+                self._vel_est, q_est0, np.asarray(sens.q_est, np.float64),
+                np.asarray(sens.acc, np.float64), np.asarray(sens.gyro, np.float64),
+                self._zrange, self._flow, fresh, self.time - t0, self.cfg, xp=np,
+            )  # fmt: skip
 
     def _flow_pose(self):
         """``(z, world vel, quat, body rates)`` now, as :func:`sim.flow.flow_counts` takes them."""
@@ -220,6 +231,12 @@ class CrazyflieC:
         completed, read at the start of the :meth:`advance` it completes in; held through an
         ``advance(..., sensors=False)``."""
         return self._flow.copy()
+
+    @property
+    def vel_est(self) -> np.ndarray:
+        """``[2]`` the onboard horizontal velocity estimate now (m/s, heading frame;
+        :mod:`sim.velocity`), updated by every :meth:`advance` that runs the sensors."""
+        return self._vel_est.copy()
 
     @property
     def zrange(self) -> float:

@@ -118,6 +118,8 @@ class SimConfig:
     flow_hz: float = 100.0  # [BC] flowdeck task period 10 ms
     flow_noise_px: float = 2.0  # std in raw counts: [BC] the firmware's flowStdFixed
     flow_min_height_m: float = 0.08  # the PMW3901 focuses from ~80 mm; lower reads 0 counts
+    # the onboard velocity estimate (sim/velocity.py): a fresh flow frame's weight
+    vel_est_gain: float = 0.1
 
     # --- room and episodes ------------------------------------------------------------------
     room_size: tuple[float, ...] = (4.0, 4.0, 3.0)

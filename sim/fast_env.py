@@ -28,7 +28,7 @@ from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig, latency_split, substeps, validate
 from sim.episode import check_termination
-from sim.flow import flow_step
+from sim.flow import flow_step, frame_due
 from sim.pwm import quantize
 from sim.sensors import (
     DEG,
@@ -38,6 +38,7 @@ from sim.sensors import (
     quantise_vbat,
     random_pairs,
 )
+from sim.velocity import velocity_step
 from sim.zranger import zrange_at_rest, zrange_step
 
 Integrator = Callable[..., tuple]
@@ -50,6 +51,8 @@ class EnvState:
     Attributes:
       zrange: height sensor reading (m, whole mm; :mod:`sim.zranger`), sampled at its own rate.
       flow: ``[2]`` optical-flow reading (counts a frame; :mod:`sim.flow`), its own rate.
+      vel_est: ``[2]`` the onboard horizontal velocity estimate (m/s, heading frame;
+        :mod:`sim.velocity`) from the readings above and the IMU.
       obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
         quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
       vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
@@ -69,6 +72,7 @@ class EnvState:
     vbat: jnp.ndarray
     zrange: jnp.ndarray
     flow: jnp.ndarray
+    vel_est: jnp.ndarray
     applied_pwm: jnp.ndarray
     time: jnp.ndarray
     step_count: jnp.ndarray
@@ -102,6 +106,16 @@ class EnvState:
     def flow_y(self) -> jnp.ndarray:
         """The ``flow_y`` channel (``flow[..., 1]``)."""
         return self.flow[..., 1]
+
+    @property
+    def vel_x(self) -> jnp.ndarray:
+        """The ``vel_x`` channel (``vel_est[..., 0]``, m/s forward)."""
+        return self.vel_est[..., 0]
+
+    @property
+    def vel_y(self) -> jnp.ndarray:
+        """The ``vel_y`` channel (``vel_est[..., 1]``, m/s left)."""
+        return self.vel_est[..., 1]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -309,6 +323,7 @@ def _reset(b: _Setup, key) -> EnvState:
         vbat=quantise_vbat(v_oc),
         zrange=jnp.float32(zrange_at_rest(cfg)),
         flow=jnp.zeros(2, jnp.float32),
+        vel_est=jnp.zeros(2, jnp.float32),
         applied_pwm=jnp.zeros(4),
         time=jnp.zeros(()),
         step_count=jnp.zeros((), jnp.int32),
@@ -442,11 +457,15 @@ def _step(b: _Setup, unroll: int | bool, s: EnvState, pwm) -> EnvState:
                          s.step_count, 3 * n_sub + 2, b.cfg)  # fmt: skip
     flow = flow_step(s.flow, s.pos[2], s.vel, s.quat, s.omega, s.time, t, s.key, s.step_count,
                      3 * n_sub + 4, b.cfg)  # fmt: skip
+    fresh = frame_due(s.time, t, b.cfg)
+    vel_est = velocity_step(s.vel_est, s.sensor.q_est, c.sens.q_est, c.sens.acc, c.sens.gyro,
+                            zrange, flow, fresh, n_sub * h, b.cfg)  # fmt: skip
     new = EnvState(
         obs=delivered,
         vbat=quantise_vbat(c.vbat),
         zrange=zrange,
         flow=flow,
+        vel_est=vel_est,
         applied_pwm=queue[1],
         time=t,
         step_count=s.step_count + 1,

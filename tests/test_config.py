@@ -35,7 +35,7 @@ from sim.episode import takeoff_schedule
 
 
 @pytest.mark.parametrize(
-    "experiment", ["learn_hover", "tiny", "paper", "hover_height", "hover_flow"]
+    "experiment", ["learn_hover", "tiny", "paper", "hover_height", "hover_flow", "hover_drift"]
 )
 def test_to_yaml_of_a_frozen_config_equals_the_composed_one(experiment):
     # dict fields (train.prune_params, a dict of dicts) freeze to read-only mappings and tuples
@@ -85,6 +85,18 @@ def test_hover_flow_preset_is_hover_height_with_the_flow_and_its_cost_term():
         freeze(compose(["experiment=hover_height", "cost.flow_weight=10"]))
     with pytest.raises(ConfigError, match="cost.flow_weight"):
         freeze(compose(["experiment=hover_flow", "cost.flow_weight=-1"]))
+
+
+def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_term():
+    drift = freeze(compose(["experiment=hover_drift"]))
+    height = freeze(compose(["experiment=hover_height"]))
+    assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y")
+    assert drift.cost.drift_weight > 0 and height.cost.drift_weight == 0.0
+    assert drift.planner == height.planner and drift.experiment.name == "hover_drift"
+    with pytest.raises(ConfigError, match="drift_weight > 0 needs the model's vel_x channel"):
+        freeze(compose(["experiment=hover_height", "cost.drift_weight=10"]))
+    with pytest.raises(ConfigError, match="sim.vel_est_gain"):
+        freeze(compose(["experiment=hover_drift", "sim.vel_est_gain=1.5"]))
 
 
 def test_frozen_config_refuses_writes_and_hashes():

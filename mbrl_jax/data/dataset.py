@@ -53,9 +53,11 @@ FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "zrange": (np.dtype(np.float32), ()),
     "flow_x": (np.dtype(np.float32), ()),
     "flow_y": (np.dtype(np.float32), ()),
+    "vel_x": (np.dtype(np.float32), ()),
+    "vel_y": (np.dtype(np.float32), ()),
 }
 # fields a file may lack (written before the field existed): they load as NaN, "not logged"
-OPTIONAL_FIELDS = ("zrange", "flow_x", "flow_y")
+OPTIONAL_FIELDS = ("zrange", "flow_x", "flow_y", "vel_x", "vel_y")
 
 # what numpy and zipfile raise on a damaged archive or member: a flipped bit can turn the zip
 # headers into a claim of another compression method (NotImplementedError, zlib.error), an
@@ -95,6 +97,8 @@ class TransitionDataset(NamedTuple):
         deck ``range.zrange``, logged in mm); NaN where no deck was fitted.
       flow_x, flow_y: ``[n]`` float32, the optical flow at ``s_t`` (Flow v2 deck, counts a
         frame: the firmware's ``dpixelx`` / ``dpixely``, :mod:`sim.flow`); NaN where not logged.
+      vel_x, vel_y: ``[n]`` float32, the onboard estimate of the horizontal velocity at ``s_t``
+        (m/s, heading frame: forward, left; :mod:`sim.velocity`); NaN where not logged.
     """
 
     states: np.ndarray
@@ -108,6 +112,8 @@ class TransitionDataset(NamedTuple):
     zrange: np.ndarray
     flow_x: np.ndarray
     flow_y: np.ndarray
+    vel_x: np.ndarray
+    vel_y: np.ndarray
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.states.shape[0])
@@ -176,11 +182,14 @@ def make_dataset(
     zrange=None,
     flow_x=None,
     flow_y=None,
+    vel_x=None,
+    vel_y=None,
 ) -> TransitionDataset:
     """Builds a validated dataset, casting to the schema dtypes and filling optional fields.
 
     ``steps`` defaults to the row's index within its flight, ``seq_ids`` to ``steps % 65536``,
-    ``timestamps`` to zeros and ``vbat``, ``zrange`` and the flow to NaN (not logged).
+    ``timestamps`` to zeros and ``vbat``, ``zrange``, the flow and the velocity estimate to NaN
+    (not logged).
     """
     states = np.asarray(states, np.float32)
     n = states.shape[0] if states.ndim else 0
@@ -208,6 +217,8 @@ def make_dataset(
         zrange=_optional(zrange, n),
         flow_x=_optional(flow_x, n),
         flow_y=_optional(flow_y, n),
+        vel_x=_optional(vel_x, n),
+        vel_y=_optional(vel_y, n),
     )
     validate(ds)
     return ds

@@ -7,7 +7,8 @@ two flights or jumps over missing data.
 
 Extra state channels (``model.extra_channels``) are per-row dataset fields appended to the 9-dim
 state. A *predicted* channel (``zrange``, the height sensor) is part of the model's predicted
-state (so are ``flow_x`` / ``flow_y``, the optical flow, :mod:`sim.flow`): its next value is
+state (so are ``flow_x`` / ``flow_y``, the optical flow, :mod:`sim.flow`, and ``vel_x`` /
+``vel_y``, the onboard velocity estimate, :mod:`sim.velocity`): its next value is
 the reading of the row one step later in the same flight, so a row
 without that successor has no target and is skipped. An *input* channel (``vbat``) is input
 only, carried forward constant in rollouts. Whatever order they are named in, the state vector
@@ -29,12 +30,21 @@ import numpy as np
 from mbrl_jax.data.dataset import TransitionDataset, previous_rows
 
 # extra state channel -> whether the model predicts it (else it is an input only)
-CHANNELS: dict[str, bool] = {"zrange": True, "flow_x": True, "flow_y": True, "vbat": False}
+CHANNELS: dict[str, bool] = {
+    "zrange": True,
+    "flow_x": True,
+    "flow_y": True,
+    "vel_x": True,
+    "vel_y": True,
+    "vbat": False,
+}
 # what a channel's missing readings mean, for the errors
 SENSORS: dict[str, str] = {
     "zrange": "no height sensor logged",
     "flow_x": "no optical flow logged",
     "flow_y": "no optical flow logged",
+    "vel_x": "no velocity estimate logged",
+    "vel_y": "no velocity estimate logged",
 }
 
 

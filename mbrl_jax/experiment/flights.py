@@ -49,6 +49,7 @@ class Trajectory(NamedTuple):
       height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
       zrange: ``[T, B]`` the height sensor's reading (m) at obs_t.
       flow: ``[T, B, 2]`` the optical-flow reading (counts a frame, :mod:`sim.flow`) at obs_t.
+      vel_est: ``[T, B, 2]`` the onboard velocity estimate (m/s, :mod:`sim.velocity`) at obs_t.
       reason: ``[B]`` int32 termination reason (``sim.constants.REASONS``; 0 = still flying).
       flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
@@ -66,6 +67,7 @@ class Trajectory(NamedTuple):
     height: Any
     zrange: Any
     flow: Any
+    vel_est: Any
     reason: Any
     flight_time: Any
     num_steps: Any
@@ -75,7 +77,7 @@ def step_record(s, s2, pwm_cmd, rest: float) -> tuple:
     """The per-step fields of a :class:`Trajectory` (up to ``reason``) for the step ``s -> s2``
     of batched env states under ``pwm_cmd [B, 4]`` (``rest``: the resting height)."""
     return (s.obs, pwm_cmd, s2.obs, s.time, s.vbat, ~s.done, s2.applied_pwm, s2.pos, s2.quat,
-            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange, s.flow)  # fmt: skip
+            s.airborne & ~s.done, s.pos[..., 2] - rest, s.zrange, s.flow, s.vel_est)  # fmt: skip
 
 
 def observation(s, channels: tuple[str, ...] = ()) -> jax.Array:
@@ -366,6 +368,8 @@ def trajectory_to_dataset(
         zrange=rows(traj.zrange),
         flow_x=rows(traj.flow[..., 0]),
         flow_y=rows(traj.flow[..., 1]),
+        vel_x=rows(traj.vel_est[..., 0]),
+        vel_y=rows(traj.vel_est[..., 1]),
     )
 
 

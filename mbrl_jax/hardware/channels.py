@@ -46,7 +46,14 @@ SOURCES: dict[str, tuple[str, str]] = {
 }
 # a resting reading of each channel, for compiling a controller before the flights (any finite
 # value would do: only the shapes are traced)
-RESTING: dict[str, float] = {"zrange": 0.003, "flow_x": 0.0, "flow_y": 0.0, "vbat": 3.9}
+RESTING: dict[str, float] = {
+    "zrange": 0.003,
+    "flow_x": 0.0,
+    "flow_y": 0.0,
+    "vel_x": 0.0,
+    "vel_y": 0.0,
+    "vbat": 3.9,
+}
 
 
 def controller_channels(controller) -> tuple[str, ...]:
@@ -85,6 +92,14 @@ def missing_channel(
             f"{where}: the model observes the optical flow ({', '.join(flow)} in its "
             "extra_channels), which the hardware link does not log yet (the Flow v2 deck's "
             "motion.deltaX / motion.deltaY): fly a model without flow_x and flow_y"
+        )
+    vel = [c for c in ("vel_x", "vel_y") if c in tuple(channels)]
+    if vel:  # sim/velocity.py models the onboard estimate; the link does not log it yet
+        return (
+            f"{where}: the model observes the velocity estimate ({', '.join(vel)} in its "
+            "extra_channels), which the hardware link does not log yet (the Kalman filter's "
+            "kalman.statePX / kalman.statePY with a Flow v2 deck): fly a model without vel_x "
+            "and vel_y"
         )
     if "zrange" not in tuple(channels) or height_on:
         return None

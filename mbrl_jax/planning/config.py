@@ -178,6 +178,10 @@ class CostConfig:
         ``flow_y`` in the model.
       flow_counts_per_rad: ``k``, counts a frame per rad/s of rotation (the Flow v2 deck's
         100 Hz frames: 4.883, :func:`sim.flow.counts_per_rad`).
+      drift_weight: ``hover_height``: weight on the squared predicted velocity estimate,
+        ``vel_x² + vel_y²`` (per (m/s)²; the onboard filter of :mod:`sim.velocity`): the drift,
+        read from a smooth channel. 0 (the default) reads none, > 0 needs ``vel_x`` and
+        ``vel_y`` in the model.
     """
 
     name: str = "hover"
@@ -194,6 +198,7 @@ class CostConfig:
     control_hz: float = 50.0
     flow_weight: float = 0.0
     flow_counts_per_rad: float = 4.883
+    drift_weight: float = 0.0
 
 
 # cost name -> the model's extra channels it reads (the cost cannot be built without them)
@@ -201,9 +206,12 @@ COST_CHANNELS: dict[str, tuple[str, ...]] = {"hover_height": ("zrange",)}
 
 
 def cost_channels(cfg: CostConfig) -> tuple[str, ...]:
-    """The model's extra channels cost ``cfg`` reads (its name's, and the flow if weighted)."""
-    flow = ("flow_x", "flow_y") if cfg.name == "hover_height" and cfg.flow_weight else ()
-    return COST_CHANNELS.get(cfg.name, ()) + flow
+    """The model's extra channels cost ``cfg`` reads (its name's, and the flow and velocity
+    estimate where weighted)."""
+    height = cfg.name == "hover_height"
+    flow = ("flow_x", "flow_y") if height and cfg.flow_weight else ()
+    vel = ("vel_x", "vel_y") if height and cfg.drift_weight else ()
+    return COST_CHANNELS.get(cfg.name, ()) + flow + vel
 
 
 def missing_cost_channels(cfg: CostConfig, extra_channels) -> str | None:
@@ -215,6 +223,7 @@ def missing_cost_channels(cfg: CostConfig, extra_channels) -> str | None:
     return (
         f"cost '{cost_name}'"
         + (" with flow_weight > 0" if need[0].startswith("flow") else "")
+        + (" with drift_weight > 0" if need[0].startswith("vel") else "")
         + f" needs the model's {need[0]} channel: set "
         f"model.extra_channels=[{', '.join([*extra_channels, *need])}]"
     )

@@ -138,11 +138,12 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     ``cfg.flow_weight`` ``w_f > 0`` the stage adds ``w_f |v'|²``, the horizontal speed over the
     floor from the predicted optical flow (:mod:`sim.flow`), ``v_x = h (flow_x / k + wy)``,
     ``v_y = h (flow_y / k - wx)`` (rates in rad/s, ``k`` = ``cfg.flow_counts_per_rad``): the
-    drift the other terms cannot see.
+    drift the other terms cannot see. With ``cfg.drift_weight`` ``w_d > 0`` it adds
+    ``w_d (vel_x'² + vel_y'²)``, the predicted onboard velocity estimate (:mod:`sim.velocity`).
 
     Raises:
       ValueError: ``spec`` is missing or its model lacks ``zrange`` (or, with ``flow_weight``,
-        ``flow_x`` / ``flow_y``) (one line).
+        ``flow_x`` / ``flow_y``; with ``drift_weight``, ``vel_x`` / ``vel_y``) (one line).
     """
     if spec is None:
         raise ValueError("cost 'hover_height' needs the model's spec to find its height channel")
@@ -155,6 +156,8 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     hz, w_f = float(cfg.control_hz), float(cfg.flow_weight)
     k_flow = float(cfg.flow_counts_per_rad)
     kf = (spec.channel_index("flow_x"), spec.channel_index("flow_y")) if w_f else ()
+    w_d = float(cfg.drift_weight)
+    kv = (spec.channel_index("vel_x"), spec.channel_index("vel_y")) if w_d else ()
 
     def height_cost(state):
         return w_h * (state[..., k] - target) ** 2
@@ -165,8 +168,14 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
         vx, vy = flow_speed(state, kf, k, k_flow)
         return w_f * (vx**2 + vy**2)
 
+    def drift_cost(state):
+        if not w_d:
+            return 0.0
+        return w_d * (state[..., kv[0]] ** 2 + state[..., kv[1]] ** 2)
+
     def stage(state, action):
-        return hover.stage(state, action) + height_cost(state) + flow_cost(state)
+        extra = flow_cost(state) + drift_cost(state)
+        return hover.stage(state, action) + height_cost(state) + extra
 
     def transition(state, next_state):
         return w_v * ((next_state[..., k] - state[..., k]) * hz) ** 2

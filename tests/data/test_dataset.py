@@ -149,7 +149,7 @@ def test_save_refuses_invalid_dataset(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("name", ["zrange", "flow_x", "flow_y"])
+@pytest.mark.parametrize("name", ["zrange", "flow_x", "flow_y", "vel_x", "vel_y"])
 def test_a_deck_channel_round_trips_and_an_older_file_reads_nan(tmp_path, name):
     assert name in D.OPTIONAL_FIELDS
     ds = _ds()._replace(**{name: np.linspace(0.003, 0.8, 12).astype(np.float32)})

@@ -94,6 +94,8 @@ def test_flights_compile_once_fly_the_ramp_and_stop_at_done():
     first = np.flatnonzero(ds.flight_ids == 10)  # flight-major: flight 0's rows, then 1's
     np.testing.assert_array_equal(ds.flow_x[first], traj.flow[: n[0], 0, 0])
     np.testing.assert_array_equal(ds.flow_y[first], traj.flow[: n[0], 0, 1])
+    np.testing.assert_array_equal(ds.vel_x[first], traj.vel_est[: n[0], 0, 0])
+    np.testing.assert_array_equal(ds.vel_y[first], traj.vel_est[: n[0], 0, 1])
     skipped = flights.trajectory_to_dataset(traj, skip_steps=len(ramp))
     assert len(skipped) == n.sum() - 3 * len(ramp) and skipped.steps.min() == len(ramp)
 

@@ -75,6 +75,10 @@ def test_missing_channel_names_the_fix():
     flow = missing_channel(("zrange", "flow_x", "flow_y"), True, "auto", "udp://x")
     assert flow.startswith("udp://x: the model observes the optical flow (flow_x, flow_y")
     assert "motion.deltaX" in flow and "without flow_x and flow_y" in flow
+    # so is the onboard velocity estimate (sim/velocity.py)
+    vel = missing_channel(("zrange", "vel_x", "vel_y"), True, "auto", "udp://x")
+    assert vel.startswith("udp://x: the model observes the velocity estimate (vel_x, vel_y")
+    assert "kalman.statePX" in vel and "without vel_x and vel_y" in vel
 
 
 # ---- the first readings of a flight -----------------------------------------------------------

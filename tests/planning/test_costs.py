@@ -166,6 +166,22 @@ def test_hover_height_flow_term_scores_the_speed_over_the_floor_not_the_rotation
         make_cost(cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
 
 
+def test_hover_height_drift_term_reads_the_velocity_estimate_in_any_channel_order():
+    from mbrl_jax.models.dynamics import DynamicsSpec
+
+    cfg = CostConfig(name="hover_height", target_height=0.5, drift_weight=3000.0)
+    base = dataclasses.replace(cfg, drift_weight=0.0)
+    for chans in [("zrange", "vel_x", "vel_y"), ("vel_y", "flow_x", "zrange", "vel_x", "flow_y")]:
+        spec = DynamicsSpec(extra_channels=chans, state_dim=9 + len(chans))
+        s = jnp.zeros(spec.state_dim).at[8].set(9.81).at[spec.channel_index("zrange")].set(0.5)
+        s = s.at[spec.channel_index("vel_x")].set(0.3).at[spec.channel_index("vel_y")].set(-0.4)
+        a = jnp.zeros(4)
+        extra = float(make_cost(cfg, spec).stage(s, a) - make_cost(base, spec).stage(s, a))
+        assert extra == pytest.approx(3000.0 * 0.25, rel=1e-5)  # 0.5 m/s
+    with pytest.raises(ValueError, match=r"drift_weight > 0 needs the model's vel_x channel"):
+        make_cost(cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
+
+
 def test_shipped_costs_weigh_rates_as_configured():
     """The composed configs reach the cost: the paper's ``hover`` weighs each squared rate 1,
     ``experiment=hover_height`` 0.1 (benchmarks/oracle_mpc.py: at 1 even a planner scored by the
