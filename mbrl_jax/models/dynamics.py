@@ -42,6 +42,12 @@ class DynamicsSpec:
       action_dim: A.
       wrap_dims: delta dims that are angles in degrees (yaw), wrapped at ±180; indices at or
         past ``state_dim`` are ignored (toy systems).
+      blind_dims: state dims (of ``S'``) whose value the network never sees: their first-layer
+        weights are zero at init and held at zero by training (:func:`blind`), so every
+        inference path (XLA, fused kernels, the prepared model) ignores them unchanged. Yaw,
+        say: the dynamics do not depend on the heading, and a flight that turns further than
+        the data did would otherwise feed the network an angle it never saw. A blind dim can
+        still be predicted.
     """
 
     history: int = 4
@@ -55,12 +61,18 @@ class DynamicsSpec:
     state_dim: int = STATE_DIM
     action_dim: int = 4
     wrap_dims: tuple[int, ...] = (YAW,)
+    blind_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
         bad = [d for d in self.delta_dims if not 0 <= d < self.state_dim]
         if bad:
             raise ValueError(
                 f"DynamicsSpec.delta_dims {list(bad)} outside [0, state_dim={self.state_dim})"
+            )
+        if any(not 0 <= d < self.in_state_dim for d in self.blind_dims):
+            raise ValueError(
+                f"DynamicsSpec.blind_dims {list(self.blind_dims)} outside [0, "
+                f"in_state_dim={self.in_state_dim})"
             )
         if self.base_state_dim < 1:
             raise ValueError(
@@ -96,6 +108,14 @@ class DynamicsSpec:
     @property
     def in_dim(self) -> int:
         return self.history * (self.in_state_dim + self.action_dim)
+
+    @property
+    def blind_input_mask(self) -> np.ndarray:
+        """``[in_dim]`` bool, the input columns of :attr:`blind_dims` (every history step)."""
+        m = np.zeros(self.in_dim, bool)
+        for h in range(self.history):
+            m[[h * self.in_state_dim + d for d in self.blind_dims]] = True
+        return m
 
     @property
     def wrap_mask(self) -> np.ndarray:
@@ -222,7 +242,7 @@ class DynamicsModel(NamedTuple):
     ensemble: Ensemble
 
     def init(self, key: jax.Array) -> Params:
-        return self.ensemble.init(key)
+        return blind(self.spec, self.ensemble.init(key))
 
     def predict(self, params: Params, norm: Normalizer, state_hist, action_hist, per_member=False):
         """One-step prediction from a raw history.
@@ -248,6 +268,19 @@ class DynamicsModel(NamedTuple):
         mean_t = mean_t.reshape(e, *out_lead, -1)
         var_t = var_t.reshape(e, *out_lead, -1)
         return next_from_target(self.spec, state_hist[..., 0, :], mean_t), var_t
+
+
+def blind(spec: DynamicsSpec, params: Params) -> Params:
+    """``params`` with the first-layer weights of ``spec.blind_dims`` set to 0 (``params``
+    itself when there are none). Training applies it after every update, so those weights stay
+    0 whatever the loss's gradient: the network's output does not depend on those inputs."""
+    if not spec.blind_dims:
+        return params
+    keep = jnp.asarray(~spec.blind_input_mask, jnp.float32)[:, None]  # [in, 1]
+    net = params["net"]["params"]
+    first = net["hidden_0"]
+    first = {**first, "kernel": first["kernel"] * keep}  # [E, in, out]
+    return {**params, "net": {**params["net"], "params": {**net, "hidden_0": first}}}
 
 
 def make_dynamics(spec: DynamicsSpec) -> DynamicsModel:

@@ -17,8 +17,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from mbrl_jax.data.dataset import ACTION_DIM, EULER, STATE_DIM
-from mbrl_jax.data.history import CHANNELS, predicted_channels
+from mbrl_jax.data.dataset import ACTION_DIM, EULER, STATE_DIM, STATE_NAMES
+from mbrl_jax.data.history import CHANNELS, ordered_channels, predicted_channels
 from mbrl_jax.data.prune import DEFAULT_RULES, RULES
 from mbrl_jax.models.dynamics import DynamicsSpec
 from mbrl_jax.schema import immutable
@@ -50,6 +50,9 @@ class ModelConfig:
         units (PETS appendix A.1: 0.5 / -10; the authors' code starts at +1 / -1).
       state_dim / action_dim: the predicted state and the action widths (9 and 4 for the
         Crazyflie; other values for toy systems).
+      blind_inputs: state dims or channels the network does not see as inputs, by name
+        (``dataset.STATE_NAMES`` or an extra channel, e.g. ``[yaw]``): their first-layer weights
+        are held at 0 (:func:`mbrl_jax.models.dynamics.blind`); they are still predicted.
     """
 
     num_members: int = 5
@@ -63,6 +66,7 @@ class ModelConfig:
     init_min_logvar: float = -10.0
     state_dim: int = STATE_DIM
     action_dim: int = ACTION_DIM
+    blind_inputs: tuple[str, ...] = ()
 
 
 EXTRA_TARGETS = ("delta", "absolute")
@@ -298,9 +302,23 @@ def dynamics_spec(model_cfg: ModelConfig | None = None) -> DynamicsSpec:
         init_min_logvar=float(m.init_min_logvar),
         state_dim=m.state_dim + len(predicted),
         action_dim=int(m.action_dim),
+        blind_dims=_blind_dims(m, extra),
     )
     validate_spec(spec)
     return spec
+
+
+def _blind_dims(m: ModelConfig, extra: tuple[str, ...]) -> tuple[int, ...]:
+    """``ModelConfig.blind_inputs`` names -> indices into the input state ``[S']``."""
+    logged = STATE_NAMES if m.state_dim == STATE_DIM else ()
+    names = [*logged, *ordered_channels(extra)]
+    dims = []
+    for n in m.blind_inputs:
+        if n not in names:
+            raise ValueError(f"ModelConfig.blind_inputs: unknown input '{n}'; known: {names}")
+        d = names.index(n)
+        dims.append(d if d < len(logged) else m.state_dim + d - len(logged))
+    return tuple(dims)
 
 
 def validate_spec(spec: DynamicsSpec) -> None:

@@ -41,6 +41,7 @@ import optax
 from mbrl_jax.models.dynamics import (
     DynamicsModel,
     Normalizer,
+    blind,
     normalize_input,
     normalize_target,
     raw_targets,
@@ -249,7 +250,8 @@ def _make_epoch(ensemble, spec, tx, hyper: TrainHyper, num_members: int, traces)
             updates, o = tx.update(grads, o, p)
             # Adam's step is linear in lr: scaling the update is the schedule, moments untouched
             updates = jax.tree.map(lambda u: u * lr_scale, updates)
-            return (optax.apply_updates(p, updates), o), jnp.stack([loss, aux["nll"], aux["mse"]])
+            p = blind(spec, optax.apply_updates(p, updates))  # blind inputs stay unseen
+            return (p, o), jnp.stack([loss, aux["nll"], aux["mse"]])
 
         def skip(c):
             return c, jnp.zeros(3, jnp.float32)

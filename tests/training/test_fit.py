@@ -172,3 +172,36 @@ def test_no_rows_left_is_a_clear_error():
     with pytest.raises(ValueError, match="full history of 4 steps"):
         fit(model, ds, TrainConfig(epochs=1, progress=False), jax.random.key(0))  # before compiling
     assert len(stack_history(ds, 3).rows) == 2
+
+
+def test_blind_inputs_stay_unseen_through_training_and_every_predict():
+    """``model.blind_inputs=[yaw]``: the first-layer weights of yaw are 0 at init and after
+    training (the multi-step loss, whose rolled inputs carry yaw, included), so the prediction
+    does not move when the logged yaw does; the yaw is still predicted."""
+    from mbrl_jax.models.dynamics import blind
+    from mbrl_jax.training.config import ModelConfig, dynamics_spec
+
+    spec = dynamics_spec(ModelConfig(num_members=2, hidden=(32,), history=2, blind_inputs=("yaw",)))
+    assert spec.blind_dims == (5,) and np.flatnonzero(spec.blind_input_mask).tolist() == [5, 14]
+    model = make_dynamics(spec)
+    ds = synthetic_flights(num_flights=6, steps=50, seed=4)
+    cfg = TrainConfig(epochs=3, lr=LR9, progress=False, rollout_steps=3)
+    r = fit(model, ds, cfg, jax.random.key(0))
+    w1 = np.asarray(r.params["net"]["params"]["hidden_0"]["kernel"])  # [E, in, out]
+    assert np.all(w1[:, spec.blind_input_mask] == 0.0) and np.all(
+        w1[:, ~spec.blind_input_mask] != 0
+    )
+    hist = stack_history(ds, 2)
+    s, a = hist.states[:4], hist.actions[:4]
+    turned = s.copy()
+    turned[..., 5] += 90.0  # the same flight, a quarter turn further round
+    m0, _ = model.predict(r.params, r.normalizer, s, a)
+    m1, _ = model.predict(r.params, r.normalizer, turned, a)
+    d = np.asarray(m1 - m0)
+    np.testing.assert_allclose(np.delete(d, 5, axis=-1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(d[..., 5], 90.0, atol=1e-3)  # yaw: a change of state
+    assert blind(DynamicsSpec(), r.params) is r.params  # nothing blind: untouched
+    with pytest.raises(ValueError, match="blind_inputs: unknown input 'heading'"):
+        dynamics_spec(ModelConfig(blind_inputs=("heading",)))
+    chans = dynamics_spec(ModelConfig(extra_channels=("vbat", "zrange"), blind_inputs=("vbat",)))
+    assert chans.blind_dims == (10,)  # [9 logged, zrange, vbat]
