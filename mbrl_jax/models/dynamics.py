@@ -48,6 +48,12 @@ class DynamicsSpec:
         say: the dynamics do not depend on the heading, and a flight that turns further than
         the data did would otherwise feed the network an angle it never saw. A blind dim can
         still be predicted.
+      relative_dims: state dims (of ``S'``) the network sees only as changes over the history:
+        the first-layer weights of a dim's ``H`` history columns are held at a zero sum
+        (:func:`blind`), so adding a constant to the dim's whole history changes nothing. The
+        height, say: its steps give the climb rate, and the model stays valid at heights the
+        data never reached (at the cost of the ground effect's dependence on the height).
+        Needs ``history >= 2``.
     """
 
     history: int = 4
@@ -62,6 +68,7 @@ class DynamicsSpec:
     action_dim: int = 4
     wrap_dims: tuple[int, ...] = (YAW,)
     blind_dims: tuple[int, ...] = ()
+    relative_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
         bad = [d for d in self.delta_dims if not 0 <= d < self.state_dim]
@@ -74,6 +81,13 @@ class DynamicsSpec:
                 f"DynamicsSpec.blind_dims {list(self.blind_dims)} outside [0, "
                 f"in_state_dim={self.in_state_dim})"
             )
+        if any(not 0 <= d < self.in_state_dim for d in self.relative_dims):
+            raise ValueError(
+                f"DynamicsSpec.relative_dims {list(self.relative_dims)} outside [0, "
+                f"in_state_dim={self.in_state_dim})"
+            )
+        if self.relative_dims and self.history < 2:
+            raise ValueError("DynamicsSpec.relative_dims need history >= 2 (changes over it)")
         if self.base_state_dim < 1:
             raise ValueError(
                 f"DynamicsSpec.state_dim={self.state_dim} leaves no logged dims besides the "
@@ -271,15 +285,22 @@ class DynamicsModel(NamedTuple):
 
 
 def blind(spec: DynamicsSpec, params: Params) -> Params:
-    """``params`` with the first-layer weights of ``spec.blind_dims`` set to 0 (``params``
-    itself when there are none). Training applies it after every update, so those weights stay
-    0 whatever the loss's gradient: the network's output does not depend on those inputs."""
-    if not spec.blind_dims:
+    """``params`` with the first-layer weights of ``spec.blind_dims`` set to 0 and those of
+    each of ``spec.relative_dims`` moved to a zero sum over its history columns (the projection
+    onto that constraint); ``params`` itself when there are none. Training applies it after
+    every update, so the constraint holds whatever the loss's gradient: the network's output
+    does not depend on a blind input, nor on the level of a relative one."""
+    if not spec.blind_dims and not spec.relative_dims:
         return params
-    keep = jnp.asarray(~spec.blind_input_mask, jnp.float32)[:, None]  # [in, 1]
     net = params["net"]["params"]
     first = net["hidden_0"]
-    first = {**first, "kernel": first["kernel"] * keep}  # [E, in, out]
+    w = first["kernel"]  # [E, in, out]
+    if spec.blind_dims:
+        w = w * jnp.asarray(~spec.blind_input_mask, jnp.float32)[:, None]
+    for d in spec.relative_dims:
+        cols = np.arange(spec.history) * spec.in_state_dim + d
+        w = w.at[:, cols].add(-w[:, cols].mean(axis=1, keepdims=True))
+    first = {**first, "kernel": w}
     return {**params, "net": {**params["net"], "params": {**net, "hidden_0": first}}}
 
 

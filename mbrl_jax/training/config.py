@@ -53,6 +53,9 @@ class ModelConfig:
       blind_inputs: state dims or channels the network does not see as inputs, by name
         (``dataset.STATE_NAMES`` or an extra channel, e.g. ``[yaw]``): their first-layer weights
         are held at 0 (:func:`mbrl_jax.models.dynamics.blind`); they are still predicted.
+      relative_inputs: state dims or channels (by name, e.g. ``[zrange]``) the network sees
+        only as changes over the history, not their level (first-layer weights at a zero sum
+        over the history; needs ``history >= 2``).
     """
 
     num_members: int = 5
@@ -67,6 +70,7 @@ class ModelConfig:
     state_dim: int = STATE_DIM
     action_dim: int = ACTION_DIM
     blind_inputs: tuple[str, ...] = ()
+    relative_inputs: tuple[str, ...] = ()
 
 
 EXTRA_TARGETS = ("delta", "absolute")
@@ -302,20 +306,21 @@ def dynamics_spec(model_cfg: ModelConfig | None = None) -> DynamicsSpec:
         init_min_logvar=float(m.init_min_logvar),
         state_dim=m.state_dim + len(predicted),
         action_dim=int(m.action_dim),
-        blind_dims=_blind_dims(m, extra),
+        blind_dims=_input_dims(m, extra, m.blind_inputs, "blind_inputs"),
+        relative_dims=_input_dims(m, extra, m.relative_inputs, "relative_inputs"),
     )
     validate_spec(spec)
     return spec
 
 
-def _blind_dims(m: ModelConfig, extra: tuple[str, ...]) -> tuple[int, ...]:
-    """``ModelConfig.blind_inputs`` names -> indices into the input state ``[S']``."""
+def _input_dims(m: ModelConfig, extra: tuple[str, ...], given, field: str) -> tuple[int, ...]:
+    """Input names of ``ModelConfig.<field>`` -> indices into the input state ``[S']``."""
     logged = STATE_NAMES if m.state_dim == STATE_DIM else ()
     names = [*logged, *ordered_channels(extra)]
     dims = []
-    for n in m.blind_inputs:
+    for n in given:
         if n not in names:
-            raise ValueError(f"ModelConfig.blind_inputs: unknown input '{n}'; known: {names}")
+            raise ValueError(f"ModelConfig.{field}: unknown input '{n}'; known: {names}")
         d = names.index(n)
         dims.append(d if d < len(logged) else m.state_dim + d - len(logged))
     return tuple(dims)

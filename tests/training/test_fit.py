@@ -205,3 +205,33 @@ def test_blind_inputs_stay_unseen_through_training_and_every_predict():
         dynamics_spec(ModelConfig(blind_inputs=("heading",)))
     chans = dynamics_spec(ModelConfig(extra_channels=("vbat", "zrange"), blind_inputs=("vbat",)))
     assert chans.blind_dims == (10,)  # [9 logged, zrange, vbat]
+
+
+def test_relative_inputs_see_changes_over_the_history_not_the_level():
+    """``model.relative_inputs=[ax]``: the first-layer weights of ax's history columns keep a
+    zero sum through training, so a constant added to its whole history moves nothing, while a
+    change within the history still does."""
+    from mbrl_jax.training.config import ModelConfig, dynamics_spec
+
+    cfg_m = ModelConfig(num_members=2, hidden=(32,), history=2, relative_inputs=("ax",))
+    spec = dynamics_spec(cfg_m)
+    assert spec.relative_dims == (6,)
+    model = make_dynamics(spec)
+    ds = synthetic_flights(num_flights=6, steps=50, seed=5)
+    r = fit(model, ds, TrainConfig(epochs=3, lr=LR9, progress=False), jax.random.key(1))
+    w1 = np.asarray(r.params["net"]["params"]["hidden_0"]["kernel"])
+    np.testing.assert_allclose(w1[:, [6, 15]].sum(axis=1), 0.0, atol=1e-6)
+    assert np.abs(w1[:, 6]).mean() > 1e-3  # not blind: the change is seen
+    hist = stack_history(ds, 2)
+    s, a = hist.states[:4], hist.actions[:4]
+    m0, _ = model.predict(r.params, r.normalizer, s, a)
+    shifted = s.copy()
+    shifted[..., 6] += 3.0
+    m1, _ = model.predict(r.params, r.normalizer, shifted, a)
+    np.testing.assert_allclose(np.asarray(m1), np.asarray(m0), atol=1e-4)
+    stepped = s.copy()
+    stepped[:, 0, 6] += 3.0  # the newest ax alone: a change within the history
+    m2, _ = model.predict(r.params, r.normalizer, stepped, a)
+    assert np.abs(np.asarray(m2 - m0)).max() > 1e-2
+    with pytest.raises(ValueError, match="history >= 2"):
+        dynamics_spec(ModelConfig(history=1, relative_inputs=("ax",)))
