@@ -167,6 +167,9 @@ def score(model, params, norm, ds, cost, horizon, takeoff_steps, phases,
             r[f"{name}_rmse_T"] = float(np.sqrt(np.mean(err[:, :, -1, d] ** 2)))
         if hk is not None:
             r["h_rmse_T_mm"] = 1000 * float(np.sqrt(np.mean(err[:, :, -1, hk] ** 2)))
+            r["h_bias_T_mm"] = 1000 * float(np.mean(err[:, :, -1, hk]))  # < 0: predicts lower
+            climb = (true[:, :, -1, hk] - true[:, :, 0, hk]).mean() * 1000
+            r["h_climb_T_mm"] = float(climb)  # the true height change over the window
         if len(fk) == 2 and hk is not None:  # the optical flow and the drift speed it gives
             r.update(flow_skill(pred, true, fk, hk, k_flow))
         if len(vk) == 2:  # the onboard velocity estimate (sim/velocity.py), m/s

@@ -337,6 +337,7 @@ def _sim_ranges(s: Any, group: str = "sim") -> None:
     _positive(group, s, ("flow_hz",))
     _non_negative(group, s, ("flow_noise_px", "flow_min_height_m"))
     _need(0 <= s.vel_est_gain <= 1, f"{group}.vel_est_gain", s.vel_est_gain, "in [0, 1]")
+    _need(0 < s.vel_est_z_gain < 1, f"{group}.vel_est_z_gain", s.vel_est_z_gain, "in (0, 1)")
     _need(0 <= s.zrange_drop_prob < 1, f"{group}.zrange_drop_prob", s.zrange_drop_prob, "in [0, 1)")
     _need(1 <= s.pwm_bits <= 16, f"{group}.pwm_bits", s.pwm_bits, "in 1..16")
     for n in ("gyro_lpf_hz", "accel_lpf_hz"):  # a 2-pole filter needs a cutoff below Nyquist

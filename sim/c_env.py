@@ -136,7 +136,8 @@ class CrazyflieC:
         self._drop_u = 1.0
         self._zrange = zrange_at_rest(self.cfg)
         self._flow = np.zeros(2, np.float32)
-        self._vel_est = np.zeros(2, np.float32)
+        self._vel_est = np.zeros(3, np.float32)
+        self._z_est = np.float32(zrange_at_rest(self.cfg))
 
     def set_body(self, pos, quat, vel=(0, 0, 0), omega=(0, 0, 0), thrust=None) -> None:
         """Puts the body at a pose (world pos, ``[w,x,y,z]``, world vel, body rates, rotor N)."""
@@ -208,10 +209,12 @@ class CrazyflieC:
             if fresh:  # the optical flow, same rule
                 self._flow = flow_counts(*pose0, noise, self.cfg, xp=np)
             sens = self._sens  # the onboard velocity estimate on the readings just taken
-            self._vel_est = velocity_step(
-                self._vel_est, q_est0, np.asarray(sens.q_est, np.float64),
+            hz = self.cfg.zrange_hz
+            fresh_z = math.floor(self.time * hz + 1e-6) > math.floor(t0 * hz + 1e-6)
+            self._vel_est, self._z_est = velocity_step(
+                self._vel_est, self._z_est, q_est0, np.asarray(sens.q_est, np.float64),
                 np.asarray(sens.acc, np.float64), np.asarray(sens.gyro, np.float64),
-                self._zrange, self._flow, fresh, self.time - t0, self.cfg, xp=np,
+                self._zrange, self._flow, fresh, fresh_z, self.time - t0, self.cfg, xp=np,
             )  # fmt: skip
 
     def _flow_pose(self):
@@ -234,7 +237,7 @@ class CrazyflieC:
 
     @property
     def vel_est(self) -> np.ndarray:
-        """``[2]`` the onboard horizontal velocity estimate now (m/s, heading frame;
+        """``[3]`` the onboard velocity estimate now (m/s, heading frame, z up;
         :mod:`sim.velocity`), updated by every :meth:`advance` that runs the sensors."""
         return self._vel_est.copy()
 

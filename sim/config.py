@@ -120,6 +120,7 @@ class SimConfig:
     flow_min_height_m: float = 0.08  # the PMW3901 focuses from ~80 mm; lower reads 0 counts
     # the onboard velocity estimate (sim/velocity.py): a fresh flow frame's weight
     vel_est_gain: float = 0.1
+    vel_est_z_gain: float = 0.3  # alpha of the vertical half on each height sample
 
     # --- room and episodes ------------------------------------------------------------------
     room_size: tuple[float, ...] = (4.0, 4.0, 3.0)

@@ -51,8 +51,8 @@ class EnvState:
     Attributes:
       zrange: height sensor reading (m, whole mm; :mod:`sim.zranger`), sampled at its own rate.
       flow: ``[2]`` optical-flow reading (counts a frame; :mod:`sim.flow`), its own rate.
-      vel_est: ``[2]`` the onboard horizontal velocity estimate (m/s, heading frame;
-        :mod:`sim.velocity`) from the readings above and the IMU.
+      vel_est: ``[3]`` the onboard velocity estimate (m/s, heading frame, z up;
+        :mod:`sim.velocity`) from the readings above and the IMU. z_est: its filter's height.
       obs: ``[9]`` what the log block delivers (``dataset.STATE_NAMES`` order and units),
         quantised, delayed by ``obs_latency_s``; a dropped packet repeats the previous one.
       vbat: measured battery voltage (V, whole mV). applied_pwm: ``[4]`` PWM the motors run now.
@@ -73,6 +73,7 @@ class EnvState:
     zrange: jnp.ndarray
     flow: jnp.ndarray
     vel_est: jnp.ndarray
+    z_est: jnp.ndarray
     applied_pwm: jnp.ndarray
     time: jnp.ndarray
     step_count: jnp.ndarray
@@ -116,6 +117,11 @@ class EnvState:
     def vel_y(self) -> jnp.ndarray:
         """The ``vel_y`` channel (``vel_est[..., 1]``, m/s left)."""
         return self.vel_est[..., 1]
+
+    @property
+    def vel_z(self) -> jnp.ndarray:
+        """The ``vel_z`` channel (``vel_est[..., 2]``, m/s up)."""
+        return self.vel_est[..., 2]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -323,7 +329,8 @@ def _reset(b: _Setup, key) -> EnvState:
         vbat=quantise_vbat(v_oc),
         zrange=jnp.float32(zrange_at_rest(cfg)),
         flow=jnp.zeros(2, jnp.float32),
-        vel_est=jnp.zeros(2, jnp.float32),
+        vel_est=jnp.zeros(3, jnp.float32),
+        z_est=jnp.float32(zrange_at_rest(cfg)),
         applied_pwm=jnp.zeros(4),
         time=jnp.zeros(()),
         step_count=jnp.zeros((), jnp.int32),
@@ -457,15 +464,17 @@ def _step(b: _Setup, unroll: int | bool, s: EnvState, pwm) -> EnvState:
                          s.step_count, 3 * n_sub + 2, b.cfg)  # fmt: skip
     flow = flow_step(s.flow, s.pos[2], s.vel, s.quat, s.omega, s.time, t, s.key, s.step_count,
                      3 * n_sub + 4, b.cfg)  # fmt: skip
-    fresh = frame_due(s.time, t, b.cfg)
-    vel_est = velocity_step(s.vel_est, s.sensor.q_est, c.sens.q_est, c.sens.acc, c.sens.gyro,
-                            zrange, flow, fresh, n_sub * h, b.cfg)  # fmt: skip
+    fresh_z = jnp.floor(t * b.cfg.zrange_hz + 1e-6) > jnp.floor(s.time * b.cfg.zrange_hz + 1e-6)
+    vel_est, z_est = velocity_step(s.vel_est, s.z_est, s.sensor.q_est, c.sens.q_est, c.sens.acc,
+                                   c.sens.gyro, zrange, flow, frame_due(s.time, t, b.cfg),
+                                   fresh_z, n_sub * h, b.cfg)  # fmt: skip
     new = EnvState(
         obs=delivered,
         vbat=quantise_vbat(c.vbat),
         zrange=zrange,
         flow=flow,
         vel_est=vel_est,
+        z_est=z_est,
         applied_pwm=queue[1],
         time=t,
         step_count=s.step_count + 1,

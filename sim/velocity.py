@@ -18,13 +18,20 @@ true state):
   ``flow_min_height_m``, tilt under 60 deg) moves the estimate a fraction ``vel_est_gain``
   towards the frame's velocity ``h (flow / K + rotation)`` (:func:`mbrl_jax.planning.costs
   .flow_speed`'s rule; ``h`` the height reading);
+* **vertical**: the climb rate ``vz`` (m/s, up) and the height ``z`` (m) of the same filter's
+  vertical half: predicted with the thrust's vertical specific force less gravity, corrected
+  by each fresh height sample ``zrange cos(tilt)`` with the steady gains of an alpha-beta
+  filter (``vel_est_z_gain`` = alpha on the height, ``alpha² / (2 - alpha) / dt`` on the
+  rate). The height sensor's steps are noisy at height (1% of the range: ~1 cm at 1 m
+  against the 1.2 cm a 0.6 m/s climb moves in a 50 Hz step), the fused rate is smooth;
 * **standing**: a height reading within 1 cm of the resting reading (on the legs, before the
-  takeoff or after a landing) holds the estimate at 0.
+  takeoff or after a landing) holds the velocities at 0 and the height at the reading.
 
 One function for both backends (``xp``: ``jnp`` for the batched env, ``numpy`` for the C backend).
-The estimate lives in :class:`sim.fast_env.EnvState` as ``vel_est`` (``[2]``, m/s, heading-frame
-``x`` forward, ``y`` left) and in :class:`sim.c_env.CrazyflieC` as ``.vel_est``; it is the
-observation channel pair ``vel_x``, ``vel_y`` of ``model.extra_channels``.
+The estimate lives in :class:`sim.fast_env.EnvState` as ``vel_est`` (``[3]``, m/s, heading-frame
+``x`` forward, ``y`` left, ``z`` up; the filter's height in ``z_est``) and in
+:class:`sim.c_env.CrazyflieC` as ``.vel_est``; it is the observation channels ``vel_x``,
+``vel_y``, ``vel_z`` of ``model.extra_channels``.
 """
 
 from __future__ import annotations
@@ -45,16 +52,18 @@ def _yaw(q, xp):
     return xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def velocity_step(prev, q0, q1, acc, gyro_dps, zrange, flow, fresh, dt, cfg: SimConfig, xp=jnp):
-    """The estimate ``[2]`` (m/s, heading frame) after a control step of ``dt`` seconds.
+def velocity_step(prev, z_prev, q0, q1, acc, gyro_dps, zrange, flow, fresh, fresh_z, dt,
+                  cfg: SimConfig, xp=jnp):  # fmt: skip
+    """``(estimate [3], height)`` after a control step of ``dt`` seconds: the velocity (m/s,
+    heading frame, ``z`` up) and the filter's height (m).
 
     Args:
-      prev: ``[2]`` the estimate before the step.
+      prev: ``[3]`` the velocity estimate before the step. z_prev: the filter's height before.
       q0, q1: ``[4]`` the estimator's attitude ``[w, x, y, z]`` before and after the step.
       acc: ``[3]`` the filtered accelerometer (m/s², body frame) after the step.
       gyro_dps: ``[3]`` the filtered gyro (deg/s) after the step.
       zrange: the height reading after the step (m). flow: ``[2]`` the flow reading (counts).
-      fresh: whether a new flow frame completed in the step.
+      fresh: whether a new flow frame completed in the step. fresh_z: a new height sample.
       xp: ``jnp`` (traced) or ``np`` (the C backend).
     """
     psi0, psi1 = _yaw(q0, xp), _yaw(q1, xp)
@@ -75,6 +84,14 @@ def velocity_step(prev, q0, q1, acc, gyro_dps, zrange, flow, fresh, dt, cfg: Sim
     seen = fresh & (zrange * r22 >= cfg.flow_min_height_m) & (r22 > COS_MAX_TILT)
     g = xp.where(seen, cfg.vel_est_gain, 0.0)
     v0, v1 = v0 + g * (m0 - v0), v1 + g * (m1 - v1)
+    # vertical: predict with the thrust's lift less gravity, correct with the height sample
+    az = acc[2] * r22 - cfg.gravity
+    zp = z_prev + dt * prev[2] + 0.5 * dt * dt * az
+    vz = prev[2] + dt * az
+    alpha = cfg.vel_est_z_gain
+    beta = alpha * alpha / (2.0 - alpha)
+    innov = xp.where(fresh_z, zrange * r22 - zp, 0.0)
+    zp, vz = zp + alpha * innov, vz + beta / dt * innov
     standing = zrange < zrange_at_rest(cfg) + STANDING_MARGIN_M
-    out = xp.stack([v0, v1])
-    return xp.where(standing, 0.0, out).astype(xp.float32)
+    out = xp.where(standing, 0.0, xp.stack([v0, v1, vz])).astype(xp.float32)
+    return out, xp.where(standing, zrange * r22, zp).astype(xp.float32)

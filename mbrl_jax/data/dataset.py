@@ -55,9 +55,10 @@ FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "flow_y": (np.dtype(np.float32), ()),
     "vel_x": (np.dtype(np.float32), ()),
     "vel_y": (np.dtype(np.float32), ()),
+    "vel_z": (np.dtype(np.float32), ()),
 }
 # fields a file may lack (written before the field existed): they load as NaN, "not logged"
-OPTIONAL_FIELDS = ("zrange", "flow_x", "flow_y", "vel_x", "vel_y")
+OPTIONAL_FIELDS = ("zrange", "flow_x", "flow_y", "vel_x", "vel_y", "vel_z")
 
 # what numpy and zipfile raise on a damaged archive or member: a flipped bit can turn the zip
 # headers into a claim of another compression method (NotImplementedError, zlib.error), an
@@ -97,8 +98,8 @@ class TransitionDataset(NamedTuple):
         deck ``range.zrange``, logged in mm); NaN where no deck was fitted.
       flow_x, flow_y: ``[n]`` float32, the optical flow at ``s_t`` (Flow v2 deck, counts a
         frame: the firmware's ``dpixelx`` / ``dpixely``, :mod:`sim.flow`); NaN where not logged.
-      vel_x, vel_y: ``[n]`` float32, the onboard estimate of the horizontal velocity at ``s_t``
-        (m/s, heading frame: forward, left; :mod:`sim.velocity`); NaN where not logged.
+      vel_x, vel_y, vel_z: ``[n]`` float32, the onboard velocity estimate at ``s_t`` (m/s,
+        heading frame: forward, left, up; :mod:`sim.velocity`); NaN where not logged.
     """
 
     states: np.ndarray
@@ -114,6 +115,7 @@ class TransitionDataset(NamedTuple):
     flow_y: np.ndarray
     vel_x: np.ndarray
     vel_y: np.ndarray
+    vel_z: np.ndarray
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.states.shape[0])
@@ -184,6 +186,7 @@ def make_dataset(
     flow_y=None,
     vel_x=None,
     vel_y=None,
+    vel_z=None,
 ) -> TransitionDataset:
     """Builds a validated dataset, casting to the schema dtypes and filling optional fields.
 
@@ -219,6 +222,7 @@ def make_dataset(
         flow_y=_optional(flow_y, n),
         vel_x=_optional(vel_x, n),
         vel_y=_optional(vel_y, n),
+        vel_z=_optional(vel_z, n),
     )
     validate(ds)
     return ds

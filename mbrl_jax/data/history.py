@@ -36,6 +36,7 @@ CHANNELS: dict[str, bool] = {
     "flow_y": True,
     "vel_x": True,
     "vel_y": True,
+    "vel_z": True,
     "vbat": False,
 }
 # what a channel's missing readings mean, for the errors
@@ -45,6 +46,7 @@ SENSORS: dict[str, str] = {
     "flow_y": "no optical flow logged",
     "vel_x": "no velocity estimate logged",
     "vel_y": "no velocity estimate logged",
+    "vel_z": "no velocity estimate logged",
 }
 
 

@@ -49,7 +49,7 @@ class Trajectory(NamedTuple):
       height: ``[T, B]`` true height of the COM above its resting height when obs_t was taken.
       zrange: ``[T, B]`` the height sensor's reading (m) at obs_t.
       flow: ``[T, B, 2]`` the optical-flow reading (counts a frame, :mod:`sim.flow`) at obs_t.
-      vel_est: ``[T, B, 2]`` the onboard velocity estimate (m/s, :mod:`sim.velocity`) at obs_t.
+      vel_est: ``[T, B, 3]`` the onboard velocity estimate (m/s, :mod:`sim.velocity`) at obs_t.
       reason: ``[B]`` int32 termination reason (``sim.constants.REASONS``; 0 = still flying).
       flight_time: ``[B]`` airborne seconds (:mod:`sim.episode`). num_steps: ``[B]`` valid rows.
     """
@@ -370,6 +370,7 @@ def trajectory_to_dataset(
         flow_y=rows(traj.flow[..., 1]),
         vel_x=rows(traj.vel_est[..., 0]),
         vel_y=rows(traj.vel_est[..., 1]),
+        vel_z=rows(traj.vel_est[..., 2]),
     )
 
 

@@ -52,6 +52,7 @@ RESTING: dict[str, float] = {
     "flow_y": 0.0,
     "vel_x": 0.0,
     "vel_y": 0.0,
+    "vel_z": 0.0,
     "vbat": 3.9,
 }
 
@@ -93,13 +94,13 @@ def missing_channel(
             "extra_channels), which the hardware link does not log yet (the Flow v2 deck's "
             "motion.deltaX / motion.deltaY): fly a model without flow_x and flow_y"
         )
-    vel = [c for c in ("vel_x", "vel_y") if c in tuple(channels)]
+    vel = [c for c in ("vel_x", "vel_y", "vel_z") if c in tuple(channels)]
     if vel:  # sim/velocity.py models the onboard estimate; the link does not log it yet
         return (
             f"{where}: the model observes the velocity estimate ({', '.join(vel)} in its "
             "extra_channels), which the hardware link does not log yet (the Kalman filter's "
-            "kalman.statePX / kalman.statePY with a Flow v2 deck): fly a model without vel_x "
-            "and vel_y"
+            "kalman.statePX / statePY / statePZ with a Flow v2 deck): fly a model without "
+            "vel_x, vel_y and vel_z"
         )
     if "zrange" not in tuple(channels) or height_on:
         return None

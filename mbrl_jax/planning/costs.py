@@ -140,6 +140,8 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     ``v_y = h (flow_y / k - wx)`` (rates in rad/s, ``k`` = ``cfg.flow_counts_per_rad``): the
     drift the other terms cannot see. With ``cfg.drift_weight`` ``w_d > 0`` it adds
     ``w_d (vel_x'² + vel_y'²)``, the predicted onboard velocity estimate (:mod:`sim.velocity`).
+    A model with the estimate's climb rate ``vel_z`` pays the vertical-rate term on it,
+    ``w_v vel_z'²`` in the stage, instead of on the height's steps (no transition term).
 
     Raises:
       ValueError: ``spec`` is missing or its model lacks ``zrange`` (or, with ``flow_weight``,
@@ -158,6 +160,7 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     kf = (spec.channel_index("flow_x"), spec.channel_index("flow_y")) if w_f else ()
     w_d = float(cfg.drift_weight)
     kv = (spec.channel_index("vel_x"), spec.channel_index("vel_y")) if w_d else ()
+    kz = spec.channel_index("vel_z") if "vel_z" in spec.predicted_channels else None
 
     def height_cost(state):
         return w_h * (state[..., k] - target) ** 2
@@ -175,10 +178,15 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
 
     def stage(state, action):
         extra = flow_cost(state) + drift_cost(state)
+        if kz is not None and w_v:
+            extra = extra + vz_stage(state)
         return hover.stage(state, action) + height_cost(state) + extra
 
     def transition(state, next_state):
         return w_v * ((next_state[..., k] - state[..., k]) * hz) ** 2
+
+    def vz_stage(state):  # the fused climb rate instead of the height's steps
+        return w_v * state[..., kz] ** 2
 
     def terminal(state):
         if not cfg.terminal_weight:
@@ -190,7 +198,7 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
         terminal=terminal,
         terminal_weight=float(cfg.terminal_weight),
         action=hover.action,
-        transition=transition if w_v else None,
+        transition=transition if w_v and kz is None else None,
     )
 
 

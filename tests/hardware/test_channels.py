@@ -78,7 +78,7 @@ def test_missing_channel_names_the_fix():
     # so is the onboard velocity estimate (sim/velocity.py)
     vel = missing_channel(("zrange", "vel_x", "vel_y"), True, "auto", "udp://x")
     assert vel.startswith("udp://x: the model observes the velocity estimate (vel_x, vel_y")
-    assert "kalman.statePX" in vel and "without vel_x and vel_y" in vel
+    assert "kalman.statePX" in vel and "without vel_x, vel_y and vel_z" in vel
 
 
 # ---- the first readings of a flight -----------------------------------------------------------

@@ -26,22 +26,15 @@ G = 9.81
 
 
 def _step(prev, q0=LEVEL, q1=LEVEL, acc=(0.0, 0.0, G), gyro=(0.0, 0.0, 0.0), zrange=0.5,
-          flow=(0.0, 0.0), fresh=False, dt=0.02, cfg=CFG, xp=np):  # fmt: skip
-    return np.asarray(
-        velocity_step(
-            np.asarray(prev, float),
-            np.asarray(q0, float),
-            np.asarray(q1, float),
-            np.asarray(acc, float),
-            np.asarray(gyro, float),
-            zrange,
-            np.asarray(flow, float),
-            fresh,
-            dt,
-            cfg,
-            xp=xp,
-        )  # fmt: skip
-    )
+          flow=(0.0, 0.0), fresh=False, dt=0.02, cfg=CFG, xp=np, z=None, fresh_z=False,
+          full=False):  # fmt: skip
+    """The horizontal estimate after one step (``full``: ``(velocity [3], height)``)."""
+    prev = np.asarray(list(prev) + [0.0] * (3 - len(prev)), float)
+    z = zrange if z is None else z
+    arr = lambda x: np.asarray(x, float)  # noqa: E731
+    args = (arr(q0), arr(q1), arr(acc), arr(gyro), zrange, arr(flow), fresh, fresh_z, dt, cfg)
+    v, h = velocity_step(prev, z, *args, xp=xp)
+    return (np.asarray(v), float(h)) if full else np.asarray(v)[:2]
 
 
 def _quat(roll=0.0, pitch=0.0, yaw=0.0):
@@ -84,10 +77,27 @@ def test_a_fresh_frame_pulls_the_estimate_by_the_gain_and_rotation_is_taken_out(
     np.testing.assert_allclose(low, [0.2, 0.0], atol=1e-6)
 
 
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_vertical_half_predicts_with_the_lift_and_corrects_with_the_height(xp):
+    g = CFG.gravity
+    # level, 1 m/s^2 of lift over gravity, no height sample: both states integrate it
+    v, h = _step([0.0, 0.0, 0.5], acc=(0.0, 0.0, g + 1.0), zrange=0.5, full=True, xp=xp)
+    assert v[2] == pytest.approx(0.5 + 0.02, abs=1e-6)
+    assert h == pytest.approx(0.5 + 0.02 * 0.5 + 0.5 * 0.02**2, abs=1e-6)
+    # a sample 1 cm above the prediction: alpha of it on the height, beta / dt on the rate
+    a = CFG.vel_est_z_gain
+    b = a * a / (2 - a)
+    v, h = _step([0.0, 0.0, 0.0], acc=(0.0, 0.0, g), zrange=0.51, z=0.5, fresh_z=True,
+                 full=True, xp=xp)  # fmt: skip
+    assert h == pytest.approx(0.5 + a * 0.01, abs=1e-6)
+    assert v[2] == pytest.approx(b / 0.02 * 0.01, abs=1e-5)
+
+
 def test_standing_on_the_legs_reads_zero():
     rest = zrange_at_rest(CFG)
     q = _quat(pitch=0.1)
-    assert _step([0.4, 0.3], q, q, zrange=rest + 0.005).tolist() == [0.0, 0.0]
+    v, h = _step([0.4, 0.3, 0.2], q, q, zrange=rest + 0.005, full=True)
+    assert v.tolist() == [0.0, 0.0, 0.0] and h == pytest.approx((rest + 0.005) * math.cos(0.1))
     assert np.all(_step([0.4, 0.3], q, q, zrange=rest + 0.05) != 0.0)
 
 
@@ -95,7 +105,8 @@ def _true_heading_velocity(vel, quat):
     w, x, y, z = (quat[..., i] for i in range(4))
     psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     c, s = np.cos(psi), np.sin(psi)
-    return np.stack([c * vel[..., 0] + s * vel[..., 1], -s * vel[..., 0] + c * vel[..., 1]], -1)
+    h = [c * vel[..., 0] + s * vel[..., 1], -s * vel[..., 0] + c * vel[..., 1], vel[..., 2]]
+    return np.stack(h, -1)
 
 
 def test_fast_env_estimate_tracks_the_true_velocity_and_rests_at_zero():
@@ -111,11 +122,13 @@ def test_fast_env_estimate_tracks_the_true_velocity_and_rests_at_zero():
     moving = moving.replace(
         quat=jnp.asarray(yawed, jnp.float32),
         sensor=moving.sensor.replace(q_est=jnp.asarray(yawed, jnp.float32)),
+        zrange=jnp.float32(0.5 + cfg.leg_z),  # the readings of where the body was put
+        z_est=jnp.float32(0.5 + cfg.leg_z),
     )
     states = fly(moving, hover)
     truth = _true_heading_velocity(np.asarray(states.vel), np.asarray(states.quat))
     est = np.asarray(states.vel_est)
-    # from 0, a fresh frame a step at gain 0.1: after a second the error is the flow's noise
+    # from 0, a fresh frame a step at gain 0.1: after half a second the error is the flow's noise
     # (2 counts, ~0.2 m/s a frame at 0.5 m, averaged by the filter to ~0.05 m/s), no bias
     err = est[25:] - truth[25:]
     assert np.all(np.abs(err.mean(0)) < 0.03) and np.sqrt(np.mean(err**2)) < 0.07
@@ -126,12 +139,12 @@ def test_fast_env_estimate_tracks_the_true_velocity_and_rests_at_zero():
 def test_c_env_estimate_tracks_the_true_velocity():
     cfg = clean_cfg(max_time_s=100.0)
     cf = CrazyflieC(cfg, seed=1)
-    assert cf.vel_est.tolist() == [0.0, 0.0]
+    assert cf.vel_est.tolist() == [0.0, 0.0, 0.0]
     cf.set_body((0.0, 0.0, 0.5), (1, 0, 0, 0), vel=(-0.3, 0.2, 0.0), thrust=cfg.mass * 9.81 / 4)
     cf.set_pwm(hover_pwm(cfg))
     for _ in range(60):
         cf.advance(0.02)
-    np.testing.assert_allclose(cf.vel_est, [-0.3, 0.2], atol=0.05)
+    np.testing.assert_allclose(cf.vel_est, [-0.3, 0.2, 0.0], atol=0.05)
     held = cf.vel_est
     cf.advance(0.05, sensors=False)  # physics only: the estimate holds, like the readings
     np.testing.assert_array_equal(cf.vel_est, held)
