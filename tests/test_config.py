@@ -90,7 +90,7 @@ def test_hover_flow_preset_is_hover_height_with_the_flow_and_its_cost_term():
 def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_term():
     drift = freeze(compose(["experiment=hover_drift"]))
     height = freeze(compose(["experiment=hover_height"]))
-    assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y", "vel_z")
+    assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y")
     assert drift.cost.drift_weight > 0 and height.cost.drift_weight == 0.0
     assert drift.planner == height.planner and drift.experiment.name == "hover_drift"
     with pytest.raises(ConfigError, match="drift_weight > 0 needs the model's vel_x channel"):
