@@ -148,3 +148,14 @@ def test_c_env_estimate_tracks_the_true_velocity():
     held = cf.vel_est
     cf.advance(0.05, sensors=False)  # physics only: the estimate holds, like the readings
     np.testing.assert_array_equal(cf.vel_est, held)
+
+
+def test_the_benchmark_reports_the_estimate_against_the_truth(capsys):
+    from benchmarks.velocity_estimate import main
+
+    out = main(["--flights", "4", "--steps", "75"])
+    assert [r["axis"] for r in out] == ["forward", "left", "up"]
+    for r in out:  # tracks it: far under the truth's own spread
+        assert r["rows"] > 50 and r["corr"] > 0.8 and r["rmse"] < 0.5 * r["true_std"]
+    assert out[2]["height_steps_rmse"] > out[2]["rmse"]  # the fused climb rate is the better one
+    assert "climb rate from the height's steps" in capsys.readouterr().out
