@@ -24,13 +24,13 @@ from sim.config import SimConfig
 from sim.episode import TakeoffProfile, takeoff_schedule
 from sim.fast_env import make_env
 from sim.pwm import hover_pwm
+from sim.velocity import heading
 
 
 def heading_velocity(pos, quat, hz: float) -> np.ndarray:
     """``[T-1, B, 3]`` the true velocity over each step in the heading frame of its end pose."""
     vw = (pos[1:] - pos[:-1]) * hz
-    w, x, y, z = (quat[1:, ..., i] for i in range(4))
-    psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    psi = heading(np.moveaxis(quat[1:], -1, 0), np)
     c, s = np.cos(psi), np.sin(psi)
     return np.stack(
         [c * vw[..., 0] + s * vw[..., 1], -s * vw[..., 0] + c * vw[..., 1], vw[..., 2]], -1

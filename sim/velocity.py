@@ -47,7 +47,9 @@ from sim.zranger import zrange_at_rest
 STANDING_MARGIN_M = 0.01  # a height reading this close to the resting one: on the legs
 
 
-def _yaw(q, xp):
+def heading(q, xp=jnp):
+    """The yaw (rad) of a quaternion ``[w, x, y, z, ...]`` on its first axis (the heading frame's
+    angle: body x projected on the floor)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
@@ -66,7 +68,7 @@ def velocity_step(prev, z_prev, q0, q1, acc, gyro_dps, zrange, flow, fresh, fres
       fresh: whether a new flow frame completed in the step. fresh_z: a new height sample.
       xp: ``jnp`` (traced) or ``np`` (the C backend).
     """
-    psi0, psi1 = _yaw(q0, xp), _yaw(q1, xp)
+    psi0, psi1 = heading(q0, xp), heading(q1, xp)
     d = psi1 - psi0
     c, s = xp.cos(d), xp.sin(d)
     v0 = c * prev[0] + s * prev[1]  # the old heading frame seen from the new one
