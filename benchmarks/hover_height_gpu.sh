@@ -10,10 +10,19 @@
 # (run tool, carry [".whl"]):  bash benchmarks/hover_height_gpu.sh [seeds...]   (default: 0 1 2)
 # Each seed is capped at CAP seconds (default 540: experiment=paper took 4.4 min on one H100, so
 # within a 10-minute device call pass one seed a call: bash benchmarks/hover_height_gpu.sh 1).
+# DRIFT=1 adds experiment=hover_drift's levers at the paper's sizes (the velocity estimate's
+# drift term, blind yaw, relative height, height terms x5; benchmarks/RESULTS.md, "The onboard
+# velocity estimate"): DRIFT=1 bash benchmarks/hover_height_gpu.sh 0
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/hover_height_gpu}
 CAP=${CAP:-540}
+LEVERS=()
+if [ "${DRIFT:-0}" = 1 ]; then
+  LEVERS=("model.extra_channels=[zrange,vel_x,vel_y]" "model.blind_inputs=[yaw]"
+    "model.relative_inputs=[zrange]" cost.drift_weight=3000 cost.height_weight=5000
+    cost.vz_weight=500)
+fi
 mkdir -p "$OUT"
 if ls .whl/*.whl >/dev/null 2>&1 && [ ! -d /tmp/site/mujoco ]; then  # not yet installed
   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
@@ -27,7 +36,7 @@ for s in $SEEDS; do
   echo "== seed $s (cap ${CAP}s)"
   t0=$SECONDS
   timeout "$CAP" python scripts/learn.py experiment=hover_height_paper experiment.plots=false \
-    progress=false seed="$s" hydra.run.dir="$OUT/seed$s" >"$OUT/seed$s.log" 2>&1
+    progress=false seed="$s" hydra.run.dir="$OUT/seed$s" "${LEVERS[@]}" >"$OUT/seed$s.log" 2>&1
   echo "-- rc $? after $((SECONDS - t0)) s"
   tail -n 16 "$OUT/seed$s.log"
 done
