@@ -47,7 +47,7 @@ from sim.mujoco_model import load_model
 from sim.pwm import quantize
 from sim.sensors import SensorModel
 from sim.velocity import velocity_step
-from sim.zranger import zrange_at_rest, zrange_step_np
+from sim.zranger import sample_due, zrange_at_rest, zrange_step_np
 
 CHUNK = 32  # substeps of IMU samples processed per jitted call, at most
 # a flush of n substeps runs the smallest of these lengths >= n (one compile each, on first use):
@@ -209,8 +209,7 @@ class CrazyflieC:
             if fresh:  # the optical flow, same rule
                 self._flow = flow_counts(*pose0, noise, self.cfg, xp=np)
             sens = self._sens  # the onboard velocity estimate on the readings just taken
-            hz = self.cfg.zrange_hz
-            fresh_z = math.floor(self.time * hz + 1e-6) > math.floor(t0 * hz + 1e-6)
+            fresh_z = bool(sample_due(t0, self.time, self.cfg, xp=np))
             self._vel_est, self._z_est = velocity_step(
                 self._vel_est, self._z_est, q_est0, np.asarray(sens.q_est, np.float64),
                 np.asarray(sens.acc, np.float64), np.asarray(sens.gyro, np.float64),

@@ -39,7 +39,7 @@ from sim.sensors import (
     random_pairs,
 )
 from sim.velocity import velocity_step
-from sim.zranger import zrange_at_rest, zrange_step
+from sim.zranger import sample_due, zrange_at_rest, zrange_step
 
 Integrator = Callable[..., tuple]
 
@@ -464,7 +464,7 @@ def _step(b: _Setup, unroll: int | bool, s: EnvState, pwm) -> EnvState:
                          s.step_count, 3 * n_sub + 2, b.cfg)  # fmt: skip
     flow = flow_step(s.flow, s.pos[2], s.vel, s.quat, s.omega, s.time, t, s.key, s.step_count,
                      3 * n_sub + 4, b.cfg)  # fmt: skip
-    fresh_z = jnp.floor(t * b.cfg.zrange_hz + 1e-6) > jnp.floor(s.time * b.cfg.zrange_hz + 1e-6)
+    fresh_z = sample_due(s.time, t, b.cfg)
     vel_est, z_est = velocity_step(s.vel_est, s.z_est, s.sensor.q_est, c.sens.q_est, c.sens.acc,
                                    c.sens.gyro, zrange, flow, frame_due(s.time, t, b.cfg),
                                    fresh_z, n_sub * h, b.cfg)  # fmt: skip

@@ -41,9 +41,9 @@ def slant_range(pos_z, r22, cfg: SimConfig):
     return (pos_z + cfg.leg_z * cos_t) / cos_t
 
 
-def sample_due(t0, t1, cfg: SimConfig):
-    """Whether a new ranging sample completes in ``(t0, t1]`` (s)."""
-    return jnp.floor(t1 * cfg.zrange_hz + 1e-6) > jnp.floor(t0 * cfg.zrange_hz + 1e-6)
+def sample_due(t0, t1, cfg: SimConfig, xp=jnp):
+    """Whether a new ranging sample completes in ``(t0, t1]`` (s); ``xp``: ``jnp`` or ``np``."""
+    return xp.floor(t1 * cfg.zrange_hz + 1e-6) > xp.floor(t0 * cfg.zrange_hz + 1e-6)
 
 
 def zrange_step(prev, pos_z, r22, t0, t1, key, counter, index: int, cfg: SimConfig):
@@ -68,7 +68,7 @@ def zrange_step(prev, pos_z, r22, t0, t1, key, counter, index: int, cfg: SimConf
 def zrange_step_np(prev, pos_z, r22, t0, t1, z, u, cfg: SimConfig) -> float:
     """:func:`zrange_step` in Python floats, with the standard normal ``z`` and the uniform ``u``
     drawn by the caller (the C backend's noise stream)."""
-    if not math.floor(t1 * cfg.zrange_hz + 1e-6) > math.floor(t0 * cfg.zrange_hz + 1e-6):
+    if not sample_due(t0, t1, cfg, xp=np):
         return prev
     cos_t = max(float(r22), 1e-3)
     true = (float(pos_z) + cfg.leg_z * cos_t) / cos_t

@@ -8,7 +8,7 @@ two flights or jumps over missing data.
 Extra state channels (``model.extra_channels``) are per-row dataset fields appended to the 9-dim
 state. A *predicted* channel (``zrange``, the height sensor) is part of the model's predicted
 state (so are ``flow_x`` / ``flow_y``, the optical flow, :mod:`sim.flow`, and ``vel_x`` /
-``vel_y``, the onboard velocity estimate, :mod:`sim.velocity`): its next value is
+``vel_y`` / ``vel_z``, the onboard velocity estimate, :mod:`sim.velocity`): its next value is
 the reading of the row one step later in the same flight, so a row
 without that successor has no target and is skipped. An *input* channel (``vbat``) is input
 only, carried forward constant in rollouts. Whatever order they are named in, the state vector

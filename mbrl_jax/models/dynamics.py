@@ -76,16 +76,13 @@ class DynamicsSpec:
             raise ValueError(
                 f"DynamicsSpec.delta_dims {list(bad)} outside [0, state_dim={self.state_dim})"
             )
-        if any(not 0 <= d < self.in_state_dim for d in self.blind_dims):
-            raise ValueError(
-                f"DynamicsSpec.blind_dims {list(self.blind_dims)} outside [0, "
-                f"in_state_dim={self.in_state_dim})"
-            )
-        if any(not 0 <= d < self.in_state_dim for d in self.relative_dims):
-            raise ValueError(
-                f"DynamicsSpec.relative_dims {list(self.relative_dims)} outside [0, "
-                f"in_state_dim={self.in_state_dim})"
-            )
+        for name in ("blind_dims", "relative_dims"):
+            dims = getattr(self, name)
+            if any(not 0 <= d < self.in_state_dim for d in dims):
+                raise ValueError(
+                    f"DynamicsSpec.{name} {list(dims)} outside [0, "
+                    f"in_state_dim={self.in_state_dim})"
+                )
         if self.relative_dims and self.history < 2:
             raise ValueError("DynamicsSpec.relative_dims need history >= 2 (changes over it)")
         if self.base_state_dim < 1:
