@@ -5,7 +5,9 @@
 # Each step has its own time cap and logs to $OUT/<step>.log, so a step that hangs or fails
 # costs only its cap. Default steps (caps add up to about 8.5 minutes): mpc, step, raw,
 # compile, flights, mpc32. `extra` (about 4 minutes): cmdbuf, compile_tf32, flights_xla; `sim` needs
-# .whl_cf too (benchmarks/fetch_crazyflow_wheels.sh).
+# .whl_cf too (benchmarks/fetch_crazyflow_wheels.sh). `floor` (2 min): the host's dispatch floor,
+# JAX and PyTorch (benchmarks/dispatch_floor.py), plain and with XLA command buffers; `paper`
+# (up to 8 min): experiment=paper with the fused bf16 kernel, then with the XLA fp32 rollout.
 # Needs the carried wheel folder (git-ignored): ../shared/gpu/fetch_wheels.sh -> .whl
 # (mujoco, mjx, hydra, orbax, ...). Device command (run tool, carry [".whl"]):
 #   bash benchmarks/gpu_session.sh            # or: bash benchmarks/gpu_session.sh extra
@@ -70,6 +72,16 @@ fi
 if want flights_xla; then  # the XLA rollout in the same flights (the paper run's path today)
   step flights_xla 60 python3 -m benchmarks.batched_flights --backend xla --precision bfloat16 \
     --flights 1 10 --steps 50
+fi
+if want floor; then  # the host's floor: one dispatch + the action's copy, JAX vs PyTorch
+  step floor 60 python3 -m benchmarks.dispatch_floor
+  step floor_cb 60 env XLA_FLAGS="$CMDBUF" python3 -m benchmarks.dispatch_floor
+fi
+if want paper; then  # experiment=paper with the fused kernel in bf16 (item 3), then as today (xla)
+  step paper 240 python3 scripts/learn.py experiment=paper experiment.plots=false progress=false \
+    planner.precision=bfloat16 planner.backend=auto hydra.run.dir="$OUT/paper_bf16"
+  step paper_xla 240 python3 scripts/learn.py experiment=paper experiment.plots=false \
+    progress=false hydra.run.dir="$OUT/paper_xla"
 fi
 if want sim; then  # as flights fly: from the floor, takeoff ramp, floor model on (both sims)
   step sim 150 python3 -m benchmarks.sim_throughput --backends fast,crazyflow --start floor \

@@ -12,11 +12,15 @@
 # within a 10-minute device call pass one seed a call: bash benchmarks/hover_height_gpu.sh 1).
 # DRIFT=1 adds experiment=hover_drift's levers at the paper's sizes (the velocity estimate's
 # drift term, blind yaw, relative height, height terms x5; benchmarks/RESULTS.md, "The onboard
-# velocity estimate"): DRIFT=1 bash benchmarks/hover_height_gpu.sh 0
+# velocity estimate"): DRIFT=1 bash benchmarks/hover_height_gpu.sh 0 (the paper's random shooter
+# kept). EXP=hover_drift_paper runs experiment=hover_drift at the paper's sizes instead (its MPPI,
+# 1600 random points and offset estimate too; no DRIFT needed): EXP=hover_drift_paper CAP=270
+# bash benchmarks/hover_height_gpu.sh 0 1
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/hover_height_gpu}
 CAP=${CAP:-540}
+EXP=${EXP:-hover_height_paper}
 LEVERS=()
 if [ "${DRIFT:-0}" = 1 ]; then
   LEVERS=("model.extra_channels=[zrange,vel_x,vel_y]" "model.blind_inputs=[yaw]"
@@ -35,7 +39,7 @@ SEEDS="$*"
 for s in $SEEDS; do
   echo "== seed $s (cap ${CAP}s)"
   t0=$SECONDS
-  timeout "$CAP" python scripts/learn.py experiment=hover_height_paper experiment.plots=false \
+  timeout "$CAP" python scripts/learn.py experiment="$EXP" experiment.plots=false \
     progress=false seed="$s" hydra.run.dir="$OUT/seed$s" "${LEVERS[@]}" >"$OUT/seed$s.log" 2>&1
   echo "-- rc $? after $((SECONDS - t0)) s"
   tail -n 16 "$OUT/seed$s.log"

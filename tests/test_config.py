@@ -101,6 +101,23 @@ def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_t
         freeze(compose(["experiment=hover_drift", "sim.vel_est_gain=1.5"]))
 
 
+def test_paper_presets_fly_the_paper_sizes_with_their_rollout_backends():
+    paper = freeze(compose(["experiment=paper"]))
+    assert (paper.planner.precision, paper.planner.backend) == ("bfloat16", "auto")
+    assert (paper.experiment.num_rollouts, paper.experiment.flights_per_rollout) == (12, 10)
+    height = freeze(compose(["experiment=hover_height_paper"]))  # kept as measured: fp32 XLA
+    assert (height.planner.precision, height.planner.backend) == ("float32", "xla")
+    drift = freeze(compose(["experiment=hover_drift_paper"]))
+    small = freeze(compose(["experiment=hover_drift"]))
+    assert (drift.model.num_members, drift.model.hidden) == (5, (250, 250))
+    assert (drift.experiment.num_rollouts, drift.experiment.flights_per_rollout) == (12, 10)
+    assert drift.planner.name == "mppi" and drift.planner.num_samples == 1700
+    assert drift.planner.offset_rate == small.planner.offset_rate > 0  # needs the XLA rollout
+    assert drift.planner.backend == "xla" and drift.cost == small.cost
+    assert drift.model.extra_channels == small.model.extra_channels
+    assert drift.experiment.initial_points == small.experiment.initial_points == 1600
+
+
 def test_frozen_config_refuses_writes_and_hashes():
     cfg = freeze(compose(["experiment=tiny"]))
     with pytest.raises(dataclasses.FrozenInstanceError, match="seed"):

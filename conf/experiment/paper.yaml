@@ -10,8 +10,11 @@ experiment:
   note: "paper size: E=5 x (250, 250), N=5000"
 sim:
   max_time_s: 10.0
-# The fused Pallas rollout (planner.backend=pallas/auto) failed inside the batched flight scan on an
-# H100 (shared-memory limit, see benchmarks/RESULTS.md): the experiment flies the XLA rollout.
+# The fused Pallas rollout in bf16 (planner.backend=auto: the kernel on a GPU, the XLA scan
+# elsewhere): one launch a control step for the 10 flights. One seed each on one GPU
+# (benchmarks/RESULTS.md, 2026-12-22): 46 s wall against 78 s for the XLA fp32 rollout
+# (planner.precision=float32 planner.backend=xla), flight times alike (R1-R12 1.08 vs 1.14 s).
 planner:
   num_samples: 5000
-  backend: xla
+  precision: bfloat16
+  backend: auto
