@@ -11,7 +11,7 @@
 # not see the yaw (model.blind_inputs) and sees the height only as changes over its history
 # (model.relative_inputs), and the height terms weigh 5x more (10 cm off the target now weighs
 # like 2.2 deg of roll and pitch). Measured, 3 seeds: R5 8.5 / 3.3 / 8.9 s (mean 6.9 s, 80% /
-# 0% / 60% of flights at the 10 s cap) against hover_height's 4.1-5.4 s (mean 4.7 s) and the
+# 0% / 80% of flights at the 10 s cap) against hover_height's 4.1-5.4 s (mean 4.7 s) and the
 # drift term alone's 5.6 s; the seed spread is still wide.
 # The hardware link does not log the estimate yet: fly.py refuses such a model with one line.
 defaults:

@@ -80,7 +80,8 @@ def summarize_flights(
       flight_times_s: ``[F]`` airborne seconds of each flight.
       reasons: ``[F]`` int termination reason per flight (index into ``reason_names``).
       pitch_roll_deg: ``[m, 2]`` logged pitch and roll of every airborne step of the rollout.
-      time_cap_s: the flight time cap (a flight within half a control step of it counts as capped).
+      time_cap_s: the flight time cap (a flight within 1 ms of it, or ended with the reason
+        ``time_cap``, counts as at the cap).
       lifted_off: ``[F]`` bool, the flight left the floor (default: airborne time > 0).
       heights_m: per flight, true heights above rest of its airborne steps (NaN when none).
       height_errors_m: per flight, ``|true height - target|`` of its airborne steps (a
@@ -88,6 +89,11 @@ def summarize_flights(
     """
     t = np.asarray(flight_times_s, np.float64) * 1000.0
     counts = {reason_names[int(r)]: int(np.sum(reasons == r)) for r in np.unique(reasons)}
+    # float32 airborne times of a capped flight read 9.999999 s: 1 ms of slack (under any
+    # control step), and a flight the simulator ended at the cap counts whatever its time says
+    at_cap = t >= 1000.0 * time_cap_s - 1.0
+    if "time_cap" in reason_names:
+        at_cap |= np.asarray(reasons) == reason_names.index("time_cap")
     rms = (
         float(np.sqrt(np.mean(np.square(pitch_roll_deg)))) if len(pitch_roll_deg) else float("nan")
     )
@@ -108,7 +114,7 @@ def summarize_flights(
         frac_liftoff=float(np.mean(lifted)) if len(lifted) else float("nan"),
         mean_height_m=float(np.mean(h)) if len(h) else float("nan"),
         min_height_m=float(np.min(h)) if len(h) else float("nan"),
-        frac_at_cap=float(np.mean(t >= 1000.0 * time_cap_s - 1e-6)),
+        frac_at_cap=float(np.mean(at_cap)) if len(t) else float("nan"),
         reasons=";".join(f"{k}:{v}" for k, v in sorted(counts.items())),
         wall_s=float(wall_s),
         height_err_m=float(np.mean(he)) if len(he) else float("nan"),

@@ -35,3 +35,14 @@ def test_height_error_column_round_trips_and_old_files_read_nan(tmp_path):
         w.writerows(recs)
     old = report.read_csv(path)
     assert np.isnan(old[0].height_err_m) and old[0].mean_time_ms == row.mean_time_ms
+
+
+def test_flights_at_the_cap_count_despite_float32_times():
+    names = ("running", "angle_limit", "time_cap")
+    t = np.array([10.0, np.float32(9.999999046325684), 9.98, 4.0], np.float32)  # as flown
+    reasons = np.array([2, 2, 1, 1])
+    row = report.summarize_flights(0, t, reasons, names, np.zeros((4, 2)), 4, 0, 10.0)
+    assert row.frac_at_cap == 0.5  # the two the sim ended at the cap; 9.98 s is 20 ms short
+    # without a time_cap reason the 1 ms slack alone decides
+    row = report.summarize_flights(0, t, np.ones(4, int), names[:2], np.zeros((4, 2)), 4, 0, 10.0)
+    assert row.frac_at_cap == 0.5

@@ -136,3 +136,20 @@ def test_idle_split_from_annotations():
     # call 1: launch 10, between 10 (30..40), tail 30; call 2: launch 20, between 0, tail 20
     assert got == {"launch": 0.015, "between": 0.005, "tail": 0.025, "annotated": 0.075}
     assert host_gaps(calls, []) is None
+
+
+def test_dispatch_floor_times_jax_and_torch_and_fits_the_per_kernel_slope(capsys):
+    from benchmarks import dispatch_floor
+
+    dispatch_floor.main(["--ks", "1", "4", "--reps", "5"])
+    out = capsys.readouterr().out
+    lines = [json.loads(ln) for ln in out.splitlines() if ln.startswith("{")]
+    cases = {ln["case"]: ln for ln in lines if "case" in ln and "error" not in ln}
+    want = {"jax_op", "jax_op_nocopy", "jax_1", "jax_4", "jax_4_donated", "torch_op", "torch_4"}
+    assert want <= set(cases), sorted(cases)
+    for c in cases.values():
+        assert c["p99_ms"] >= c["p50_ms"] >= c["min_ms"] > 0
+    slope = next(ln["per_kernel_us"] for ln in lines if "per_kernel_us" in ln)
+    assert {"jax", "torch"} <= set(slope)  # fitted over k = 1 .. 4 on both sides
+    with pytest.raises(SystemExit):
+        dispatch_floor.main(["--ks", "0"])
