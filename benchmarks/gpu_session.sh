@@ -7,7 +7,8 @@
 # compile, flights, mpc32. `extra` (about 4 minutes): cmdbuf, compile_tf32, flights_xla; `sim` needs
 # .whl_cf too (benchmarks/fetch_crazyflow_wheels.sh). `floor` (2 min): the host's dispatch floor,
 # JAX and PyTorch (benchmarks/dispatch_floor.py), plain and with XLA command buffers; `paper`
-# (up to 8 min): experiment=paper with the fused bf16 kernel, then with the XLA fp32 rollout.
+# (up to 8 min): experiment=paper with the fused bf16 kernel, then with the XLA fp32 rollout;
+# `hostact` (2 min): the control step with its PWMs copied back vs in pinned host memory.
 # Needs the carried wheel folder (git-ignored): ../shared/gpu/fetch_wheels.sh -> .whl
 # (mujoco, mjx, hydra, orbax, ...). Device command (run tool, carry [".whl"]):
 #   bash benchmarks/gpu_session.sh            # or: bash benchmarks/gpu_session.sh extra
@@ -72,6 +73,10 @@ fi
 if want flights_xla; then  # the XLA rollout in the same flights (the paper run's path today)
   step flights_xla 60 python3 -m benchmarks.batched_flights --backend xla --precision bfloat16 \
     --flights 1 10 --steps 50
+fi
+if want hostact; then  # the control step with the PWMs copied back vs written to pinned host memory
+  step step_off 50 $PROF --mode step --host-action off
+  step step_on 50 $PROF --mode step --host-action on
 fi
 if want floor; then  # the host's floor: one dispatch + the action's copy, JAX vs PyTorch
   step floor 60 python3 -m benchmarks.dispatch_floor

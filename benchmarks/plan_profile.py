@@ -38,7 +38,9 @@ import tempfile
 import time
 
 import jax
+import numpy as np
 
+from benchmarks.common import timeit
 from mbrl_jax.experiment.sharding import use_cpu_devices
 
 HOST_WRAPPERS = ("ThunkExecutor", "PjitFunction", "TaskDispatcher", "SlinkyThreadPool")
@@ -150,7 +152,8 @@ def build(args):
     model, params, norm, states, past = M.make_problem(DynamicsSpec(num_members=e))
     cfg = M.planner_cfg(case, args.precision, args.backend, args.devices)
     if args.mode == "step":
-        ctrl = MPCController(model, params, norm, cfg, CostConfig())
+        host = {"auto": None, "on": True, "off": False}[args.host_action]
+        ctrl = MPCController(model, params, norm, cfg, CostConfig(), host_action=host)
         obs = np.asarray(states[0])
         for k in range(1, len(states)):  # a full history before the timed steps
             ctrl.record(np.asarray(states[-k]), np.asarray(past[-k]))
@@ -184,6 +187,12 @@ def main(argv=None):
     ap.add_argument("--tile", default=None, help="fused kernel shape (see fused_tune)")
     ap.add_argument("--mode", default="plan", choices=["plan", "step"], help="see build()")
     ap.add_argument("--prepared", action="store_true", help="plan on the prepared model")
+    ap.add_argument(
+        "--host-action",
+        default="auto",
+        choices=["auto", "on", "off"],
+        help="--mode step: the PWMs written into pinned host memory (auto: on a GPU)",
+    )
     a = ap.parse_args(argv)
     # --quick picks a tiny workload; a value given on the command line still wins
     a.workload = a.workload or ("64,3,2" if a.quick else "5000,12,5")
@@ -201,6 +210,8 @@ def main(argv=None):
     call = build(a)
     for i in range(3):  # compile and warm
         call(i)
+    n = iter(range(3, 1 << 30))  # the same calls, untimed by the profiler
+    untraced = timeit(lambda: call(next(n)), 200, warmup=0, budget_s=3.0)
     d = a.trace_dir or tempfile.mkdtemp(prefix="plan_profile_")
     wall = []
     with jax.profiler.trace(d, create_perfetto_trace=True):
@@ -216,6 +227,10 @@ def main(argv=None):
             "precision": a.precision, "backend": a.backend, "plans": a.plans,
             "mode": a.mode, "prepared": a.prepared or a.mode == "step",
             "devices": a.devices or jax.local_device_count()}  # fmt: skip
+    head["untraced_p50_ms"] = round(float(np.median(untraced)), 4)
+    head["untraced_p99_ms"] = round(float(np.percentile(untraced, 99)), 4)
+    if a.mode == "step":
+        head["host_action"] = a.host_action
     print(json.dumps({**head, "summary": out["summary"]}), flush=True)
     for r in out["rows"]:
         print(json.dumps({"op": r["op"][:120], "ms_per_plan": round(r["ms_per_plan"], 5),
@@ -223,7 +238,8 @@ def main(argv=None):
     sm = out["summary"]
     print(f"\n{head['device']}  W={a.workload} {a.precision} {a.backend}: "
           f"{sm['wall_ms_per_plan']:.3f} ms a plan (wall), device busy "
-          f"{sm['device_busy_ms_per_plan']}, idle {sm['idle_ms_per_plan']}")  # fmt: skip
+          f"{sm['device_busy_ms_per_plan']}, idle {sm['idle_ms_per_plan']}; untraced p50 "
+          f"{head['untraced_p50_ms']} ms, p99 {head['untraced_p99_ms']}")  # fmt: skip
     print(f"{'ms/plan':>9} {'n/plan':>7}  op")
     for r in out["rows"][: a.top]:
         print(f"{r['ms_per_plan']:9.4f} {r['per_plan']:7.1f}  {r['op'][:100]}")

@@ -221,6 +221,11 @@ class MPCController:
     :attr:`channels` names the model's extra channels (``zrange``, ``vbat``) that follow the 9
     logged dims of ``obs``, in state-vector order; the hardware loop builds ``obs`` from them.
 
+    ``host_action`` (default: on with one GPU, off elsewhere): the compiled step writes the PWMs
+    straight into pinned host memory (``out_shardings`` with ``memory_kind="pinned_host"``), so
+    ``act`` returns without a separate device-to-host copy (benchmarks/dispatch_floor.py: one
+    H200 call 0.123 ms with the copy, 0.052 ms with the output in pinned host memory).
+
     Every call is one device dispatch (traced once, on the first ``act``; see
     :attr:`trace_count`): the observation goes in as a host array, the history update, candidate
     sampling, rollout, cost, argmin and warm start run in one jitted function on the donated
@@ -238,6 +243,7 @@ class MPCController:
         planner_cfg,
         cost_cfg: CostConfig | None = None,
         seed: int = 0,
+        host_action: bool | None = None,
     ):
         self._policy = make_policy(model, params, norm, planner_cfg, cost_cfg)
         self._planner_cfg = planner_cfg
@@ -252,7 +258,22 @@ class MPCController:
             ps, action = self._policy.step(ps, obs[None], sub)
             return ps, key, action[0]
 
-        self._act = jax.jit(act_fn, donate_argnums=(0,))
+        n_dev = getattr(planner_cfg, "devices", 1) or jax.local_device_count()
+        if host_action is None:  # on by default on one GPU, where it saves the copy's sync
+            host_action = jax.default_backend() == "gpu" and n_dev == 1
+        if host_action and n_dev != 1:
+            raise ValueError(f"host_action needs a plan on one device, not planner.devices={n_dev}")
+        self.host_action = bool(host_action)
+        out = None
+        if self.host_action:  # the PWMs written by the compiled step into pinned host memory
+            dev = jax.devices()[0]
+            on_dev = jax.sharding.SingleDeviceSharding(dev)
+            out = (
+                on_dev,
+                on_dev,
+                jax.sharding.SingleDeviceSharding(dev, memory_kind="pinned_host"),
+            )
+        self._act = jax.jit(act_fn, donate_argnums=(0,), out_shardings=out)
         self._record = jax.jit(record_step, donate_argnums=(0,))
         self._prepare = jax.jit(self._policy.prepare)
         self._state = self._policy.init(1, self._prepare(params, norm), _own(norm))

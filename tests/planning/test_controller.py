@@ -26,6 +26,21 @@ def test_controller_never_retraces(small):
     assert ctrl.trace_count == 1
 
 
+def test_action_written_to_pinned_host_memory_plans_the_same(small):
+    model, params, norm = small
+    cfg = RandomShooterConfig(num_samples=64, horizon=3)
+    plain = MPCController(model, params, norm, cfg, seed=3, host_action=False)
+    host = MPCController(model, params, norm, cfg, seed=3, host_action=True)
+    assert not MPCController(model, params, norm, cfg).host_action  # default off on a CPU
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        obs = rng.normal(size=9)
+        np.testing.assert_array_equal(plain.act(obs), host.act(obs))
+    host.set_params(jax.tree.map(lambda x: x * 1.01, params), norm)
+    host.act(rng.normal(size=9))
+    assert host.trace_count == 1 and host.host_action
+
+
 def test_controller_history_newest_first(small):
     model, params, norm = small
     ctrl = MPCController(
