@@ -304,6 +304,7 @@ def validate_planner(p: Any, group: str = "planner") -> None:
         _at_least_one(group, p, ("iterations",))
         _positive(group, p, ("temperature",))
         _need(0 < p.beta <= 1, f"{group}.beta", p.beta, "in (0, 1]")
+        _non_negative(group, p, ("collective_sigma",))
 
 
 def validate_cost(c: Any, model: Any = None, group: str = "cost") -> None:

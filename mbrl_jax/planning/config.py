@@ -135,6 +135,11 @@ class MPPIConfig(PlannerConfig):
       temperature: λ of the exponential weights ``exp(-(c - min c) / λ)``, in cost units.
       sigma: per-step standard deviation of the perturbation, PWM counts.
       beta: temporal smoothing of the noise, ``n_t = β u_t + (1-β) n_{t-1}`` (PDDM; 1 = white).
+      collective_sigma: 0 (the default): each motor's noise is independent with std ``sigma``.
+        > 0: the noise is drawn in the mixer's orthonormal basis (:data:`~mbrl_jax.planning.mppi.
+        MIXER`: the collective, all four motors together, and three differential directions,
+        roll, pitch and yaw torques of the X frame), the collective with this std and the
+        differential ones with ``sigma``; equal to ``sigma`` it is the default's distribution.
     """
 
     name: str = "mppi"
@@ -143,6 +148,7 @@ class MPPIConfig(PlannerConfig):
     temperature: float = 10.0
     sigma: float = 3000.0
     beta: float = 0.7
+    collective_sigma: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

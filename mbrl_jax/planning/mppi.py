@@ -37,6 +37,20 @@ def filtered_noise(key: jax.Array, shape: tuple[int, ...], beta: float) -> jax.A
     return jnp.swapaxes(out, 0, 1)
 
 
+# Rows: the collective (every motor) and three differential directions of the X frame, each of
+# unit norm and orthogonal to the others (a 4x4 Hadamard matrix / 2): noise drawn iid in this
+# basis with one std everywhere has the same distribution as iid noise on the motors.
+MIXER = 0.5 * jnp.array([[1, 1, 1, 1], [1, -1, -1, 1], [1, 1, -1, -1], [1, -1, 1, -1]], jnp.float32)
+
+
+def perturbation(cfg: MPPIConfig, eps: jax.Array) -> jax.Array:
+    """PWM perturbations ``[N, T, A]`` from standard filtered noise ``eps [N, T, A]``."""
+    if cfg.collective_sigma <= 0:
+        return cfg.sigma * eps
+    scale = jnp.array([cfg.collective_sigma, cfg.sigma, cfg.sigma, cfg.sigma], jnp.float32)
+    return jnp.einsum("nta,a,ab->ntb", eps, scale, MIXER)
+
+
 def make_mppi(cfg: MPPIConfig, score, action_dim: int = 4) -> Planner:
     """Builds MPPI over ``score(problem, actions [N, T, A], key) -> [N]``.
 
@@ -46,6 +60,8 @@ def make_mppi(cfg: MPPIConfig, score, action_dim: int = 4) -> Planner:
     """
     if cfg.temperature <= 0:
         raise ValueError(f"temperature must be > 0, got {cfg.temperature}")
+    if cfg.collective_sigma > 0 and action_dim != 4:
+        raise ValueError(f"collective_sigma needs 4 motors, got action_dim={action_dim}")
     t_len, n = cfg.horizon, cfg.num_samples
 
     def init() -> PlannerState:
@@ -59,7 +75,7 @@ def make_mppi(cfg: MPPIConfig, score, action_dim: int = 4) -> Planner:
             nominal, _ = carry
             k_eps, k_roll = jax.random.split(k)
             eps = filtered_noise(k_eps, (n, t_len, action_dim), cfg.beta).at[0].set(0.0)
-            cand = jnp.clip(nominal + cfg.sigma * eps, cfg.pwm_min, cfg.pwm_max)
+            cand = jnp.clip(nominal + perturbation(cfg, eps), cfg.pwm_min, cfg.pwm_max)
             costs = jnp.nan_to_num(score(problem, cand, k_roll), nan=jnp.inf)
             w = jax.nn.softmax(-(costs - costs.min()) / cfg.temperature)
             nominal = jnp.einsum("n,nta->ta", w, cand)

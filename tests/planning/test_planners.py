@@ -127,3 +127,31 @@ def test_batched_plan_equals_per_state(small, name):
 def test_unknown_planner_lists_known():
     with pytest.raises(ValueError, match="random_shooter"):
         make_planner(dataclasses.replace(CEMConfig(), name="ilqr"), quadratic(jnp.zeros((12, 4))))
+
+
+def test_mppi_collective_noise_in_the_mixer_basis():
+    from mbrl_jax.planning.mppi import MIXER, make_mppi, perturbation
+
+    np.testing.assert_allclose(MIXER @ MIXER.T, np.eye(4), atol=1e-6)  # orthonormal rows
+    eps = jax.random.normal(jax.random.key(0), (40000, 1, 4))
+    base = MPPIConfig(sigma=1000.0)
+    # the default: iid motor noise; collective_sigma == sigma: the same distribution
+    for cfg in (base, dataclasses.replace(base, collective_sigma=1000.0)):
+        cov = np.cov(np.asarray(perturbation(cfg, eps))[:, 0].T)
+        np.testing.assert_allclose(cov, 1e6 * np.eye(4), atol=3e4)
+    big = np.asarray(perturbation(dataclasses.replace(base, collective_sigma=3000.0), eps))[:, 0]
+    collective = big.mean(axis=1)  # the motors' common part: 3000 / 2 std
+    assert abs(collective.std() - 1500.0) < 30.0
+    diff = big - collective[:, None]  # what is left is the three torques' 1000 each
+    np.testing.assert_allclose(diff.std(axis=0), 1000.0 * np.sqrt(3) / 2, rtol=0.03)
+    with pytest.raises(ValueError, match="collective_sigma needs 4 motors"):
+        make_mppi(dataclasses.replace(base, collective_sigma=1.0), lambda *a: None, action_dim=2)
+
+
+def test_mppi_collective_sigma_is_validated():
+    from mbrl_jax.config import ConfigError, compose, freeze
+
+    cfg = freeze(compose(["planner=mppi", "planner.collective_sigma=6000"]))
+    assert cfg.planner.collective_sigma == 6000.0
+    with pytest.raises(ConfigError, match="planner.collective_sigma"):
+        freeze(compose(["planner=mppi", "planner.collective_sigma=-1"]))
