@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mbrl_jax.planning.base import (
     Planner,
@@ -40,7 +41,9 @@ def filtered_noise(key: jax.Array, shape: tuple[int, ...], beta: float) -> jax.A
 # Rows: the collective (every motor) and three differential directions of the X frame, each of
 # unit norm and orthogonal to the others (a 4x4 Hadamard matrix / 2): noise drawn iid in this
 # basis with one std everywhere has the same distribution as iid noise on the motors.
-MIXER = 0.5 * jnp.array([[1, 1, 1, 1], [1, -1, -1, 1], [1, 1, -1, -1], [1, -1, 1, -1]], jnp.float32)
+MIXER = 0.5 * np.array(  # numpy: a module constant must not start JAX's backend at import
+    [[1, 1, 1, 1], [1, -1, -1, 1], [1, 1, -1, -1], [1, -1, 1, -1]], np.float32
+)
 
 
 def perturbation(cfg: MPPIConfig, eps: jax.Array) -> jax.Array:
