@@ -9,18 +9,35 @@ machine), which is most of the suite's time. The generated code runs as fast as 
 keep their deadlines; level 0 compiles no faster than 2 and runs that step 6x slower (19 ms, a
 missed deadline at 50 Hz). Benchmarks, ``scripts/learn.py`` and every run outside the tests keep
 XLA's defaults. ``MBRL_TEST_XLA_OPT=default`` runs the suite at the default level; subprocesses
-the tests start inherit the setting (:func:`xla_flags`).
+the tests start inherit the setting (:func:`xla_flags`). Compiled programs are shared through
+a persistent XLA cache for the run (below).
 """
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 _OPT = "--xla_backend_optimization_level=2"
 if os.environ.get("MBRL_TEST_XLA_OPT", "") != "default" and _OPT not in os.environ.get(
     "XLA_FLAGS", ""
 ):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_OPT}".strip()
+
+# One persistent XLA compilation cache for the run: the controller makes a fresh folder (removed
+# at exit), its xdist workers and every subprocess a test starts (scripts/learn.py, fly.py, the
+# benchmarks' --quick runs) inherit it, so a program compiled once (the same tiny learn loop
+# flown by several tests) is loaded from disk after that. The cache key is the program and its
+# compile options, so what runs is what would have been compiled. MBRL_TEST_XLA_CACHE=off runs
+# without it; a JAX_COMPILATION_CACHE_DIR already set is used as it is.
+if os.environ.get("MBRL_TEST_XLA_CACHE", "") != "off" and not os.environ.get("PYTEST_XDIST_WORKER"):
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        _cache = tempfile.mkdtemp(prefix="mbrl_jax_test_xla_cache_")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+        atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 # pytest-xdist workers share the machine: on a GPU each takes memory as it needs it instead of
 # XLA's default 75% of the card per process
