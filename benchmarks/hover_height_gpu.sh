@@ -16,6 +16,11 @@
 # kept). EXP=hover_drift_paper runs experiment=hover_drift at the paper's sizes instead (its MPPI,
 # 1600 random points and offset estimate too; no DRIFT needed): EXP=hover_drift_paper CAP=270
 # bash benchmarks/hover_height_gpu.sh 0 1
+# EXTRA="a=1 b=2" appends hydra overrides to every seed (a lever to measure) and TAG names its
+# outputs: $OUT/<TAG>seedS.log and $OUT/<TAG>seedS.tar.gz (the run folder without its
+# checkpoints: dataset.npz, flights.csv, rollouts.csv, the config; the device returns files, not
+# folders). E.g. TAG=warm_ EXTRA="experiment.retrain_from_scratch=false" EXP=hover_drift_paper
+# bash benchmarks/hover_height_gpu.sh 1
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/hover_height_gpu}
@@ -27,6 +32,8 @@ if [ "${DRIFT:-0}" = 1 ]; then
     "model.relative_inputs=[zrange]" cost.drift_weight=3000 cost.height_weight=5000
     cost.vz_weight=500)
 fi
+TAG=${TAG:-}
+read -r -a EXTRA_ARGS <<<"${EXTRA:-}"
 mkdir -p "$OUT"
 if ls .whl/*.whl >/dev/null 2>&1 && [ ! -d /tmp/site/mujoco ]; then  # not yet installed
   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
@@ -39,8 +46,12 @@ SEEDS="$*"
 for s in $SEEDS; do
   echo "== seed $s (cap ${CAP}s)"
   t0=$SECONDS
+  run="/tmp/hover_height_runs/${TAG}seed$s"
+  rm -rf "$run"
   timeout "$CAP" python scripts/learn.py experiment="$EXP" experiment.plots=false \
-    progress=false seed="$s" hydra.run.dir="$OUT/seed$s" "${LEVERS[@]}" >"$OUT/seed$s.log" 2>&1
+    progress=false seed="$s" hydra.run.dir="$run" "${LEVERS[@]}" "${EXTRA_ARGS[@]}" \
+    >"$OUT/${TAG}seed$s.log" 2>&1
   echo "-- rc $? after $((SECONDS - t0)) s"
-  tail -n 16 "$OUT/seed$s.log"
+  tar czf "$OUT/${TAG}seed$s.tar.gz" -C "$(dirname "$run")" --exclude=checkpoints "$(basename "$run")"
+  tail -n 16 "$OUT/${TAG}seed$s.log"
 done

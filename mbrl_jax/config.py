@@ -310,7 +310,8 @@ def validate_planner(p: Any, group: str = "planner") -> None:
 def validate_cost(c: Any, model: Any = None, group: str = "cost") -> None:
     """The cost's ranges and, given the model group, the state channels the cost reads."""
     weights = ("angle_weight", "rate_weight", "yaw_weight", "action_weight", "terminal_weight")
-    _non_negative(group, c, (*weights, "height_weight", "vz_weight", "flow_weight", "drift_weight"))
+    heights = ("height_weight", "vz_weight", "flow_weight", "drift_weight", "height_lookahead_s")
+    _non_negative(group, c, (*weights, *heights))
     _positive(group, c, ("action_scale", "target_height", "control_hz", "flow_counts_per_rad"))
     _need(len(c.p_eq) == 4, f"{group}.p_eq", list(c.p_eq), "4 PWMs")
     missing = model is not None and missing_cost_channels(c, model.extra_channels)

@@ -188,6 +188,10 @@ class CostConfig:
         ``vel_x² + vel_y²`` (per (m/s)²; the onboard filter of :mod:`sim.velocity`): the drift,
         read from a smooth channel. 0 (the default) reads none, > 0 needs ``vel_x`` and
         ``vel_y`` in the model.
+      height_lookahead_s: ``hover_height``: ``τ`` (s), the height term reads the height
+        projected ``τ`` ahead at the predicted climb rate, ``(h' + τ ḣ' - h*)²``
+        (:func:`~mbrl_jax.planning.costs.make_hover_height_cost`); 0 (the default): the plain
+        ``(h' - h*)²``.
     """
 
     name: str = "hover"
@@ -205,6 +209,7 @@ class CostConfig:
     flow_weight: float = 0.0
     flow_counts_per_rad: float = 4.883
     drift_weight: float = 0.0
+    height_lookahead_s: float = 0.0
 
 
 # cost name -> the model's extra channels it reads (the cost cannot be built without them)

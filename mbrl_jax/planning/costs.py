@@ -142,6 +142,11 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     ``w_d (vel_x'² + vel_y'²)``, the predicted onboard velocity estimate (:mod:`sim.velocity`).
     A model with the estimate's climb rate ``vel_z`` pays the vertical-rate term on it,
     ``w_v vel_z'²`` in the stage, instead of on the height's steps (no transition term).
+    With ``cfg.height_lookahead_s`` ``τ > 0`` the height term is paid on the height projected
+    ``τ`` ahead at the predicted climb rate, ``w_h (h' + τ ḣ' - h*)²`` with ``ḣ' = (h' - h) f``
+    (or ``vel_z'``), in the transition (the stage with ``vel_z``): a body climbing past the
+    target pays now for where it is heading, which a horizon of ``T / f`` seconds (0.24 s at
+    the paper's 12 steps at 50 Hz) is too short to see; ``τ = 0`` is the plain height term.
 
     Raises:
       ValueError: ``spec`` is missing or its model lacks ``zrange`` (or, with ``flow_weight``,
@@ -161,9 +166,13 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
     w_d = float(cfg.drift_weight)
     kv = (spec.channel_index("vel_x"), spec.channel_index("vel_y")) if w_d else ()
     kz = spec.channel_index("vel_z") if "vel_z" in spec.predicted_channels else None
+    tau = float(cfg.height_lookahead_s)
 
     def height_cost(state):
         return w_h * (state[..., k] - target) ** 2
+
+    def projected_height_cost(height, climb):
+        return w_h * (height + tau * climb - target) ** 2
 
     def flow_cost(state):
         if not w_f:
@@ -180,10 +189,18 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
         extra = flow_cost(state) + drift_cost(state)
         if kz is not None and w_v:
             extra = extra + vz_stage(state)
-        return hover.stage(state, action) + height_cost(state) + extra
+        if not tau:
+            extra = extra + height_cost(state)
+        elif kz is not None:  # the fused climb rate: the projection needs one state only
+            extra = extra + projected_height_cost(state[..., k], state[..., kz])
+        return hover.stage(state, action) + extra
 
     def transition(state, next_state):
-        return w_v * ((next_state[..., k] - state[..., k]) * hz) ** 2
+        climb = (next_state[..., k] - state[..., k]) * hz
+        out = w_v * climb**2 if kz is None else 0.0
+        if tau and kz is None:
+            out = out + projected_height_cost(next_state[..., k], climb)
+        return out
 
     def vz_stage(state):  # the fused climb rate instead of the height's steps
         return w_v * state[..., kz] ** 2
@@ -198,7 +215,7 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
         terminal=terminal,
         terminal_weight=float(cfg.terminal_weight),
         action=hover.action,
-        transition=transition if w_v and kz is None else None,
+        transition=transition if kz is None and (w_v or tau) else None,
     )
 
 

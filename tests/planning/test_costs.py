@@ -182,6 +182,42 @@ def test_hover_height_drift_term_reads_the_velocity_estimate_in_any_channel_orde
         make_cost(cfg, DynamicsSpec(extra_channels=("zrange",), state_dim=10))
 
 
+def test_hover_height_lookahead_pays_for_where_the_climb_is_heading():
+    from mbrl_jax.models.dynamics import DynamicsSpec
+
+    cfg = CostConfig(name="hover_height", target_height=0.5, height_weight=1000.0,
+                     vz_weight=100.0, control_hz=50.0, height_lookahead_s=0.4)  # fmt: skip
+    cost = make_cost(cfg, _height_spec())
+    plain = make_cost(dataclasses.replace(cfg, height_lookahead_s=0.0), _height_spec())
+    s = jnp.zeros(10).at[8].set(9.81)
+    a, b = s.at[9].set(0.60), s.at[9].set(0.62)  # 10 cm above the target, climbing 1 m/s
+    # the height term moves from the stage to the transition, on the height 0.4 s ahead
+    assert float(cost.stage(b, jnp.zeros(4))) == pytest.approx(0.0, abs=1e-4)
+    assert float(cost.transition(a, b)) == pytest.approx(
+        1000 * (0.62 + 0.4 * 1.0 - 0.5) ** 2 + 100 * 1.0, rel=1e-4
+    )
+    # above the target, a descent towards it now pays less than a climb away from it; the plain
+    # term cannot tell them apart (the same height, the same speed)
+    down = s.at[9].set(0.64)
+    assert float(cost.transition(down, b)) < 0.6 * float(cost.transition(a, b))  # 178 vs 370
+    assert float(plain.transition(down, b) + plain.stage(b, jnp.zeros(4))) == pytest.approx(
+        float(plain.transition(a, b) + plain.stage(b, jnp.zeros(4))), rel=1e-5
+    )
+    # with the estimate's climb rate the projection reads vel_z, in the stage
+    spec = DynamicsSpec(extra_channels=("zrange", "vel_z"), state_dim=11)
+    sz = jnp.zeros(11).at[9].set(0.62).at[10].set(-0.3)
+    cz = make_cost(cfg, spec)
+    assert cz.transition is None
+    assert float(cz.stage(sz, jnp.zeros(4))) == pytest.approx(
+        1000 * (0.62 - 0.4 * 0.3 - 0.5) ** 2 + 100 * 0.09, rel=1e-4
+    )
+    from mbrl_jax import config as config_lib
+
+    with pytest.raises(config_lib.ConfigError, match="height_lookahead_s"):
+        config_lib.freeze(config_lib.compose(["experiment=hover_height",
+                                               "cost.height_lookahead_s=-0.1"]))  # fmt: skip
+
+
 def test_shipped_costs_weigh_rates_as_configured():
     """The composed configs reach the cost: the paper's ``hover`` weighs each squared rate 1,
     ``experiment=hover_height`` 0.1 (benchmarks/oracle_mpc.py: at 1 even a planner scored by the
