@@ -24,6 +24,8 @@ true state of the sim (airborne time, reasons, RMS pitch & roll and height while
     python -m benchmarks.oracle_mpc --cost hover_height --sim obs_latency_s=0 cmd_delay_s=0
     python -m benchmarks.oracle_mpc --cost hover_height --planner mppi --num-samples 300 \
         --rate-weight 0.1 --flights 3     # the configuration that reached the 10 s cap
+    python -m benchmarks.oracle_mpc --cost hover_height --planner mppi --num-samples 300 \
+        --rate-weight 0.1 --height-weight 5000 --vz-weight 500 --lookahead 0 0.4   # per value
 
 Prints one JSON line per configuration, then a short table.
 """
@@ -186,7 +188,8 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     p_eq = np.asarray(pc.p_eq, np.float32)
     cost_cfg = CostConfig(name=cost_name, control_hz=hz, target_height=args.target_height,
                           rate_weight=args.rate_weight, height_weight=args.height_weight,
-                          vz_weight=args.vz_weight, flow_weight=args.flow_weight)  # fmt: skip
+                          vz_weight=args.vz_weight, flow_weight=args.flow_weight,
+                          height_lookahead_s=args.lookahead)  # fmt: skip
     flow = bool(args.flow_weight)
     channels = ("zrange", "flow_x", "flow_y") if flow else ("zrange",)
     cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=channels, state_dim=9 + len(channels)))
@@ -215,6 +218,7 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     row.update(
         height_weight=args.height_weight, vz_weight=args.vz_weight, vel_weight=args.vel_weight
     )
+    row.update(lookahead_s=args.lookahead)
     row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
     row.update(acc_weight=args.acc_weight, flow_weight=args.flow_weight, wall_s=round(wall, 1))
     row.update(summarize(traj, sim_cfg, args.target_height))
@@ -238,6 +242,8 @@ def main() -> None:
     ap.add_argument("--height-weight", type=float, default=CostConfig.height_weight)
     ap.add_argument("--vz-weight", type=float, default=CostConfig.vz_weight)
     ap.add_argument("--target-height", type=float, default=0.5)
+    ap.add_argument("--lookahead", type=float, nargs="+", default=[0.0],
+                    help="cost.height_lookahead_s (s), one run per value")  # fmt: skip
     ap.add_argument("--done-penalty", type=float, default=1e5)
     ap.add_argument("--max-s", type=float, default=11.0, help="cap on simulated seconds")
     ap.add_argument("--sim", nargs="*", default=[], help="SimConfig overrides name=value")
@@ -248,18 +254,21 @@ def main() -> None:
         for hz in args.hz:
             for horizon in args.horizon:
                 for n in args.num_samples:
-                    row = run_one(args, n, horizon, hz, cost_name)
-                    print(json.dumps(row), flush=True)
-                    rows.append(row)
-    head = ("planner", "sigma", "w_rate", "w_h", "cost", "Hz", "T", "N", "mean s", "cap", "pitch",
-            "roll", "h m", "xy max", "reasons")  # fmt: skip
+                    for la in args.lookahead:
+                        one = argparse.Namespace(**{**vars(args), "lookahead": la})
+                        row = run_one(one, n, horizon, hz, cost_name)
+                        print(json.dumps(row), flush=True)
+                        rows.append(row)
+    head = ("planner", "sigma", "w_rate", "w_h", "tau", "cost", "Hz", "T", "N", "mean s", "cap",
+            "pitch", "roll", "h m", "|h-h*|", "xy max", "reasons")  # fmt: skip
     print("\n" + " | ".join(head))
     for r in rows:
         cells = (r["planner"], f"{r['sigma']:.0f}", f"{r['rate_weight']:g}",
-                 f"{r['height_weight']:g}", r["cost"],
+                 f"{r['height_weight']:g}", f"{r['lookahead_s']:g}", r["cost"],
                  f"{r['hz']:.0f}", r["T"], r["N"], f"{r['mean_flight_s']:.2f}",
                  f"{r['at_cap']:.0%}", f"{r['rms_pitch_deg']:.1f}", f"{r['rms_roll_deg']:.1f}",
-                 f"{r['mean_height_m']:.2f}", f"{r['max_xy_m']:.2f}", r["reasons"])  # fmt: skip
+                 f"{r['mean_height_m']:.2f}", f"{r['mean_abs_h_err_m']:.2f}",
+                 f"{r['max_xy_m']:.2f}", r["reasons"])  # fmt: skip
         print(" | ".join(str(c) for c in cells))
 
 
