@@ -90,7 +90,8 @@ def test_hover_flow_preset_is_hover_height_with_the_flow_and_its_cost_term():
 def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_term():
     drift = freeze(compose(["experiment=hover_drift"]))
     height = freeze(compose(["experiment=hover_height"]))
-    assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y")
+    assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y", "vel_z")
+    assert drift.cost.height_lookahead_s == 0.4 and height.cost.height_lookahead_s == 0.0
     assert drift.cost.drift_weight > 0 and height.cost.drift_weight == 0.0
     assert drift.planner == height.planner and drift.experiment.name == "hover_drift"
     assert drift.model.blind_inputs == ("yaw",) and drift.model.relative_inputs == ("zrange",)
