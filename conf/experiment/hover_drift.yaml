@@ -8,9 +8,10 @@
 # channel too, and the height term reads the height projected 0.4 s ahead at that predicted climb
 # rate (cost.height_lookahead_s: the 0.24 s horizon alone cannot see where a climb is heading).
 # The climb rate from the height's own steps is too noisy for it (the 40 Hz sensor's ~8 mm at
-# 0.5 m make ~0.2 m/s over the 4-step history). Each alone did not help; together, 3 seeds: R5
-# 10.0 / 10.0 / 8.3 s, 100% / 100% / 80% of flights at the 10 s cap, |h-h*| 3.8-4.3 cm, RMS
-# pitch & roll 1.3-1.8 deg (before: R5 8.5 / 3.3 / 8.9 s, 19-39 cm).
+# 0.5 m make ~0.2 m/s over the 4-step history). 3 seeds, R5: vel_z alone 10.0 / 10.0 / 8.2 s,
+# 100% / 100% / 80% of flights at the 10 s cap, |h-h*| 8-12 cm; with the lookahead 10.0 / 10.0 /
+# 8.3 s, 100% / 100% / 80%, |h-h*| 3.8-4.3 cm, RMS pitch & roll 1.3-1.8 deg; the lookahead
+# alone no better than before (R5 8.5 / 3.3 / 8.9 s, 19-39 cm).
 # Also, from the runs of benchmarks/RESULTS.md ("The onboard velocity estimate"): the flights
 # climbed into the 3 m ceiling at heights and yaws the data never reached, so the model does
 # not see the yaw (model.blind_inputs) and sees the height only as changes over its history
