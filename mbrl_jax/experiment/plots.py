@@ -35,11 +35,21 @@ def learning_curve(rows: list[RolloutRow], path: str, time_cap_s: float | None =
     return _save(fig, path)
 
 
+def shown_rollouts(rollouts, first: int = 4) -> list[int]:
+    """The rollouts :func:`pitch_rollouts` draws: all of them up to ``first``, else the first
+    ``first - 1`` and the last."""
+    rs = sorted(set(rollouts))
+    return rs if len(rs) <= first else rs[: first - 1] + rs[-1:]
+
+
 def pitch_rollouts(
     ds: TransitionDataset, flight_rollout: dict[int, int], control_hz: float, path: str, first=4
 ) -> str:
-    """Pitch over time of every flight in the first rollouts (the paper's fig. 6)."""
-    rollouts = sorted(set(flight_rollout.values()))[:first]
+    """Pitch over time of every flight in the first rollouts (the paper's fig. 6) and the last.
+
+    With more than ``first`` rollouts the panels are the first ``first - 1`` and the last one
+    (where a run ends up, which the paper's figure leaves out); see :func:`shown_rollouts`."""
+    rollouts = shown_rollouts(flight_rollout.values(), first)
     fig, axes = plt.subplots(1, max(len(rollouts), 1), figsize=(3.2 * max(len(rollouts), 1), 3),
                              sharey=True, squeeze=False)  # fmt: skip
     for ax, r in zip(axes[0], rollouts, strict=False):
