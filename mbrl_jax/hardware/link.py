@@ -72,6 +72,21 @@ def _cflib():
     return cflib.crtp, Crazyflie, LogConfig, CRTPPacket
 
 
+def _stop_ping_thread(cf) -> None:
+    """Stops cflib's link statistics on ``cf`` (its latency thread pings the robot at 10 Hz).
+
+    That thread sends through ``Crazyflie.send_packet``, which holds cflib's send lock while
+    the driver sends; when the driver finds the link gone inside a send of ours, cflib's error
+    callback stops the statistics by joining that thread, which waits for the lock the sending
+    thread holds: the host loop hung for good, with the guardian's stop queued behind it (seen
+    in ``tests/hardware/test_flight.py::test_link_loss_when_the_crazyflie_vanishes``, cflib
+    0.1.34, under load). The loop does not use the statistics; without the thread the error
+    path returns and the loop ends with ``LINK_LOST``."""
+    stats = getattr(cf, "link_statistics", None)
+    if stats is not None:
+        stats.stop()
+
+
 class CrazyflieLink:
     """One open cflib link. Use as a context manager, or call :meth:`open` / :meth:`close`.
 
@@ -120,6 +135,9 @@ class CrazyflieLink:
 
     # ---- connection ------------------------------------------------------------------------
     def open(self) -> CrazyflieLink:
+        """Connects, checks the firmware and the decks, arms and starts logging (see the module
+        docstring); cflib's link-statistics ping thread is stopped once connected
+        (:func:`_stop_ping_thread`). Raises :class:`LinkError` with one line."""
         if self.height_sensor == "off":  # no height block will be logged: say so before connecting
             msg = missing_channel(self.channels, False, "off", self.uri)
             if msg:
@@ -149,6 +167,7 @@ class CrazyflieLink:
         if why:
             self._close_cf()
             raise LinkError(f"could not connect to {self.uri}: {why}")
+        _stop_ping_thread(cf)
         self._check_firmware()
         self._check_height_deck()
         self._maybe_arm()

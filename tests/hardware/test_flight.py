@@ -200,6 +200,9 @@ def test_link_loss_when_the_crazyflie_vanishes(tmp_path):
     try:
         cfg = make_cfg(server, tmp_path, max_flight_s=5.0)
         link = open_link(cfg)
+        # cflib's link-statistics ping thread deadlocked the error path of a send when the link
+        # went (the loop hung for good, once in CI under load): the link stops it at connect
+        assert not [t for t in threading.enumerate() if t.name == "ping_thread" and t.is_alive()]
         threading.Timer(1.0, server.proc.kill).start()
         t0 = time.monotonic()
         try:
