@@ -3,8 +3,9 @@
 The echo service of the link-control port (CRTP 15/0) answers every packet with its payload, on
 a real Crazyflie as on ``sim/udp_crazyflie.py``, so these numbers compare directly with
 Bitcraze's radio QA bar (p95 round trip < 8 ms, > 500 packets/s of 4 bytes, > 350 packets/s of 28
-bytes, 1000 packets without loss). cflib's own 10 Hz latency ping shares the port;
-its callback (which expects 9-byte payloads) is detached while measuring.
+bytes, 1000 packets without loss). cflib's own 10 Hz latency ping would share the port
+(``CrazyflieLink`` stops its thread at connect: it deadlocked a lost link); its callback (which
+expects 9-byte payloads) is detached while measuring.
 """
 
 from __future__ import annotations
