@@ -195,10 +195,10 @@ def make_hover_height_cost(cfg: CostConfig, spec: DynamicsSpec | None = None) ->
             extra = extra + projected_height_cost(state[..., k], state[..., kz])
         return hover.stage(state, action) + extra
 
-    def transition(state, next_state):
+    def transition(state, next_state):  # only without vel_z: the climb from the height's steps
         climb = (next_state[..., k] - state[..., k]) * hz
-        out = w_v * climb**2 if kz is None else 0.0
-        if tau and kz is None:
+        out = w_v * climb**2
+        if tau:
             out = out + projected_height_cost(next_state[..., k], climb)
         return out
 
