@@ -43,7 +43,7 @@ from mbrl_jax.models.dynamics import DynamicsModel, Normalizer, wrap_degrees
 from mbrl_jax.planning.base import PlannerState, PlanResult, batch_planner, p_eq_array
 from mbrl_jax.planning.config import CostConfig
 from mbrl_jax.planning.registry import make_model_planner
-from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES, ModelProblem
+from mbrl_jax.planning.rollout import BATCHED_PROBLEM_AXES, ModelProblem, num_devices
 
 
 class PolicyState(NamedTuple):
@@ -258,7 +258,7 @@ class MPCController:
             ps, action = self._policy.step(ps, obs[None], sub)
             return ps, key, action[0]
 
-        n_dev = getattr(planner_cfg, "devices", 1) or jax.local_device_count()
+        n_dev = num_devices(getattr(planner_cfg, "devices", 1))
         if host_action is None:  # on by default on one GPU, where it saves the copy's sync
             host_action = jax.default_backend() == "gpu" and n_dev == 1
         if host_action and n_dev != 1:

@@ -165,7 +165,7 @@ def make_rollout(
     def score_all(problem: ModelProblem, actions, key):
         return propagate(problem, actions, key, collect=False)[0]
 
-    n_dev = _num_devices(devices)
+    n_dev = num_devices(devices)
     score = chunked(score_all, _chunk_size(chunk, prop.particles, n_dev))
     kernel = None
     # ``auto`` leaves fp32 to the scan: fp32 dots at HIGHEST are three TF32 products in Triton
@@ -391,7 +391,9 @@ def _pad_rows(actions, rows: int):
     return jnp.concatenate([actions, jnp.broadcast_to(actions[-1:], (extra, *actions.shape[1:]))])
 
 
-def _num_devices(devices: int) -> int:
+def num_devices(devices: int) -> int:
+    """The local devices a plan of ``planner.devices = devices`` is split over (0: all of them);
+    raises ``ValueError`` naming what this process has when there are not so many."""
     have = jax.local_device_count()
     if devices < 0 or devices > have:
         raise ValueError(
