@@ -52,6 +52,7 @@ for s in $SEEDS; do
     progress=false seed="$s" hydra.run.dir="$run" "${LEVERS[@]}" "${EXTRA_ARGS[@]}" \
     >"$OUT/${TAG}seed$s.log" 2>&1
   echo "-- rc $? after $((SECONDS - t0)) s"
-  tar czf "$OUT/${TAG}seed$s.tar.gz" -C "$(dirname "$run")" --exclude=checkpoints "$(basename "$run")"
+  [ -d "$run" ] && tar czf "$OUT/${TAG}seed$s.tar.gz" -C "$(dirname "$run")" \
+    --exclude=checkpoints "$(basename "$run")"  # none when learn.py failed before its first rollout
   tail -n 16 "$OUT/${TAG}seed$s.log"
 done

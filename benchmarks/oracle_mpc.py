@@ -180,7 +180,7 @@ def parse_sim(overrides: list[str]) -> SimConfig:
     return dataclasses.replace(cfg, **kw)
 
 
-def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
+def run_one(args, n: int, horizon: int, hz: float, cost_name: str, lookahead: float) -> dict:
     sim_cfg = parse_sim(args.sim)
     env = make_env(sim_cfg, hz)
     sigma = {} if args.sigma is None else {"sigma": args.sigma}
@@ -189,7 +189,7 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     cost_cfg = CostConfig(name=cost_name, control_hz=hz, target_height=args.target_height,
                           rate_weight=args.rate_weight, height_weight=args.height_weight,
                           vz_weight=args.vz_weight, flow_weight=args.flow_weight,
-                          height_lookahead_s=args.lookahead)  # fmt: skip
+                          height_lookahead_s=lookahead)  # fmt: skip
     flow = bool(args.flow_weight)
     channels = ("zrange", "flow_x", "flow_y") if flow else ("zrange",)
     cost = make_cost(cost_cfg, DynamicsSpec(extra_channels=channels, state_dim=9 + len(channels)))
@@ -218,7 +218,7 @@ def run_one(args, n: int, horizon: int, hz: float, cost_name: str) -> dict:
     row.update(
         height_weight=args.height_weight, vz_weight=args.vz_weight, vel_weight=args.vel_weight
     )
-    row.update(lookahead_s=args.lookahead)
+    row.update(lookahead_s=lookahead)
     row.update(sim=args.sim, flights=args.flights, device=jax.devices()[0].device_kind)
     row.update(acc_weight=args.acc_weight, flow_weight=args.flow_weight, wall_s=round(wall, 1))
     row.update(summarize(traj, sim_cfg, args.target_height))
@@ -255,8 +255,7 @@ def main() -> None:
             for horizon in args.horizon:
                 for n in args.num_samples:
                     for la in args.lookahead:
-                        one = argparse.Namespace(**{**vars(args), "lookahead": la})
-                        row = run_one(one, n, horizon, hz, cost_name)
+                        row = run_one(args, n, horizon, hz, cost_name, la)
                         print(json.dumps(row), flush=True)
                         rows.append(row)
     head = ("planner", "sigma", "w_rate", "w_h", "tau", "cost", "Hz", "T", "N", "mean s", "cap",
