@@ -46,6 +46,22 @@ the firmware params ``deck.bcZRanger2`` / ``deck.bcFlow2`` are non-zero)::
 A reading at or above :data:`ZRANGE_OUTLIER_MM` (the firmware's ``RANGE_OUTLIER_LIMIT`` of
 ``zranger2.c``: out of range or an outlier) decodes to NaN, as does a missing deck.
 
+Velocity block (both modes), 10 ms, only for a controller that observes ``vel_x`` / ``vel_y`` /
+``vel_z`` (:mod:`mbrl_jax.hardware.channels` says when the link can: the Kalman filter running,
+a Flow v2 deck for x/y, a height deck for z), 20 bytes::
+
+    offset size fetch    variable          unit (firmware)
+    0      12   3xfloat  kalman.statePX/PY/PZ  m/s, the Kalman filter's BODY-frame velocity
+    12     8    2xfloat  stabilizer.roll/pitch deg, the attitude of the same sample
+
+The roll and pitch ride in this block, not only in the state block, so that the body -> heading
+conversion (:func:`body_to_heading`) uses the attitude of the instant the velocity was sampled
+(two blocks are sampled at independent 10 ms phases), at full float precision (the state block's
+FP16 holds 0.03 deg near 30 deg). Floats, not FP16: the block fits the 26-byte payload anyway.
+:func:`decode_velocity` hands back the *heading-frame* velocity ``[vel_x, vel_y, vel_z]`` (m/s;
+x forward, y left in the horizontal plane, z up), the frame of the simulated estimate
+(:mod:`sim.velocity`) a model is trained on.
+
 FP16 carries ~3 significant digits: 0.125 deg at 180 deg, 1 deg/s at 1000 deg/s, 0.004 g at 1 g.
 
 Decoding never trusts the bytes: a command of the wrong length, a log payload of the wrong
@@ -125,6 +141,21 @@ HEIGHT_PERIOD_MS = 10
 # they are tried; either deck carries the VL53L1x that range.zrange reads
 HEIGHT_DECK_PARAMS = ("deck.bcZRanger2", "deck.bcFlow2")
 ZRANGE_OUTLIER_MM = 5000
+VELOCITY_BLOCK = (
+    LogVar("kalman.statePX", "float", "body-frame velocity x m/s"),
+    LogVar("kalman.statePY", "float", "body-frame velocity y m/s"),
+    LogVar("kalman.statePZ", "float", "body-frame velocity z m/s"),
+    LogVar("stabilizer.roll", "float", "roll deg of the same sample"),
+    LogVar("stabilizer.pitch", "float", "pitch deg of the same sample"),
+)
+VELOCITY_PERIOD_MS = 10
+# the deck whose optical flow corrects the horizontal velocity (without it kalman.statePX/PY
+# only integrate the accelerometer and drift)
+FLOW_DECK_PARAM = "deck.bcFlow2"
+# the firmware's estimator param (uint8): 0 auto, 1 complementary, 2 extended Kalman; after
+# start-up it reads the estimator running (auto picks Kalman when a deck needs it, Flow v2 does)
+ESTIMATOR_PARAM = "stabilizer.estimator"
+KALMAN_ESTIMATOR = 2
 
 # the firmware app's own TOC entries (the header declares them; the sim serves them)
 APP_LOG_VARS = {"mbrl.seq": "uint16_t", "mbrl.pwm": "uint32_t"}
@@ -145,7 +176,7 @@ def block_format(block: tuple[LogVar, ...]) -> str:
     return "<" + "".join(_FMT[v.fetch] for v in block)
 
 
-for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK, HEIGHT_BLOCK):
+for _b in (APP_BLOCK, PARAM_STATE_BLOCK, PARAM_BATTERY_BLOCK, HEIGHT_BLOCK, VELOCITY_BLOCK):
     assert struct.calcsize(block_format(_b)) <= LOG_MAX_PAYLOAD, _b
 assert struct.calcsize(block_format(APP_BLOCK)) == LOG_MAX_PAYLOAD
 
@@ -234,6 +265,9 @@ class StateSample(NamedTuple):
       t_host: host ``time.monotonic()`` when the sample was received (0 if not set).
       zrange: height sensor range (m) newest when the sample was received; NaN without a
         height deck, before its first reading, or when that reading is stale or out of range.
+      vel_x, vel_y, vel_z: the onboard velocity estimate (m/s, heading frame: x forward, y
+        left, z up; :func:`decode_velocity`) newest when the sample was received; NaN where the
+        link does not log it, before its first reading, or when that reading is stale.
     """
 
     state: np.ndarray
@@ -243,6 +277,9 @@ class StateSample(NamedTuple):
     t_fw_ms: int
     t_host: float
     zrange: float = math.nan
+    vel_x: float = math.nan
+    vel_y: float = math.nan
+    vel_z: float = math.nan
 
 
 def _number(values: dict, name: str, finite: bool = True) -> float:
@@ -320,6 +357,57 @@ def decode_zrange(values: dict) -> float:
     above :data:`ZRANGE_OUTLIER_MM`). Raises :class:`PacketError` if it is not a uint16."""
     mm = _unsigned(values, "range.zrange", 16)
     return mm / 1000.0 if mm < ZRANGE_OUTLIER_MM else math.nan
+
+
+def body_to_heading(v, roll_deg, pitch_deg, inverse: bool = False, xp=np):
+    """A velocity ``v [..., 3]`` from the body frame to the heading frame (``inverse``: back).
+
+    The heading frame is the body frame with the roll and pitch taken out: the world frame
+    turned by the yaw, x forward and y left in the horizontal plane, z up (:mod:`sim.velocity`).
+    The angles are the 9-dim state's (``state[3]``, ``state[4]``, deg), ZYX Euler angles of the
+    body-to-world rotation ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:func:`sim.dynamics.
+    euler_from_quat`, which the simulated log serves as ``stabilizer.roll/pitch``): positive
+    roll lifts the left side, positive pitch lowers the nose. So::
+
+        v_heading = Rz(-yaw) R v_body = Ry(pitch) Rx(roll) v_body
+
+    and ``inverse`` applies the transpose, ``v_body = Rx(roll)^T Ry(pitch)^T v_heading``; the
+    yaw is not needed. Rx(a) turns y towards z, Ry(a) turns z towards x (right-handed).
+
+    Args:
+      v: ``[..., 3]`` m/s. roll_deg, pitch_deg: ``[...]`` (broadcast against ``v[..., 0]``).
+      inverse: heading -> body instead.
+      xp: ``numpy`` or ``jax.numpy``.
+
+    Returns:
+      ``[..., 3]`` m/s, in ``v``'s float type.
+    """
+    v = xp.asarray(v)
+    r, p = xp.deg2rad(roll_deg), xp.deg2rad(pitch_deg)
+    cr, sr, cp, sp = xp.cos(r), xp.sin(r), xp.cos(p), xp.sin(p)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    if inverse:  # Ry(pitch)^T, then Rx(roll)^T
+        x, z = cp * x - sp * z, sp * x + cp * z
+        y, z = cr * y + sr * z, -sr * y + cr * z
+    else:  # Rx(roll), then Ry(pitch)
+        y, z = cr * y - sr * z, sr * y + cr * z
+        x, z = cp * x + sp * z, -sp * x + cp * z
+    return xp.stack([x, y, z], axis=-1).astype(v.dtype)
+
+
+def decode_velocity(values: dict) -> tuple[float, float, float]:
+    """cflib's ``data`` dict of a :data:`VELOCITY_BLOCK` sample -> ``(vel_x, vel_y, vel_z)``, the
+    heading-frame velocity (m/s; :func:`body_to_heading` of the body-frame ``kalman.stateP*``
+    with the block's own roll and pitch).
+
+    Raises:
+      PacketError: a variable missing, not a number, or NaN/inf.
+    """
+    body = np.array([_number(values, v.name) for v in VELOCITY_BLOCK[:3]], np.float64)
+    roll = float(_number(values, "stabilizer.roll"))
+    pitch = float(_number(values, "stabilizer.pitch"))
+    vx, vy, vz = body_to_heading(body, roll, pitch)
+    return float(vx), float(vy), float(vz)
 
 
 def encode_log_values(block: tuple[LogVar, ...], values: dict) -> bytes:

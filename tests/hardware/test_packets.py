@@ -96,3 +96,67 @@ def test_zrange_decodes_to_metres_and_out_of_range_to_nan():
     raw = packets.encode_log_values(packets.HEIGHT_BLOCK, {"range.zrange": 812})
     assert len(raw) == 2
     assert packets.decode_zrange(packets.decode_log_values(packets.HEIGHT_BLOCK, raw)) == 0.812
+
+
+# ---- the velocity block and its frames --------------------------------------------------------
+def test_body_to_heading_by_hand():
+    """Worked out on paper: positive pitch lowers the nose, positive roll lifts the left side."""
+    s30, c30 = 0.5, math.sqrt(3) / 2
+    h = packets.body_to_heading
+    np.testing.assert_allclose(h([1.0, 0.0, 0.0], 0.0, 30.0), [c30, 0.0, -s30], atol=1e-15)
+    np.testing.assert_allclose(h([0.0, 0.0, 1.0], 0.0, 30.0), [s30, 0.0, c30], atol=1e-15)
+    np.testing.assert_allclose(h([0.0, 1.0, 0.0], 90.0, 0.0), [0.0, 0.0, 1.0], atol=1e-15)
+    # rolled 90 deg, then pitched 90 deg: body y (up after the roll) is tipped forward
+    np.testing.assert_allclose(h([0.0, 1.0, 0.0], 90.0, 90.0), [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(h([2.0, -1.0, 0.5], 0.0, 0.0), [2.0, -1.0, 0.5])
+
+
+def test_body_to_heading_is_the_state_attitude_without_its_yaw():
+    """Against the simulator's own rotation: the body-to-world matrix of the quaternion whose ZYX
+    Euler angles the 9-dim state logs (sim.dynamics, as sim/sensors.py's read_obs), with the
+    yaw turned back, takes a body-frame velocity where body_to_heading does."""
+    import jax.numpy as jnp
+
+    from sim import dynamics
+
+    rng = np.random.default_rng(0)
+    rpy = rng.uniform(-1, 1, (64, 3)) * [1.4, 1.4, 3.1]
+    q = dynamics.quat_from_euler(jnp.asarray(rpy))
+    np.testing.assert_allclose(np.asarray(dynamics.euler_from_quat(q)), rpy, atol=1e-5)
+    rot = np.asarray(dynamics.quat_to_mat(q), np.float64)
+    v = rng.normal(0, 1, (64, 3))
+    c, s = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    world = np.einsum("nij,nj->ni", rot, v)
+    heading = np.stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1],
+                        world[:, 2]], -1)  # fmt: skip
+    got = packets.body_to_heading(v, np.rad2deg(rpy[:, 0]), np.rad2deg(rpy[:, 1]))
+    np.testing.assert_allclose(got, heading, atol=1e-5)  # the float32 quaternion's precision
+
+
+def test_body_to_heading_round_trips():
+    rng = np.random.default_rng(1)
+    v = rng.normal(0, 2, (1000, 3))
+    roll, pitch = rng.uniform(-180, 180, 1000), rng.uniform(-90, 90, 1000)
+    body = packets.body_to_heading(v, roll, pitch, inverse=True)
+    assert np.abs(body - v).max() > 0.5  # it did turn them
+    np.testing.assert_allclose(packets.body_to_heading(body, roll, pitch), v, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(body, axis=-1), np.linalg.norm(v, axis=-1))
+
+
+def test_velocity_block_decodes_to_the_heading_frame():
+    """The simulated firmware's encoding (heading -> body with the sample's angles, float32 on
+    the wire) decoded by the host gives the heading-frame velocity back."""
+    assert struct.calcsize(packets.block_format(packets.VELOCITY_BLOCK)) == 20
+    heading, roll, pitch = np.array([0.31, -0.12, 0.45]), -7.25, 12.5
+    body = packets.body_to_heading(heading, roll, pitch, inverse=True)
+    names = [v.name for v in packets.VELOCITY_BLOCK]
+    raw = packets.encode_log_values(
+        packets.VELOCITY_BLOCK, dict(zip(names, [*body, roll, pitch], strict=True))
+    )
+    values = packets.decode_log_values(packets.VELOCITY_BLOCK, raw)
+    np.testing.assert_allclose(packets.decode_velocity(values), heading, atol=1e-6)
+    for bad in ({**values, "kalman.statePY": float("nan")}, {k: values[k] for k in names[1:]}):
+        with pytest.raises(packets.PacketError):
+            packets.decode_velocity(bad)
+    sample = packets.StateSample(np.zeros(9, np.float32), 3.9, 1, np.zeros(4), 0, 0.0)
+    assert math.isnan(sample.vel_x) and math.isnan(sample.vel_y) and math.isnan(sample.vel_z)
