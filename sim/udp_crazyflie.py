@@ -23,7 +23,9 @@ per mille, ``sim.latencyMs``, ``sim.linkDropAt`` ms, ...; 65535 = never), and ``
 puts the body back on the floor (faults are kept). The process exits by itself after
 ``--max-seconds``, or ``--idle-exit`` seconds without traffic.
 ``--deck zranger2|flow2`` fits a height deck: ``range.zrange`` then reads the body's height
-sensor (param ``sim.deck`` 0/1/2 changes it at run time, for the next connection).
+sensor (param ``sim.deck`` 0/1/2 changes it at run time, for the next connection); ``flow2``
+also runs the Kalman filter, whose ``kalman.statePX/PY/PZ`` then carry the body's onboard velocity
+estimate (:mod:`sim.velocity`) in the body frame (zero with the other decks, as on a Crazyflie).
 """
 
 from __future__ import annotations

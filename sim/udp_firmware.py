@@ -6,13 +6,16 @@ in): the protocol constants and the TOC type codes it announces, the motor decis
 handling, STOP latch and watchdog are its own C code, :mod:`sim.fw_core`, or where that cannot be
 built the stand-in :class:`PyCore`), the state of one log block (:class:`LogBlock`), and the
 injectable faults (:class:`Faults`) with the sim-only parameters that set them at run time
-(:data:`FAULT_PARAMS`).
+(:data:`FAULT_PARAMS`), and what the decks change: the estimator that runs (:func:`estimator`)
+and what the Kalman filter's velocity reads (:func:`kalman_velocity`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+
+import numpy as np
 
 from sim import fw_core, packets
 
@@ -84,6 +87,28 @@ FAULT_PARAMS = {
 # of sim.deck -> the firmware's deck param that reads non-zero (packets.HEIGHT_DECK_PARAMS)
 DECKS = {"none": 0, "zranger2": 1, "flow2": 2}
 DECK_PARAMS = {"deck.bcZRanger2": 1, "deck.bcFlow2": 2}
+COMPLEMENTARY_ESTIMATOR = 1
+
+
+def estimator(deck: int) -> int:
+    """The estimator the firmware runs with ``deck`` fitted (``stabilizer.estimator`` after
+    start-up): auto-selection picks the deck's required one, the Kalman filter for a Flow v2
+    deck (``flowdeck_v1v2.c``), else the complementary filter (the sim does not switch)."""
+    return packets.KALMAN_ESTIMATOR if deck == DECKS["flow2"] else COMPLEMENTARY_ESTIMATOR
+
+
+def kalman_velocity(deck: int, vel_est, roll_deg: float, pitch_deg: float):
+    """``kalman.statePX/PY/PZ`` ``[3]`` (m/s, body frame) of a body whose onboard velocity
+    estimate is ``vel_est [3]`` (m/s, heading frame: :mod:`sim.velocity`).
+
+    With the Kalman filter running (:func:`estimator`), the estimate turned into the body frame
+    with the roll and pitch (deg) the same log sample carries (:func:`sim.packets.
+    body_to_heading` inverted), so the host's conversion gives it back; with the complementary
+    filter the Kalman state is never updated and keeps its zeros, as on a Crazyflie.
+    """
+    if estimator(deck) != packets.KALMAN_ESTIMATOR:
+        return np.zeros(3)
+    return packets.body_to_heading(np.asarray(vel_est, np.float64), roll_deg, pitch_deg, True)
 
 
 def fault_due(t_rel: float | None, at: float) -> bool:

@@ -46,6 +46,13 @@ changes it at run time, seen by the next connection) sets the firmware's read-on
 as in the firmware, and reads the physics' height sensor (``physics.zrange``, m: the C
 backend's model of :mod:`sim.zranger`) with a deck and 0 without one.
 
+The Kalman filter's body-frame velocity ``kalman.statePX/PY/PZ`` (float, m/s) is always in the
+log TOC, and the estimator param ``stabilizer.estimator`` (read-only here) in the param TOC:
+with a Flow v2 deck the Kalman filter runs and they carry the physics' onboard estimate
+(``physics.vel_est``, :mod:`sim.velocity`) in the body frame, else they stay zero
+(:func:`~sim.udp_firmware.kalman_velocity`). The sim-only ``sim.velX/Y/Z`` (float) are that
+estimate in its heading frame, for tests.
+
 Faults (:class:`~sim.udp_firmware.Faults`) count from *takeoff*, the first non-zero applied PWM
 since the last ``sim.reset`` or connection; they are set at start or at run time through the
 sim-only parameters (:data:`~sim.udp_firmware.FAULT_PARAMS`), and ``sim.reset = 1`` puts the body
@@ -84,7 +91,9 @@ from sim.udp_firmware import (
     Faults,
     Firmware,
     LogBlock,
+    estimator,
     fault_due,
+    kalman_velocity,
 )
 
 
@@ -100,6 +109,9 @@ class Physics(Protocol):
     def advance(self, seconds: float) -> None: ...
     def observe(self) -> tuple[np.ndarray, float]: ...  # ([9] dataset state layout, vbat V)
     def kill_motors(self) -> None: ...
+
+    # optional, read with getattr: ``zrange`` (m, the height sensor) and ``vel_est`` ([3] m/s,
+    # the onboard velocity estimate, heading frame); absent: 0
 
 
 class SimCrazyflie:
@@ -155,6 +167,11 @@ class SimCrazyflie:
         log += [("pm.vbat", "float", lambda: s()[1])]
         log += [("stateEstimate.z", "float", self._true_z)]  # sim: true height, for tests
         log += [("range.zrange", "uint16_t", lambda: self._zrange_mm)]
+        log += [
+            (f"kalman.state{a}", "float", lambda i=i: s()[2][i])
+            for i, a in enumerate(("PX", "PY", "PZ"))
+        ]
+        log += [(f"sim.vel{a}", "float", lambda i=i: s()[3][i]) for i, a in enumerate("XYZ")]
         log += [(f"motor.m{i + 1}", "uint32_t", lambda i=i: self.pwm[i]) for i in range(4)]
         if self.fw.has_app:
             get = {
@@ -168,6 +185,7 @@ class SimCrazyflie:
         if self.fw.has_app:
             params += list(APP_PARAM_TOC)
         params += [(n, "uint8_t", PARAM_RO) for n in DECK_PARAMS]
+        params += [(packets.ESTIMATOR_PARAM, "uint8_t", PARAM_RO)]
         params += [("sim.reset", "uint8_t", 0), ("sim.deck", "uint8_t", 0)]
         params += [(n, t, 0) for n, (_, t, _) in FAULT_PARAMS.items()]
         self.param_toc = params
@@ -195,6 +213,8 @@ class SimCrazyflie:
             return NEVER if v < 0 or math.isinf(v) else int(round(v / scale + 1e-9))
         if name in DECK_PARAMS:
             return int(self.deck == DECK_PARAMS[name])
+        if name == packets.ESTIMATOR_PARAM:
+            return estimator(self.deck)
         return {
             "mbrl.wdMs": fw.wd_ms,
             "mbrl.stopped": int(fw.latched),
@@ -232,7 +252,7 @@ class SimCrazyflie:
         self.t_reset = self.t_phys = time.monotonic()
         self.t_takeoff: float | None = None
         self.injected: set[str] = set()
-        self.frozen: tuple[np.ndarray, float] | None = None
+        self.frozen: tuple | None = None
         self.physics_done_reported = False
         self._nan_sent = False
         self._zrange_mm = 0
@@ -298,7 +318,7 @@ class SimCrazyflie:
         true_state = getattr(self.physics, "true_state", None)
         return float(true_state()["pos"][2]) if true_state is not None else 0.0
 
-    def _sample_values(self) -> tuple[np.ndarray, float]:
+    def _sample_values(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
         return self._sample
 
     def _take_sample(self, now: float) -> None:
@@ -312,7 +332,9 @@ class SimCrazyflie:
         self._zrange_mm = int(min(round(z * 1000.0), 0xFFFF)) if self.deck and z is not None else 0
         if fault_due(t_rel, f.vbat_drop_at):
             vbat = f.vbat_low
-        self._sample = (obs, float(vbat))
+        est = np.asarray(getattr(self.physics, "vel_est", np.zeros(3)), np.float64)
+        # (state, vbat, kalman.statePX/PY/PZ with the sample's roll and pitch, sim.velX/Y/Z)
+        self._sample = (obs, float(vbat), kalman_velocity(self.deck, est, obs[3], obs[4]), est)
         self.frozen = self._sample
 
     # ---- I/O -------------------------------------------------------------------------------
