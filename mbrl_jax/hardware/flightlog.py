@@ -14,13 +14,15 @@ File layout (little endian)::
     header  n bytes  JSON: flight_id, uri, command_mode, control_hz, t_wall, step_format, ...
     frames  ...      [uint8 kind][uint16 len][len bytes payload][uint32 crc32(kind, len, payload)]
 
-    kind 1 STEP, payload STEP_FORMAT (128 bytes):
+    kind 1 STEP, payload STEP_FORMAT (140 bytes):
       uint32 step, uint16 seq (sent), int32 echo (seq echoed by the state, -1 unknown),
       uint8 phase (0 ramp, 1 controller), uint8 flags (bit0 new sample, bit1 missed deadline),
       float64 t_deadline, t_state, t_send (host monotonic s),
       float32 state[9], vbat, pwm_sent[4] (as applied: steps of 256), pwm_raw[4] (planner),
       pwm_logged[4] (what the firmware was applying when the state was sampled),
-      zrange (height sensor range in m with the state, NaN without a height deck)
+      zrange (height sensor range in m with the state, NaN without a height deck),
+      vel_x, vel_y, vel_z (the velocity estimate in m/s with the state, heading frame; NaN
+      where the link does not log it)
     kind 2 EVENT, payload JSON (``stop`` with reason and message, ``summary``)
 
 :func:`flight_to_dataset` turns a journal into a :class:`~mbrl_jax.data.dataset.TransitionDataset`
@@ -34,9 +36,11 @@ before the first valid reading and past the hold. The row is kept either way: a 
 observes the channel skips it (:func:`mbrl_jax.data.history.stack_history`), an IMU-only model
 trains on it.
 
-The header names its ``step_format``; journals written before the height channel (format
-:data:`STEP_FORMAT_V1`, 124-byte steps without ``zrange``) read with ``zrange`` NaN, and a format
-this code does not know is a one-line :class:`~mbrl_jax.data.dataset.DatasetFormatError`.
+The header names its ``step_format``; journals written before the velocity channels (format
+:data:`STEP_FORMAT_V2`, 128-byte steps without ``vel_*``) read with the velocities NaN, those
+written before the height channel (:data:`STEP_FORMAT_V1`, 124-byte steps without ``zrange``)
+with ``zrange`` NaN too, and a format this code does not know is a one-line
+:class:`~mbrl_jax.data.dataset.DatasetFormatError`.
 """
 
 from __future__ import annotations
@@ -57,10 +61,11 @@ from mbrl_jax.hardware.config import HardwareConfig
 
 MAGIC = b"MBRLLOG1"
 KIND_STEP, KIND_EVENT = 1, 2
-STEP_FORMAT = "<IHiBBddd9ff4f4f4ff"
-STEP_FORMAT_V1 = "<IHiBBddd9ff4f4f4f"  # before the height channel: no zrange
+STEP_FORMAT = "<IHiBBddd9ff4f4f4ff3f"
+STEP_FORMAT_V2 = "<IHiBBddd9ff4f4f4ff"  # before the velocity channels: no vel_x/vel_y/vel_z
+STEP_FORMAT_V1 = "<IHiBBddd9ff4f4f4f"  # before the height channel: no zrange either
 STEP_SIZE = struct.calcsize(STEP_FORMAT)
-_STEP_SIZES = {STEP_FORMAT: STEP_SIZE, STEP_FORMAT_V1: struct.calcsize(STEP_FORMAT_V1)}
+_STEP_SIZES = {f: struct.calcsize(f) for f in (STEP_FORMAT, STEP_FORMAT_V2, STEP_FORMAT_V1)}
 _FRAME_HEAD = struct.Struct("<BH")
 _CRC = struct.Struct("<I")
 FLAG_NEW_SAMPLE, FLAG_MISSED = 1, 2
@@ -83,6 +88,9 @@ class StepRecord(NamedTuple):
     pwm_raw: np.ndarray
     pwm_logged: np.ndarray
     zrange: float = float("nan")
+    vel_x: float = float("nan")
+    vel_y: float = float("nan")
+    vel_z: float = float("nan")
 
 
 def _encode_step(r: StepRecord) -> bytes:
@@ -102,11 +110,16 @@ def _encode_step(r: StepRecord) -> bytes:
         *np.asarray(r.pwm_raw, np.float32),
         *np.asarray(r.pwm_logged, np.float32),
         r.zrange,
+        r.vel_x,
+        r.vel_y,
+        r.vel_z,
     )
 
 
 def _decode_step(b: bytes, fmt: str = STEP_FORMAT) -> StepRecord:
+    """A step payload of format ``fmt``; the fields an older format lacks read NaN."""
     v = struct.unpack(fmt, b)
+    nan = float("nan")
     return StepRecord(
         *v[:8],
         np.array(v[8:17], np.float32),
@@ -114,7 +127,8 @@ def _decode_step(b: bytes, fmt: str = STEP_FORMAT) -> StepRecord:
         np.array(v[18:22], np.float32),
         np.array(v[22:26], np.float32),
         np.array(v[26:30], np.float32),
-        v[30] if len(v) > 30 else float("nan"),
+        *v[30:34],
+        *(nan,) * (34 - max(len(v), 30)),
     )
 
 
@@ -225,7 +239,7 @@ def _read_header(path: str, data: bytes) -> tuple[dict, int]:
     if fmt not in _STEP_SIZES:
         raise ds_lib.DatasetFormatError(
             f"{path}: flight journal step format {fmt!r} unknown (this code reads "
-            f"{STEP_FORMAT!r} and {STEP_FORMAT_V1!r}; written by a newer version?)"
+            f"{', '.join(map(repr, _STEP_SIZES))}; written by a newer version?)"
         )
     return header, start + n
 

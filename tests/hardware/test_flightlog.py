@@ -1,6 +1,7 @@
 """Flight journals: append, read back, survive truncation and corruption, export to the dataset."""
 
 import os
+import struct
 
 import numpy as np
 import pytest
@@ -192,19 +193,22 @@ def test_missing_heights_hold_as_the_loop_holds_them_and_a_height_model_trains(t
     assert len(st.rows) == 2 * (33 - 8)
 
 
-def _v1_journal(path, n):
-    """A journal as written before the height channel: 124-byte steps, no zrange."""
+def _old_journal(path, n, fmt=flightlog.STEP_FORMAT_V1, header=None):
+    """A journal as an older version wrote it, by hand: ``STEP_FORMAT_V1`` (before the height
+    channel: 124-byte steps, no zrange; its header may lack ``step_format``) or
+    ``STEP_FORMAT_V2`` (before the velocity channels: 128-byte steps ending in zrange)."""
     import json
     import struct
     import zlib
 
-    meta = json.dumps({"flight_id": 1, "step_format": flightlog.STEP_FORMAT_V1}).encode()
+    header = {"flight_id": 1, "step_format": fmt} if header is None else header
+    meta = json.dumps(header).encode()
     out = flightlog.MAGIC + struct.pack("<I", len(meta)) + meta
     for k in range(n):
         r = _rec(k, k)
+        zrange = (0.1 + 0.01 * k,) if fmt == flightlog.STEP_FORMAT_V2 else ()
         payload = struct.pack(
-            flightlog.STEP_FORMAT_V1, *r[:8], *r.state, r.vbat, *r.pwm_sent, *r.pwm_raw,
-            *r.pwm_logged,
+            fmt, *r[:8], *r.state, r.vbat, *r.pwm_sent, *r.pwm_raw, *r.pwm_logged, *zrange,
         )  # fmt: skip
         head = struct.pack("<BH", flightlog.KIND_STEP, len(payload))
         out += head + payload + struct.pack("<I", zlib.crc32(head + payload))
@@ -212,14 +216,43 @@ def _v1_journal(path, n):
         f.write(out)
 
 
-def test_journals_from_before_the_height_channel_read_with_nan(tmp_path):
+@pytest.mark.parametrize("header", [None, {"flight_id": 1}])
+def test_journals_from_before_the_height_channel_read_with_nan(tmp_path, header):
     path = str(tmp_path / "flight_0001.mbrlog")
-    _v1_journal(path, 5)
+    _old_journal(path, 5, header=header)
     fl = flightlog.read_flight(path)
     assert len(fl.steps["step"]) == 5 and not fl.truncated and fl.damaged == 0
     np.testing.assert_array_equal(fl.steps["state"][3], np.arange(9, dtype=np.float32) + 3)
-    assert np.all(np.isnan(fl.steps["zrange"]))
+    for name in ("zrange", "vel_x", "vel_y", "vel_z"):
+        assert np.all(np.isnan(fl.steps[name])), name
     assert len(flightlog.flight_to_dataset(fl)) == 4
+
+
+def test_journals_from_before_the_velocity_channels_read_with_nan(tmp_path):
+    assert struct.calcsize(flightlog.STEP_FORMAT_V2) == 128 < flightlog.STEP_SIZE == 140
+    path = str(tmp_path / "flight_0001.mbrlog")
+    _old_journal(path, 6, flightlog.STEP_FORMAT_V2)
+    fl = flightlog.read_flight(path)
+    assert len(fl.steps["step"]) == 6 and not fl.truncated and fl.damaged == 0
+    np.testing.assert_allclose(fl.steps["zrange"], 0.1 + 0.01 * np.arange(6), rtol=1e-6)
+    np.testing.assert_array_equal(fl.steps["pwm_logged"][5], np.full(4, 36352.0))
+    for name in ("vel_x", "vel_y", "vel_z"):
+        assert fl.steps[name].shape == (6,) and np.all(np.isnan(fl.steps[name])), name
+    assert len(flightlog.flight_to_dataset(fl)) == 5
+
+
+def test_the_velocity_estimate_is_journaled(tmp_path):
+    path = str(tmp_path / "flight_0000.mbrlog")
+    w = flightlog.FlightLogWriter(path, {"flight_id": 0})
+    vel = np.array([[0.1, -0.2, 0.3], [np.nan] * 3, [-1.5, 2.25, -0.125]])
+    for k, v in enumerate(vel):
+        w.step(_rec(k, k)._replace(zrange=0.5, vel_x=v[0], vel_y=v[1], vel_z=v[2]))
+    w.close()
+    fl = flightlog.read_flight(path)
+    assert fl.header["step_format"] == flightlog.STEP_FORMAT and not fl.truncated
+    got = np.stack([fl.steps["vel_x"], fl.steps["vel_y"], fl.steps["vel_z"]], -1)
+    np.testing.assert_allclose(got, vel, rtol=1e-6)  # float32, NaN where none was logged
+    np.testing.assert_allclose(fl.steps["zrange"], 0.5)
 
 
 def test_an_unknown_step_format_is_a_one_line_error(tmp_path):
@@ -228,7 +261,9 @@ def test_an_unknown_step_format_is_a_one_line_error(tmp_path):
     with open(path, "rb") as f:
         data = f.read()
     with open(path, "wb") as f:
-        f.write(data.replace(flightlog.STEP_FORMAT.encode(), b"<IHiBBddd9ff4f4f4fd"))  # same length
+        f.write(
+            data.replace(flightlog.STEP_FORMAT.encode(), b"<IHiBBddd9ff4f4f4ff3d")
+        )  # same length
     with pytest.raises(dataset.DatasetFormatError, match="step format .* unknown") as e:
         flightlog.read_flight(path)
     assert "\n" not in str(e.value)
