@@ -99,7 +99,9 @@ class TransitionDataset(NamedTuple):
       flow_x, flow_y: ``[n]`` float32, the optical flow at ``s_t`` (Flow v2 deck, counts a
         frame: the firmware's ``dpixelx`` / ``dpixely``, :mod:`sim.flow`); NaN where not logged.
       vel_x, vel_y, vel_z: ``[n]`` float32, the onboard velocity estimate at ``s_t`` (m/s,
-        heading frame: forward, left, up; :mod:`sim.velocity`); NaN where not logged.
+        heading frame: forward, left, up; :mod:`sim.velocity`, on a robot the Kalman filter's
+        ``kalman.statePX/PY/PZ`` turned into that frame, :mod:`mbrl_jax.hardware.channels`);
+        NaN where not logged.
     """
 
     states: np.ndarray

@@ -11,7 +11,15 @@ Where each comes from on the link (:data:`SOURCES`): ``zrange`` is ``range.zrang
 log block, only with a Z-ranger v2 / Flow v2 deck (:attr:`~.link.CrazyflieLink.height_on`), so
 :func:`missing_channel` names a model that asks for it on a link without one (the link refuses
 before arming, :class:`~.link.CrazyflieLink`'s ``channels``); ``vbat`` is ``pm.vbat``, logged in
-both command modes.
+both command modes; ``vel_x`` / ``vel_y`` / ``vel_z`` are the Kalman filter's velocity
+``kalman.statePX`` / ``statePY`` / ``statePZ`` of the velocity log block
+(:data:`sim.packets.VELOCITY_BLOCK`, :attr:`~.link.CrazyflieLink.velocity_on`), turned from the
+body frame into the heading frame the simulated estimate is in (:func:`sim.packets.
+body_to_heading`). The link logs them only where the firmware keeps them true
+(:func:`velocity_support`): the Kalman filter running (``stabilizer.estimator = 2``; a Flow v2
+deck selects it), a Flow v2 deck for ``vel_x`` / ``vel_y`` (without the optical flow the
+horizontal velocity only integrates the accelerometer and drifts) and a height deck for
+``vel_z``; else :func:`missing_channel` names the deck or the setting that is missing.
 
 :class:`Observer` builds each step's observation. A channel's reading that is invalid this step
 (NaN: a stale or out-of-range height, no battery sample yet) holds the last valid one of the
@@ -37,13 +45,18 @@ import numpy as np
 from mbrl_jax.data.dataset import STATE_DIM
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.hardware.safety import SafetyStop, StopReason
+from sim import packets
 from sim.packets import StateSample
 
 # extra channel -> (the StateSample field that carries it, the firmware's log variable)
 SOURCES: dict[str, tuple[str, str]] = {
     "zrange": ("zrange", "range.zrange"),
+    "vel_x": ("vel_x", "kalman.statePX"),
+    "vel_y": ("vel_y", "kalman.statePY"),
+    "vel_z": ("vel_z", "kalman.statePZ"),
     "vbat": ("vbat", "pm.vbat"),
 }
+VELOCITY = ("vel_x", "vel_y", "vel_z")
 # a resting reading of each channel, for compiling a controller before the flights (any finite
 # value would do: only the shapes are traced)
 RESTING: dict[str, float] = {
@@ -75,8 +88,55 @@ def resting_observation(channels=()) -> np.ndarray:
     return obs
 
 
+def velocity_support(channels, decks, estimator: int | None, logged: bool, found: str = "") -> str:
+    """Why the firmware cannot give the velocity channels among ``channels`` true values (the
+    clause of :func:`missing_channel`'s message, naming the fix); ``""`` when it can.
+
+    Args:
+      channels: the controller's extra channels.
+      decks: the deck params that read non-zero (:data:`sim.packets.HEIGHT_DECK_PARAMS`).
+      estimator: ``stabilizer.estimator`` as read (None: not in the firmware, not checked).
+      logged: whether the log TOC holds ``kalman.statePX`` / ``statePY`` / ``statePZ``.
+      found: the deck params as read (``deck.bcZRanger2 = 1, deck.bcFlow2 = 0``), if known.
+    """
+    vel = [c for c in VELOCITY if c in tuple(channels)]
+    xy = [c for c in vel if c != "vel_z"]
+    got = found or ", ".join(f"{d} = 0" for d in packets.HEIGHT_DECK_PARAMS if d not in decks)
+    if xy and packets.FLOW_DECK_PARAM not in tuple(decks):
+        return (
+            f"{' and '.join(xy)} need{'s' if len(xy) == 1 else ''} a Flow v2 deck ({got}): "
+            "without the optical flow the Kalman filter's kalman.statePX / statePY only "
+            "integrate the accelerometer and drift; attach one, or fly a model without vel_x "
+            "and vel_y"
+        )
+    if "vel_z" in vel and not set(decks) & set(packets.HEIGHT_DECK_PARAMS):
+        return (
+            f"vel_z needs a Z-ranger v2 or Flow v2 deck ({got}): without a height sensor the "
+            "Kalman filter's kalman.statePZ drifts; attach one, or fly a model without vel_z"
+        )
+    if vel and estimator is not None and estimator != packets.KALMAN_ESTIMATOR:
+        return (
+            f"the Kalman filter does not run ({packets.ESTIMATOR_PARAM} = {estimator}; the "
+            "complementary filter is 1), so kalman.statePX / statePY / statePZ stay at zero: "
+            f"set {packets.ESTIMATOR_PARAM}=2 (a Flow v2 deck selects it), or fly a model "
+            "without vel_x, vel_y and vel_z"
+        )
+    if vel and not logged:
+        return (
+            "the firmware's log TOC has no kalman.statePX / statePY / statePZ (the Kalman "
+            "estimator is not built in): fly a model without vel_x, vel_y and vel_z"
+        )
+    return ""
+
+
 def missing_channel(
-    channels, height_on: bool, height_sensor: str, where: str, found: str = ""
+    channels,
+    height_on: bool,
+    height_sensor: str,
+    where: str,
+    found: str = "",
+    velocity_on: bool | None = None,
+    velocity_why: str = "",
 ) -> str | None:
     """A one-line error when the model observes a channel the link does not deliver, else None.
 
@@ -86,6 +146,9 @@ def missing_channel(
       height_sensor: ``hardware.height_sensor`` (names the fix).
       where: the URI (starts the message).
       found: what the link found instead (``deck.bcZRanger2 = 0, ...``), if known.
+      velocity_on: whether the link logs the velocity block (``vel_*``); None: not known yet
+        (before connecting), not checked.
+      velocity_why: why it does not (:func:`velocity_support`), if known.
     """
     flow = [c for c in ("flow_x", "flow_y") if c in tuple(channels)]
     if flow:  # sim/flow.py models the deck; the link does not log it yet
@@ -94,13 +157,15 @@ def missing_channel(
             "extra_channels), which the hardware link does not log yet (the Flow v2 deck's "
             "motion.deltaX / motion.deltaY): fly a model without flow_x and flow_y"
         )
-    vel = [c for c in ("vel_x", "vel_y", "vel_z") if c in tuple(channels)]
-    if vel:  # sim/velocity.py models the onboard estimate; the link does not log it yet
+    vel = [c for c in VELOCITY if c in tuple(channels)]
+    if vel and velocity_on is False:
+        why = velocity_why or (
+            "this link does not log it (opened without the velocity block: open the link with "
+            "the controller's channels)"
+        )
         return (
             f"{where}: the model observes the velocity estimate ({', '.join(vel)} in its "
-            "extra_channels), which the hardware link does not log yet (the Kalman filter's "
-            "kalman.statePX / statePY / statePZ with a Flow v2 deck): fly a model without "
-            "vel_x, vel_y and vel_z"
+            f"extra_channels), but {why}"
         )
     if "zrange" not in tuple(channels) or height_on:
         return None

@@ -29,7 +29,8 @@ File layout (little endian)::
 row per pair of consecutive steps ``(s_k, a_k, s_{k+1})`` whose state at ``k+1`` is a new sample
 that answers command ``k``: it echoes ``seq_k`` (``app`` mode), or its logged PWMs equal
 ``a_k`` (``motor_power_param`` mode, no echo). A row's ``zrange`` and ``vbat`` are the readings
-a controller observing them is handed at step ``k`` (:class:`~.channels.Observer`): a NaN
+a controller observing them is handed at step ``k`` (:class:`~.channels.Observer`), and so are
+its ``vel_x`` / ``vel_y`` / ``vel_z``: a NaN
 reading holds the flight's last valid one for at most the header's ``link_timeout_s``
 (:func:`~.channels.held_readings`, timed on ``t_deadline`` as the loop does), and stays NaN
 before the first valid reading and past the hold. The row is kept either way: a model that
@@ -314,6 +315,9 @@ def flight_to_dataset(flight: Flight, require_pairing: bool = True) -> ds_lib.Tr
         timestamps=st["t_state"][i],
         vbat=held["vbat"][i],
         zrange=held["zrange"][i],
+        vel_x=held["vel_x"][i],
+        vel_y=held["vel_y"][i],
+        vel_z=held["vel_z"][i],
     )
 
 

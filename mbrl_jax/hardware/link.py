@@ -20,6 +20,17 @@ before arming, and so does a link opened for a controller whose model observes t
 (``channels`` holding ``zrange``, :mod:`.channels`; with ``off`` it raises before connecting).
 :attr:`height_deck` names the deck found, :attr:`height_on` says whether the channel is logged.
 
+The velocity channels: a link opened for a controller that observes ``vel_x`` / ``vel_y`` /
+``vel_z`` also reads ``stabilizer.estimator`` and checks the log TOC; where the firmware keeps
+the Kalman filter's velocity true (:func:`~.channels.velocity_support`: the Kalman filter
+running, a Flow v2 deck for x/y, a height deck for z) a third log block carries
+``kalman.statePX/PY/PZ`` with the roll and pitch of the same sample
+(:data:`~.packets.VELOCITY_BLOCK`, 10 ms), and every state sample carries the newest reading
+turned into the heading frame (:func:`~.packets.decode_velocity`; NaN when it is older than
+:data:`VELOCITY_STALE_S`). Elsewhere :meth:`open` raises :class:`LinkError` naming the missing
+deck or setting, before arming. :attr:`decks` lists the deck params found set,
+:attr:`velocity_on` says whether the block is logged.
+
 A log sample that does not decode (:class:`~.packets.PacketError`: a NaN, a missing variable)
 is dropped in cflib's receive thread, never raised there: :attr:`bad_samples` counts them and
 :attr:`last_bad_sample` holds the newest message (the loop's staleness check stops a flight
@@ -39,7 +50,7 @@ import time
 
 import numpy as np
 
-from mbrl_jax.hardware.channels import missing_channel
+from mbrl_jax.hardware.channels import VELOCITY, missing_channel, velocity_support
 from sim import packets
 
 logger = logging.getLogger(__name__)
@@ -49,6 +60,8 @@ logger = logging.getLogger(__name__)
 ANSWER_TIMEOUT_S = 5.0
 # a height reading older than this is not attached to a state sample (the deck samples at 40 Hz)
 HEIGHT_STALE_S = 0.1
+# a velocity reading older than this is not attached to a state sample (its block is 10 ms)
+VELOCITY_STALE_S = 0.1
 
 
 class LinkError(RuntimeError):
@@ -117,6 +130,10 @@ class CrazyflieLink:
         self.height_deck = ""
         self.height_on = False
         self._zrange, self._t_zrange = math.nan, -math.inf
+        self.decks: tuple[str, ...] = ()
+        self.estimator: int | None = None
+        self.velocity_on = False
+        self._vel, self._t_vel = (math.nan,) * 3, -math.inf
         self.bad_samples = 0
         self.last_bad_sample = ""
         self.connect_timeout_s = connect_timeout_s
@@ -169,7 +186,9 @@ class CrazyflieLink:
             raise LinkError(f"could not connect to {self.uri}: {why}")
         _stop_ping_thread(cf)
         self._check_firmware()
-        self._check_height_deck()
+        found = self._read_decks()
+        self._check_height_deck(found)
+        self._check_channels(found)
         self._maybe_arm()
         self._start_logging(LogConfig)
         return self
@@ -200,24 +219,34 @@ class CrazyflieLink:
                     raise LinkError(f"{self.uri}: parameter {name} missing from the firmware")
                 self._param_ids[name] = el.ident
 
-    def _check_height_deck(self) -> None:
-        """Finds a height deck from the firmware's deck params (their values arrive with the
-        connection); ``required`` without one closes the link and raises, before arming."""
+    def _param_int(self, name: str) -> int | None:
+        """A firmware param's value (they arrive with the connection); None if it has none."""
+        if self.cf.param.toc.get_element_by_complete_name(name) is None:
+            return None
+        try:
+            return int(self.cf.param.get_value(name))
+        except (KeyError, ValueError, TypeError):
+            return 0
+
+    def _read_decks(self) -> list[str]:
+        """Reads the deck params (:attr:`decks`: those set) and ``stabilizer.estimator``
+        (:attr:`estimator`); returns what was read, ``['deck.bcZRanger2 = 1', ...]``."""
+        found, decks = [], []
+        for name in packets.HEIGHT_DECK_PARAMS:
+            value = self._param_int(name)
+            found.append(f"{name} not in the firmware" if value is None else f"{name} = {value}")
+            if value:
+                decks.append(name)
+        self.decks = tuple(decks)
+        self.estimator = self._param_int(packets.ESTIMATOR_PARAM)
+        return found
+
+    def _check_height_deck(self, found: list[str]) -> None:
+        """Picks the height deck (the first deck param set, :data:`~.packets.HEIGHT_DECK_PARAMS`
+        order); ``required`` without one closes the link and raises, before arming."""
         if self.height_sensor == "off":
             return
-        ptoc, found = self.cf.param.toc, []
-        for name in packets.HEIGHT_DECK_PARAMS:
-            if ptoc.get_element_by_complete_name(name) is None:
-                found.append(f"{name} not in the firmware")
-                continue
-            try:
-                value = int(self.cf.param.get_value(name))
-            except (KeyError, ValueError, TypeError):
-                value = 0
-            if value:
-                self.height_deck = name
-                break
-            found.append(f"{name} = 0")
+        self.height_deck = self.decks[0] if self.decks else ""
         ltoc = self.cf.log.toc
         if self.height_deck and ltoc.get_element_by_complete_name("range.zrange") is None:
             found.append(f"{self.height_deck} set but no range.zrange log variable")
@@ -229,8 +258,19 @@ class CrazyflieLink:
                 f"{self.uri}: hardware.height_sensor=required, but no Z-ranger v2 or Flow v2 "
                 f"deck ({', '.join(found)}): attach one, or set hardware.height_sensor=auto|off"
             )
-        where, got = self.uri, ", ".join(found)
-        msg = missing_channel(self.channels, self.height_on, self.height_sensor, where, got)
+
+    def _check_channels(self, found: list[str]) -> None:
+        """Decides the velocity block (:attr:`velocity_on`) and refuses, closing the link before
+        arming, a controller that observes a channel the link cannot deliver."""
+        got, why = ", ".join(found), ""
+        if any(c in VELOCITY for c in self.channels):
+            ltoc = self.cf.log.toc
+            names = [v.name for v in packets.VELOCITY_BLOCK]
+            logged = all(ltoc.get_element_by_complete_name(n) is not None for n in names)
+            why = velocity_support(self.channels, self.decks, self.estimator, logged, got)
+            self.velocity_on = not why
+        msg = missing_channel(self.channels, self.height_on, self.height_sensor, self.uri, got,
+                              self.velocity_on, why)  # fmt: skip
         if msg:
             self._close_cf()
             raise LinkError(msg)
@@ -260,6 +300,8 @@ class CrazyflieLink:
             ]
         if self.height_on:
             blocks.append((packets.HEIGHT_BLOCK, packets.HEIGHT_PERIOD_MS, self._on_height))
+        if self.velocity_on:
+            blocks.append((packets.VELOCITY_BLOCK, packets.VELOCITY_PERIOD_MS, self._on_velocity))
         self._logconfs = []
         for block, period, cb in blocks:
             lc = LogConfig(name=f"mbrl_{len(self._logconfs)}", period_in_ms=period)
@@ -277,6 +319,9 @@ class CrazyflieLink:
     def _publish(self, sample: packets.StateSample) -> None:
         if self.height_on and sample.t_host - self._t_zrange <= HEIGHT_STALE_S:
             sample = sample._replace(zrange=self._zrange)
+        if self.velocity_on and sample.t_host - self._t_vel <= VELOCITY_STALE_S:
+            vx, vy, vz = self._vel
+            sample = sample._replace(vel_x=vx, vel_y=vy, vel_z=vz)
         with self._cond:
             self._sample = sample
             self._count += 1
@@ -316,6 +361,13 @@ class CrazyflieLink:
         except packets.PacketError as e:
             return self._bad_sample(e)
         self._t_zrange = time.monotonic()
+
+    def _on_velocity(self, ts, data, logconf) -> None:
+        try:
+            self._vel = packets.decode_velocity(data)
+        except packets.PacketError as e:
+            return self._bad_sample(e)
+        self._t_vel = time.monotonic()
 
     def newest(self) -> tuple[packets.StateSample | None, int]:
         """The newest sample and the running count of samples received."""

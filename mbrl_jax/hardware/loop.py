@@ -31,7 +31,8 @@ channel (``link.height_on``, see :mod:`.link`): with a Z-ranger/Flow deck, the l
 ``range.zrange`` gives liftoff (5 cm above the first reading of the flight) and landing (back
 within 1 cm of it: the flight stops as ``LANDED``, the simulator's "a landing is a crash"; a
 NaN reading, out of range or stale, is skipped); without one, the accelerometer estimate gives
-liftoff only. The journal records the reading of every step (NaN without the deck).
+liftoff only. The journal records the reading of every step (NaN without the deck), and the
+velocity estimate of every step (NaN where the link does not log it, :mod:`.link`).
 
 Whatever ends the flight (time up, a safety stop, an exception, a signal through the guardian),
 ``finally`` sends the stop: zero PWMs plus the firmware's stop, before anything else happens.
@@ -229,7 +230,10 @@ class _Flight:
     def __init__(self, link, controller, cfg, writer, guardian, takeoff):
         self.channels = channels = controller_channels(controller)
         self.height_on = height_on = bool(getattr(link, "height_on", False))
-        msg = missing_channel(channels, height_on, cfg.height_sensor, getattr(link, "uri", cfg.uri))
+        self.velocity_on = bool(getattr(link, "velocity_on", False))
+        where = getattr(link, "uri", cfg.uri)
+        msg = missing_channel(channels, height_on, cfg.height_sensor, where,
+                              velocity_on=self.velocity_on)  # fmt: skip
         if msg:
             raise ValueError(msg)
         self.link, self.controller, self.cfg = link, controller, cfg
@@ -336,6 +340,9 @@ class _Flight:
                 raw_arr,
                 sample.pwm,
                 zrange,
+                sample.vel_x,
+                sample.vel_y,
+                sample.vel_z,
             )  # fmt: skip
         )
         self.writer.maybe_sync(t_send)
@@ -406,6 +413,7 @@ class _Flight:
             t_liftoff=self.liftoff.t_liftoff,
             airborne_s=self.liftoff.airborne_time(t_stop),
             height_on=self.height_on,
+            velocity_on=self.velocity_on,
             bad_samples=getattr(link, "bad_samples", 0),
         )
         return stop, t_stop

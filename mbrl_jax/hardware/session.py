@@ -6,9 +6,10 @@ motors at once), resets the simulated robot between flights where ``cfg.reset_pa
 parameter (a human does it for a real one: ``between_flights``), writes one journal per flight
 (``flight_XXXX.mbrlog``) and its dataset export (``flight_XXXX.npz``), and stops the session on a
 fault that is not a normal end of a learning flight (only the angle limit is one). A controller
-whose model observes extra channels (:mod:`.channels`: the height ``zrange``) is flown with them;
-one the link cannot deliver stops the session with one line before arming (a link it opens) or
-before the first command (a link it is given).
+whose model observes extra channels (:mod:`.channels`: the height ``zrange``, the velocity
+estimate ``vel_x`` / ``vel_y`` / ``vel_z``) is flown with them; one the link cannot deliver
+stops the session with one line before arming (a link it opens) or before the first command (a
+link it is given).
 
 :class:`RadioCollector` is the learning loop's collector on a robot
 (:mod:`mbrl_jax.experiment.collectors`): a rollout's flights flown by :func:`run_flights`, read
@@ -60,10 +61,20 @@ def height_line(link: CrazyflieLink, cfg: HardwareConfig) -> str:
     )
 
 
+def velocity_line(link: CrazyflieLink) -> str:
+    """One line saying that the velocity channels are logged (the link is opened for them)."""
+    return (
+        f"velocity channels ON: kalman.statePX/PY/PZ logged every {packets.VELOCITY_PERIOD_MS} "
+        f"ms ({', '.join(link.decks)}, {packets.ESTIMATOR_PARAM} = {link.estimator}), "
+        "turned into the heading frame"
+    )
+
+
 def open_link(cfg: HardwareConfig, verbose: bool = True, channels=()) -> CrazyflieLink:
     """Opens the link ``cfg`` names (TOC cache, arming, log blocks; a required height deck that
-    is missing raises :class:`~.link.LinkError` before arming, and so does one that the extra
-    ``channels`` a controller observes need) and prints :func:`height_line`."""
+    is missing raises :class:`~.link.LinkError` before arming, and so does a deck or setting
+    that the extra ``channels`` a controller observes need) and prints :func:`height_line`
+    (and :func:`velocity_line` when the velocity block is logged)."""
     logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
     link = CrazyflieLink(
         cfg.uri,
@@ -77,6 +88,8 @@ def open_link(cfg: HardwareConfig, verbose: bool = True, channels=()) -> Crazyfl
     link.open()
     if verbose:
         print(height_line(link, cfg), flush=True)
+        if link.velocity_on:
+            print(velocity_line(link), flush=True)
     return link
 
 
@@ -135,7 +148,8 @@ def run_flights(
     channels = controller_channels(controller)
     own = link is None
     if not own:
-        msg = missing_channel(channels, link.height_on, link.height_sensor, link.uri)
+        msg = missing_channel(channels, link.height_on, link.height_sensor, link.uri,
+                              velocity_on=link.velocity_on)  # fmt: skip
         if msg:
             raise LinkError(msg)
     link = open_link(cfg, verbose, channels) if own else link
@@ -200,6 +214,7 @@ def _journal_header(
         t_wall=time.time(),
         equilibrium_pwm=list(cfg.equilibrium_pwm),
         height_deck=link.height_deck if link.height_on else "",
+        velocity_on=link.velocity_on,
         link_timeout_s=cfg.link_timeout_s,  # the channels' hold (.channels.Hold)
         **(journal_fields or {}),
     )

@@ -189,12 +189,14 @@ def hardware_config(server: SimServer, workdir: str | os.PathLike, **overrides) 
     return dataclasses.replace(HardwareConfig(), **{**base, **overrides})
 
 
-def open_link(cfg: HardwareConfig) -> CrazyflieLink:
-    """Opens a :class:`~mbrl_jax.hardware.link.CrazyflieLink` as ``cfg`` says, with no TOC cache
-    (every connection downloads the TOCs; ``mbrl_jax.hardware.session.open_link`` uses one)."""
+def open_link(cfg: HardwareConfig, channels: tuple[str, ...] = ()) -> CrazyflieLink:
+    """Opens a :class:`~mbrl_jax.hardware.link.CrazyflieLink` as ``cfg`` says, for a controller
+    observing ``channels``, with no TOC cache (every connection downloads the TOCs;
+    ``mbrl_jax.hardware.session.open_link`` uses one)."""
     link = CrazyflieLink(
-        cfg.uri, cfg.command_mode, cfg.arm, cfg.connect_timeout_s, height_sensor=cfg.height_sensor
-    )
+        cfg.uri, cfg.command_mode, cfg.arm, cfg.connect_timeout_s,
+        height_sensor=cfg.height_sensor, channels=tuple(channels),
+    )  # fmt: skip
     return link.open()
 
 

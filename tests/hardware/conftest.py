@@ -8,7 +8,9 @@ only, with that module's helpers (re-exported here) and :func:`zero_since`.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
 import warnings
 
 import pytest
@@ -35,6 +37,7 @@ __all__ = [
     "require_c_core",
     "set_faults",
     "deck_sim",
+    "fitted_deck",
     "sim",
     "zero_since",
 ]
@@ -86,3 +89,33 @@ def deck_sim(tmp_path_factory):
     require_c_core(server)
     yield server
     server.stop()
+
+
+def _write_deck(cfg, value: int) -> int:
+    """Sets the server's ``sim.deck`` to ``value`` (waits for the echo); returns the old one."""
+    link = open_link(cfg)
+    try:
+        before = int(link.cf.param.get_value("sim.deck"))
+        link.set_param("sim.deck", value)
+        t_end = time.monotonic() + 5.0
+        while link.cf.param.values["sim"]["deck"] != str(value):
+            assert time.monotonic() < t_end, "sim.deck not echoed"
+            time.sleep(0.01)
+    finally:
+        link.close()
+    return before
+
+
+@contextlib.contextmanager
+def fitted_deck(server: SimServer, workdir, deck: str):
+    """``server`` carries ``deck`` (``none``, ``zranger2``, ``flow2``) for the connections made
+    inside the block (the sim-only ``sim.deck``, seen by the next connection), and its own deck
+    again after it: a module's server serves a test that needs another deck."""
+    from sim.udp_firmware import DECKS
+
+    cfg = make_cfg(server, workdir)
+    before = _write_deck(cfg, DECKS[deck])
+    try:
+        yield
+    finally:
+        _write_deck(cfg, before)

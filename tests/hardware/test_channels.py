@@ -1,7 +1,9 @@
 """The controller's observation on hardware (:mod:`mbrl_jax.hardware.channels`): a model with
 extra channels flies the simulated Crazyflie through real cflib with the height deck
-(``--deck zranger2``), and is refused before arming without one; the hold rule of a reading
-that is invalid for a step; the wait for the first readings before a flight's first step."""
+(``--deck zranger2``), and is refused before arming without one; a model observing the
+velocity estimate is refused, naming the deck or setting, without a Flow v2 deck (its flights
+with one are ``test_link.py``'s and ``test_fly_script.py``'s); the hold rule of a reading that is
+invalid for a step; the wait for the first readings before a flight's first step."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from mbrl_jax.hardware.channels import (
     controller_channels,
     missing_channel,
     missing_readings,
+    velocity_support,
 )
 from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.pd import AttitudePD, RandomActions
@@ -30,9 +33,9 @@ CHANNELS = ["vbat", "zrange"]  # named out of state-vector order on purpose: zra
 TINY = dict(num_members=2, hidden=[32, 32])
 
 
-def _sample(zrange=math.nan, vbat=3.9, k=0):
+def _sample(zrange=math.nan, vbat=3.9, k=0, vel=(math.nan,) * 3):
     state = np.arange(9, dtype=np.float32) + k
-    return StateSample(state, vbat, -1, np.zeros(4, np.float32), 0, 0.0, zrange)
+    return StateSample(state, vbat, -1, np.zeros(4, np.float32), 0, 0.0, zrange, *vel)
 
 
 # ---- the hold rule, on decoded samples --------------------------------------------------------
@@ -50,6 +53,19 @@ def test_channels_follow_the_state_in_state_vector_order_and_hold_through_a_drop
     with pytest.raises(SafetyStop, match=r"range.zrange: none for 0.12 s") as e:
         ob(_sample(math.nan, 3.7), 0.12)  # past the hold: the flight stops
     assert e.value.reason is StopReason.STALE_STATE
+
+
+def test_the_velocity_channels_hold_and_go_stale_as_the_height_does():
+    ob = Observer(("zrange", "vel_x", "vel_y", "vel_z"), max_hold_s=0.1)
+    first = ob(_sample(0.4, vel=(0.1, -0.2, 0.3)), 0.0)
+    np.testing.assert_allclose(first[9:], [0.4, 0.1, -0.2, 0.3], rtol=1e-6)
+    held = ob(_sample(0.41, vel=(math.nan,) * 3), 0.06)  # a stale velocity block: held
+    np.testing.assert_allclose(held[9:], [0.41, 0.1, -0.2, 0.3], rtol=1e-6)
+    with pytest.raises(SafetyStop, match=r"kalman.statePX: none for 0.11 s") as e:
+        ob(_sample(0.42), 0.11)
+    assert e.value.reason is StopReason.STALE_STATE and "vel_x" in str(e.value)
+    vel = ("vel_x", "vel_y", "vel_z")
+    assert missing_readings(_sample(vel=(0.0, math.nan, 1.0)), vel) == ("kalman.statePY",)
 
 
 def test_a_channel_with_no_reading_yet_stops_the_flight():
@@ -75,10 +91,39 @@ def test_missing_channel_names_the_fix():
     flow = missing_channel(("zrange", "flow_x", "flow_y"), True, "auto", "udp://x")
     assert flow.startswith("udp://x: the model observes the optical flow (flow_x, flow_y")
     assert "motion.deltaX" in flow and "without flow_x and flow_y" in flow
-    # so is the onboard velocity estimate (sim/velocity.py)
-    vel = missing_channel(("zrange", "vel_x", "vel_y"), True, "auto", "udp://x")
-    assert vel.startswith("udp://x: the model observes the velocity estimate (vel_x, vel_y")
-    assert "kalman.statePX" in vel and "without vel_x, vel_y and vel_z" in vel
+    # the onboard velocity estimate (sim/velocity.py): delivered where the link logs it
+    drift = ("zrange", "vel_x", "vel_y", "vel_z")
+    assert missing_channel(drift, True, "auto", "u", velocity_on=True) is None
+    assert missing_channel(drift, True, "auto", "u") is None  # not known yet: checked later
+    why = velocity_support(drift, ("deck.bcZRanger2",), 1, True, "d = 1")
+    vel = missing_channel(drift, True, "auto", "udp://x", velocity_on=False, velocity_why=why)
+    assert vel.startswith(
+        "udp://x: the model observes the velocity estimate (vel_x, vel_y, vel_z in its "
+        "extra_channels), but vel_x and vel_y need a Flow v2 deck (d = 1)"
+    )
+    assert "\n" not in vel and "fly a model without vel_x and vel_y" in vel
+    plain = missing_channel(("vel_z",), True, "auto", "udp://x", velocity_on=False)
+    assert "this link does not log it" in plain and "(vel_z in its" in plain
+
+
+def test_velocity_support_names_the_deck_or_setting_that_is_missing():
+    """The firmware's Kalman velocity is true only with the filter running, the optical flow for
+    x/y and a height sensor for z; each missing piece is named with its fix."""
+    flow, z2 = ("deck.bcFlow2",), ("deck.bcZRanger2",)
+    drift, vz = ("zrange", "vel_x", "vel_y", "vel_z"), ("vel_z",)
+    assert velocity_support(drift, flow, 2, True) == ""
+    assert velocity_support(drift, flow, None, True) == ""  # no estimator param: not checked
+    assert velocity_support(("zrange", "vbat"), (), 1, False) == ""  # no velocity channel
+    assert velocity_support(vz, z2, 2, True) == ""  # the Kalman filter forced on, a Z-ranger
+    no_flow = velocity_support(("vel_y",), z2, 2, True)
+    assert no_flow.startswith("vel_y needs a Flow v2 deck (deck.bcFlow2 = 0): without the opti")
+    none = velocity_support(vz, (), 1, True)
+    assert none.startswith("vel_z needs a Z-ranger v2 or Flow v2 deck (deck.bcZRanger2 = 0, deck")
+    complementary = velocity_support(vz, z2, 1, True)
+    assert "(stabilizer.estimator = 1;" in complementary and "set stabilizer.estimator=2" in (
+        complementary
+    )
+    assert "log TOC has no kalman.statePX" in velocity_support(drift, flow, 2, False)
 
 
 # ---- the first readings of a flight -----------------------------------------------------------
@@ -245,6 +290,50 @@ def test_a_height_model_flies_with_the_height_and_battery_it_was_trained_on(deck
     assert inner.trace_count == 1  # compiled in the warm-up, at the width of the model
 
 
+class DriftPD(HeightPD):
+    """The attitude PD observing experiment=hover_drift's channels."""
+
+    channels = ("zrange", "vel_x", "vel_y", "vel_z")
+
+
+class ClimbPD(HeightPD):
+    channels = ("vel_z",)
+
+
+def _refused(server, cfg, ctrl, **kw) -> str:
+    """The one-line LinkError with which a session refuses ``ctrl``, no motor commanded."""
+    t0 = time.monotonic()
+    with pytest.raises(LinkError) as e:
+        run_flights(cfg, ctrl, 1, verbose=False, **kw)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{server.uri}: the model observes the velocity")
+    assert not [r for r in server.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
+    assert not flightlog.journals(cfg.log_dir)  # no flight was started
+    return msg
+
+
+def test_a_velocity_model_on_a_z_ranger_is_refused_before_arming(deck_sim, tmp_path):
+    """A Z-ranger v2 only (the complementary filter runs, no optical flow): hover_drift's
+    channels are refused naming the Flow v2 deck, vel_z alone naming the estimator; on a link
+    opened for other channels, before any command. (Right after a deck_sim test: it exits after
+    30 s idle.)"""
+    cfg = make_cfg(deck_sim, tmp_path)
+    drift = _refused(deck_sim, cfg, DriftPD(cfg.equilibrium_pwm))
+    assert "(vel_x, vel_y, vel_z in its extra_channels), but vel_x and vel_y need a Flow v2 " in (
+        drift
+    )
+    assert "(deck.bcZRanger2 = 1, deck.bcFlow2 = 0)" in drift and "without vel_x and vel_y" in drift
+    climb = _refused(deck_sim, cfg, ClimbPD(cfg.equilibrium_pwm))
+    assert "(stabilizer.estimator = 1;" in climb and "set stabilizer.estimator=2" in climb
+    link = open_link(cfg)  # for the 9 logged dims: no velocity block
+    try:
+        assert link.height_on and not link.velocity_on
+        given = _refused(deck_sim, cfg, DriftPD(cfg.equilibrium_pwm), link=link)
+        assert "this link does not log it" in given
+    finally:
+        link.close()
+
+
 def test_a_height_model_without_a_deck_is_refused_before_arming(sim, tmp_path):
     """The deck-less simulated Crazyflie: the session stops with one line naming the fix, on a
     link it opens (before arming) and on one it is given (before any command); with
@@ -282,3 +371,13 @@ def test_a_height_model_without_a_deck_is_refused_before_arming(sim, tmp_path):
     with pytest.raises(LinkError, match="hardware.height_sensor=off: set it to auto or required"):
         off.open()
     assert time.monotonic() - t1 < 1.0  # refused before connecting (nothing answers there)
+
+
+def test_a_velocity_model_without_a_deck_is_refused_naming_the_decks(sim, tmp_path):
+    cfg = make_cfg(sim, tmp_path)
+    drift = _refused(sim, cfg, DriftPD(cfg.equilibrium_pwm))
+    assert "vel_x and vel_y need a Flow v2 deck (deck.bcZRanger2 = 0, deck.bcFlow2 = 0)" in drift
+    climb = _refused(sim, cfg, ClimbPD(cfg.equilibrium_pwm))
+    assert "vel_z needs a Z-ranger v2 or Flow v2 deck (deck.bcZRanger2 = 0, deck.bcFlow2 = 0)" in (
+        climb
+    )

@@ -123,20 +123,46 @@ def _height_journal(path, flight_id, rng, n=40, header=None):
     w.close()
 
 
-def _observed(steps, max_hold_s):
-    """What the loop's Observer of a height model hands the controller at each journaled step
-    (NaN: it stops the flight there)."""
+def _observed(steps, max_hold_s, channel="zrange"):
+    """What the loop's Observer of a model observing ``channel`` hands the controller at each
+    journaled step (NaN: it stops the flight there)."""
     from mbrl_jax.hardware.channels import Observer
     from mbrl_jax.hardware.safety import SafetyStop
     from sim.packets import StateSample
 
-    ob, out = Observer(("zrange",), max_hold_s), []
-    for z, t, s in zip(steps["zrange"], steps["t_deadline"], steps["state"], strict=True):
+    ob, out = Observer((channel,), max_hold_s), []
+    for k, (t, s) in enumerate(zip(steps["t_deadline"], steps["state"], strict=True)):
+        sample = StateSample(s, 3.9, -1, np.zeros(4, np.float32), 0, t)
+        sample = sample._replace(**{channel: steps[channel][k]})
         try:
-            out.append(ob(StateSample(s, 3.9, -1, np.zeros(4, np.float32), 0, t, z), t)[9])
+            out.append(ob(sample, t)[9])
         except SafetyStop:
             out.append(np.nan)
     return np.array(out, np.float32)
+
+
+def test_the_velocity_estimate_is_exported_as_the_loop_observes_it(tmp_path):
+    """A journal's velocities become the dataset's vel_x / vel_y / vel_z, each NaN held as the
+    Observer of a model with that channel holds it (a hover_drift model trains on them)."""
+    path = str(tmp_path / "flight_0000.mbrlog")
+    w = flightlog.FlightLogWriter(path, {"flight_id": 0, "link_timeout_s": HOLD_S})
+    rng = np.random.default_rng(0)
+    vel = rng.normal(0, 0.3, (40, 3)).astype(np.float32)
+    vel[NAN_STEPS] = np.nan
+    for k in range(40):
+        t = T0 + k / HZ
+        r = _rec(k, k)._replace(t_deadline=t, zrange=0.3)
+        w.step(r._replace(vel_x=vel[k, 0], vel_y=vel[k, 1], vel_z=vel[k, 2]))
+    w.close()
+    fl = flightlog.read_flight(path)
+    ds = flightlog.flight_to_dataset(fl)
+    assert len(ds) == 39
+    for i, name in enumerate(("vel_x", "vel_y", "vel_z")):
+        got = getattr(ds, name)
+        np.testing.assert_array_equal(got, _observed(fl.steps, HOLD_S, name)[:39])
+        np.testing.assert_array_equal(got[10:13], np.full(3, vel[9, i]))  # held
+        np.testing.assert_array_equal(np.flatnonzero(np.isnan(got)), [0, 1, 24, 25, 26, 27])
+        np.testing.assert_array_equal(got[30:39], vel[30:39, i])
 
 
 def test_missing_heights_hold_as_the_loop_holds_them_and_a_height_model_trains(tmp_path):
