@@ -22,7 +22,7 @@ from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM
 from mbrl_jax.hardware.sim_server import SIM_EQUILIBRIUM_PWM
 from mbrl_jax.training.checkpoint import CheckpointManager
-from tests.hardware.conftest import ROOT
+from tests.hardware.conftest import ROOT, fitted_deck, zero_since
 
 TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
         "planner.num_samples=256", "planner.horizon=5"]  # fmt: skip
@@ -178,6 +178,78 @@ def test_a_required_height_deck_that_is_missing_stops_before_arming(sim, tmp_pat
     # the link was refused before arming and before any flight: no command, no journal
     assert not [r for r in sim.rows() if r[0] >= t0 and any(r[1])], "motors were commanded"
     assert not flightlog.journals(str(tmp_path / "logs"))
+
+
+DRIFT = ("zrange", "vel_x", "vel_y", "vel_z")
+
+
+def _drift_checkpoint(sim, tmp_path) -> str:
+    """A tiny experiment=hover_drift model trained on two flights flown with a Flow v2 deck (an
+    attitude PD on a link logging hover_drift's channels), saved as fly.py reads checkpoints."""
+    import jax
+
+    from mbrl_jax.hardware.pd import AttitudePD
+    from mbrl_jax.hardware.session import run_flights
+    from mbrl_jax.models.dynamics import make_dynamics
+    from mbrl_jax.training.config import TrainConfig, dynamics_spec
+    from mbrl_jax.training.fit import fit
+    from tests.hardware.conftest import make_cfg, open_link
+
+    cfg = make_cfg(sim, tmp_path / "pd", max_flight_s=1.0)
+    with fitted_deck(sim, tmp_path / "deck", "flow2"):
+        link = open_link(cfg, channels=DRIFT)
+        try:
+            run_flights(cfg, AttitudePD(cfg.equilibrium_pwm), 2, link=link, verbose=False)
+        finally:
+            link.close()
+    data = flightlog.load_flights(cfg.log_dir)
+    for c in DRIFT[1:]:  # the hardware flights' rows carry the velocity channels
+        assert np.isfinite(getattr(data, c)).mean() > 0.9, c
+    assert np.abs(data.vel_z).max() > 0.1
+    over = ["hardware=sim_udp", "experiment=hover_drift", "model.num_members=2",
+            "model.hidden=[32,32]"]  # fmt: skip
+    model_cfg = freeze(compose(over, config_name="fly")).model
+    assert model_cfg.extra_channels == DRIFT
+    model = make_dynamics(dynamics_spec(model_cfg))
+    train = TrainConfig(epochs=3, progress=False)
+    fitted = fit(model, data, train, jax.random.key(0))
+    assert fitted.num_train > 30  # rows with a full history of the velocity channels
+    path = str(tmp_path / "ck")
+    with CheckpointManager(path) as mngr:
+        mngr.save_result(0, fitted, train)
+    return path
+
+
+def test_flies_a_hover_drift_model_with_a_flow_deck_and_stops_the_motors(sim, tmp_path):
+    """experiment=hover_drift's model (``[zrange, vel_x, vel_y, vel_z]``) trained on hardware
+    flights: fly.py flies it against the simulated Crazyflie carrying a Flow v2 deck, the
+    controller observing the link's velocity estimate, and the motors are off at the end.
+    (Right after a flight: the module's simulated Crazyflie exits after 30 s idle; the training
+    between the flights and fly.py is one such gap, fly.py's start another.)"""
+    ck = _drift_checkpoint(sim, tmp_path)
+    mppi = ["planner=mppi", "planner.iterations=1", *TINY[3:]]
+    with fitted_deck(sim, tmp_path / "deck2", "flow2"):
+        p = _fly(sim, tmp_path, "experiment=hover_drift", f"fly.checkpoint={ck}", "fly.flights=1",
+                 *mppi)  # fmt: skip
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "height channel ON: deck.bcFlow2 found" in p.stdout
+    assert (
+        "velocity channels ON: kalman.statePX/PY/PZ logged every 10 ms (deck.bcFlow2, "
+        "stabilizer.estimator = 2)" in p.stdout
+    ), p.stdout[-3000:]
+    (journal,) = flightlog.journals(str(tmp_path / "logs"))
+    fl = flightlog.read_flight(journal)
+    st = fl.steps
+    assert fl.header["velocity_on"] is True and fl.stop["velocity_on"] is True
+    assert (st["phase"] == 1).sum() > 0  # the MPC flew after the takeoff ramp
+    vel = np.stack([st["vel_x"], st["vel_y"], st["vel_z"]], -1)
+    assert np.isfinite(vel).all() and np.isfinite(st["zrange"]).all()
+    rows = sim.rows()
+    t_stop = fl.stop["t_stop"]
+    assert rows[-1][1] == (0, 0, 0, 0), "motors still commanded"
+    assert zero_since(rows, fl.stop["t_trigger"]) - t_stop < 0.1
+    ds = ds_lib.load(os.path.splitext(journal)[0] + ".npz")  # the export trains a drift model
+    assert len(ds) > 0 and np.isfinite(ds.vel_x).mean() > 0.9
 
 
 @pytest.mark.parametrize("what", ["missing", "foreign"])

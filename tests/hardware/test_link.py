@@ -1,5 +1,6 @@
 """The link's height channel and its handling of log samples that do not decode, through real
-cflib against a simulated Crazyflie that carries a Z-ranger v2 deck (``--deck zranger2``).
+cflib against a simulated Crazyflie that carries a Z-ranger v2 deck (``--deck zranger2``); its
+velocity channels with a Flow v2 deck (the same server, ``sim.deck`` switched for one test).
 
 The deck-less cases (``required`` stops before arming, ``auto`` flies IMU-only and says so) fly
 ``scripts/fly.py`` in ``test_fly_script.py``, against the deck-less ``sim`` fixture.
@@ -18,8 +19,9 @@ from mbrl_jax.hardware import flightlog
 from mbrl_jax.hardware.pd import AttitudePD
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import height_line, run_flights
+from sim import packets
 from sim.config import SimConfig
-from tests.hardware.conftest import make_cfg, open_link, set_faults
+from tests.hardware.conftest import fitted_deck, make_cfg, open_link, set_faults, zero_since
 
 LEG_Z = SimConfig().leg_z  # the sensor sits this far below the COM (m, negative)
 
@@ -119,3 +121,97 @@ def test_a_log_sample_that_does_not_decode_is_dropped_and_counted(deck_sim, tmp_
     fl = flightlog.read_flight(result.journal)
     assert fl.stop["bad_samples"] == 1 and fl.stop["height_on"] is False
     assert np.all(np.isnan(fl.steps["zrange"])) and math.isfinite(fl.steps["state"].sum())
+
+
+DRIFT = ("zrange", "vel_x", "vel_y", "vel_z")  # experiment=hover_drift's extra channels
+VEL = ("vel_x", "vel_y", "vel_z")
+
+
+class DriftPD:
+    """The attitude PD, observing hover_drift's channels after the 9 logged dims; keeps them."""
+
+    channels = DRIFT
+
+    def __init__(self, equilibrium_pwm):
+        self.pd, self.seen = AttitudePD(equilibrium_pwm), []
+
+    def reset(self) -> None:
+        self.pd.reset()
+        self.seen = []
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return self.pd.act(obs[:9])
+
+
+def _estimate_log(link, out: list):
+    """Logs the sim's own heading-frame estimate (sim-only ``sim.velX/Y/Z``) and the body-frame
+    ``kalman.statePX/PY/PZ`` it serves, of one sample, every 10 ms."""
+    from cflib.crazyflie.log import LogConfig
+
+    names = ["sim.velX", "sim.velY", "sim.velZ", *(v.name for v in packets.VELOCITY_BLOCK[:3])]
+    lc = LogConfig("estimate", 10)
+    for n in names:
+        lc.add_variable(n, "float")
+    link.cf.log.add_config(lc)
+    lc.data_received_cb.add_callback(
+        lambda ts, d, _: out.append((time.monotonic(), *(d[n] for n in names)))
+    )
+    lc.start()
+    return lc
+
+
+def test_a_flow_deck_delivers_the_sims_velocity_estimate_in_the_heading_frame(deck_sim, tmp_path):
+    """With a Flow v2 deck the Kalman filter runs and the link logs kalman.statePX/PY/PZ: a flight
+    of a controller observing [zrange, vel_x, vel_y, vel_z] is handed finite velocities at every
+    step that follow the sim's estimate. The sim's ``freezeAt`` fault (0.6 s after takeoff) then
+    makes every log block serve one sample, so the link's reading and the sim's own
+    heading-frame estimate of that sample compare value for value: the body -> heading round
+    trip (sim: inverse with the sample's angles, float32 on the wire; host: forward) is exact
+    to float precision, and the body-frame values differ from it (the conversion did work)."""
+    cfg = make_cfg(deck_sim, tmp_path, max_flight_s=2.0, height_sensor="required")
+    est: list = []
+    with fitted_deck(deck_sim, tmp_path / "deck", "flow2"):
+        link = open_link(cfg, channels=DRIFT)
+        try:
+            assert link.velocity_on and link.height_on and link.height_deck == "deck.bcFlow2"
+            assert link.decks == ("deck.bcFlow2",) and link.estimator == 2
+            set_faults(link, freezeAt=600)
+            lc = _estimate_log(link, est)
+            ctrl = DriftPD(cfg.equilibrium_pwm)
+            (result,) = run_flights(cfg, ctrl, 1, link=link, verbose=False)
+            time.sleep(0.1)
+            frozen, _ = link.newest()
+            lc.stop()
+            set_faults(link)
+        finally:
+            link.close()
+    # the frozen samples stopped the flight, and the motors with it
+    assert result.reason is StopReason.FROZEN_STATE, result.message
+    assert zero_since(deck_sim.rows(), result.t_trigger) - result.t_trigger < 0.1
+    fl = flightlog.read_flight(result.journal)
+    st = fl.steps
+    vel = np.stack([st[c] for c in VEL], -1)
+    assert fl.stop["velocity_on"] is True and np.isfinite(vel).all() and len(vel) > 20
+    seen = np.stack(ctrl.seen)
+    assert seen.shape[1] == 13 and np.isfinite(seen).all()
+    flown = st["phase"] == 1  # the takeoff ramp's steps are journaled, not handed to act()
+    np.testing.assert_array_equal(seen[:, 10:], vel[flown])
+    np.testing.assert_array_equal(seen[:, 9], st["zrange"][flown])
+    # the stream: the journaled estimate follows the sim's, a 10 ms block behind at most
+    e = np.asarray(est)
+    live = st["t_state"] < e[-1, 0] - 0.05
+    for i in range(3):
+        errs = [
+            np.median(
+                np.abs(vel[live, i] - np.interp(st["t_state"][live] - lag, e[:, 0], e[:, 1 + i]))
+            )  # fmt: skip
+            for lag in np.arange(0.0, 0.041, 0.005)
+        ]
+        assert min(errs) < 0.01, (VEL[i], errs)  # ~1 mm/s at the best lag, 10 ms
+    assert np.abs(vel[:, 2]).max() > 0.1, "the body did not climb"
+    # one sample, value for value: the link's reading is the sim's estimate of it
+    heading, body = e[-1, 1:4], e[-1, 4:7]
+    got = np.array([frozen.vel_x, frozen.vel_y, frozen.vel_z])
+    np.testing.assert_allclose(got, heading, rtol=0, atol=1e-6)
+    assert np.abs(heading).max() > 0.05 and np.abs(body - heading).max() > 1e-3, (heading, body)
