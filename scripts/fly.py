@@ -25,7 +25,8 @@ Every flight is journaled in ``hardware.log_dir`` (``flight_XXXX.mbrlog`` + ``.n
 dataset format ``scripts/learn.py`` reads). Exit status: 0 when the last flight ended normally
 (airborne time up, the angle limit, a landing, or no liftoff; ``learn=true``: every rollout
 done), 130 when a signal stopped the learning loop between flights, 1 on any other safety stop or a
-link that cannot be opened (a required height deck missing included; message printed), 2 on a
+link that cannot be opened (a required height deck missing included, or a deck the model's
+channels need: the height, the velocity estimate's Flow v2 deck; message printed), 2 on a
 config error (every group is range-checked before any work: :func:`mbrl_jax.config.validate`).
 """
 

@@ -18,7 +18,9 @@
 # (model.relative_inputs), and the height terms weigh 5x more (10 cm off the target now weighs
 # like 2.2 deg of roll and pitch). Measured then, 3 seeds: R5 8.5 / 3.3 / 8.9 s (mean 6.9 s) against
 # hover_height's 4.1-5.4 s (mean 4.7 s) and the drift term alone's 5.6 s.
-# The hardware link does not log the estimate yet: fly.py refuses such a model with one line.
+# On a robot the hardware link logs the estimate with a Flow v2 deck (the Kalman filter's
+# kalman.statePX/PY/PZ, turned into the heading frame); without one fly.py refuses such a model
+# before arming with one line naming the deck.
 defaults:
   - hover_height
 experiment:
