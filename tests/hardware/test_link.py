@@ -44,14 +44,17 @@ class HopAndLand:
 
 
 def _true_height_log(link, out: list):
-    """Logs the simulated body's true COM height (sim-only ``stateEstimate.z``) every 10 ms."""
+    """Logs the simulated body's true COM height (sim-only ``stateEstimate.z``) every 10 ms, with
+    the Kalman filter's ``kalman.statePZ`` and the sim's own climb-rate estimate ``sim.velZ``."""
     from cflib.crazyflie.log import LogConfig
 
+    names = ("stateEstimate.z", "kalman.statePZ", "sim.velZ")
     lc = LogConfig("truth", 10)
-    lc.add_variable("stateEstimate.z", "float")
+    for n in names:
+        lc.add_variable(n, "float")
     link.cf.log.add_config(lc)
     lc.data_received_cb.add_callback(
-        lambda ts, d, _: out.append((time.monotonic(), d["stateEstimate.z"]))
+        lambda ts, d, _: out.append((time.monotonic(), *(d[n] for n in names)))
     )
     lc.start()
     return lc
@@ -98,6 +101,9 @@ def test_a_height_deck_is_logged_close_to_the_true_height_and_lands_the_flight(d
     # and into the dataset built from the flight, in metres
     ds = flightlog.load_flights(cfg.log_dir)
     assert len(ds) > 0 and np.isfinite(ds.zrange).all() and ds.zrange.max() > 0.2
+    # a Z-ranger alone: the complementary filter runs, the Kalman state stays zero while the
+    # body climbs (a link would refuse a velocity model here: test_channels.py)
+    assert np.abs(tz[:, 3]).max() > 0.3 and not tz[:, 2].any()
 
 
 def test_a_log_sample_that_does_not_decode_is_dropped_and_counted(deck_sim, tmp_path, caplog):
