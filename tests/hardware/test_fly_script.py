@@ -213,7 +213,10 @@ def _drift_checkpoint(sim, tmp_path) -> str:
     model = make_dynamics(dynamics_spec(model_cfg))
     train = TrainConfig(epochs=3, progress=False)
     fitted = fit(model, data, train, jax.random.key(0))
-    assert fitted.num_train > 30  # rows with a full history of the velocity channels
+    # no row lacked a channel's reading (a gap would show as 'no_vel_x', ...): the PD's repeated
+    # commands are what the pruning removes (dropped_packets)
+    assert not [k for k in fitted.prune_removed if k.startswith("no_")], fitted.prune_removed
+    assert fitted.num_train > 10
     path = str(tmp_path / "ck")
     with CheckpointManager(path) as mngr:
         mngr.save_result(0, fitted, train)
