@@ -8,6 +8,12 @@
 
 The run directory is hydra's (``outputs/<experiment>/<date>``); see
 :mod:`mbrl_jax.experiment.learn_hover` for what it holds.
+
+A resumed run keeps the config it was started with (:func:`resumed_config`): its overrides
+(hydra's ``.hydra/overrides.yaml`` in the run directory) are composed again and its
+``config.yaml`` laid over them, so ``resume_dir=...`` alone continues ``experiment=paper``. Only
+how it reports may change (:data:`RUNTIME_KEYS`); an override that would change what it
+computes is refused, naming the key.
 """
 
 from __future__ import annotations
@@ -24,6 +30,65 @@ from omegaconf import DictConfig, OmegaConf
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mbrl_jax.config import CONF_DIR, ConfigError, freeze  # noqa: E402
+
+# what a resumed run may change: how it reports, not what it computes
+RUNTIME_KEYS = ("resume", "resume_dir", "progress", "experiment.plots")
+
+
+def _flat(node, prefix: str = "") -> dict:
+    """``{dotted key: value}`` of a resolved config (lists kept whole)."""
+    out = {}
+    for k, v in node.items():
+        key = f"{prefix}{k}"
+        out.update(_flat(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def _override_key(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def resumed_config(dcfg: DictConfig, run_dir: str, task: list[str]) -> DictConfig:
+    """The config of the run in ``run_dir``, to continue it.
+
+    Its saved overrides are composed again (so each group, the planner's type included, is the
+    one it ran with), the run-time keys of this command's ``task`` overrides (:data:`RUNTIME_KEYS`)
+    are added, and the run's ``config.yaml`` is laid over the result (its values win where the
+    presets changed since). Raises ``SystemExit`` (one line) when ``task`` holds an override that
+    would change the run's config, or the run directory has no ``config.yaml``.
+    """
+    from hydra import compose
+
+    path = os.path.join(run_dir, "config.yaml")
+    if not os.path.exists(path):
+        raise SystemExit(f"error: {run_dir}: no config.yaml, cannot resume it")
+    saved_yaml = OmegaConf.load(path)
+    runtime = [o for o in task if _override_key(o) in RUNTIME_KEYS]
+    semantic = [o for o in task if _override_key(o) not in RUNTIME_KEYS]
+    ov_path = os.path.join(run_dir, ".hydra", "overrides.yaml")
+    saved_ov = list(OmegaConf.load(ov_path)) if os.path.exists(ov_path) else semantic
+    saved_ov = [o for o in saved_ov if _override_key(o) not in RUNTIME_KEYS]
+    cfg = compose(config_name="config", overrides=saved_ov + runtime)
+    try:
+        cfg = OmegaConf.merge(cfg, {k: v for k, v in saved_yaml.items() if k not in RUNTIME_KEYS})
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(runtime), {"resume_dir": run_dir})
+    except Exception as e:  # a key the schema no longer has, a value of the wrong type
+        raise SystemExit(f"error: {path} does not fit today's config schema: {e}") from None
+    if semantic:  # this command asked for something: it must be what the run already is
+        mine = _flat(OmegaConf.to_container(dcfg, resolve=True))
+        run = _flat(OmegaConf.to_container(cfg, resolve=True))
+        diff = [
+            f"{k} (run: {run.get(k)!r}, here: {mine.get(k)!r})"
+            for k in sorted(set(mine) | set(run))
+            if k not in RUNTIME_KEYS and mine.get(k) != run.get(k)
+        ]
+        if diff:
+            raise SystemExit(
+                f"error: resuming {run_dir}: this command's config differs from the run's at "
+                f"{'; '.join(diff[:4])}{' ...' if len(diff) > 4 else ''}. A resumed run keeps "
+                "its config: drop those overrides (resume_dir alone continues it)"
+            )
+    return cfg
 
 
 def latest_run(experiment_name: str, exclude: str) -> str:
@@ -42,6 +107,11 @@ def latest_run(experiment_name: str, exclude: str) -> str:
 def main(dcfg: DictConfig) -> None:
     for noisy in ("absl", "jax"):  # orbax logs every file at INFO, jax its backend probing
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    out = HydraConfig.get().runtime.output_dir
+    if dcfg.resume or dcfg.resume_dir:
+        name = dcfg.experiment.name
+        run_dir = dcfg.resume_dir or latest_run(name, out)
+        dcfg = resumed_config(dcfg, run_dir, list(HydraConfig.get().overrides.task))
     try:
         cfg = freeze(dcfg)
     except ConfigError as e:  # a value out of range: one line, before any work
@@ -49,9 +119,8 @@ def main(dcfg: DictConfig) -> None:
     from mbrl_jax.experiment.learn_hover import Experiment, StopOnSignal
 
     stop = StopOnSignal.install()  # SIGTERM too (Slurm preemption): save, then exit
-    out = HydraConfig.get().runtime.output_dir
-    resume = bool(cfg.resume or cfg.resume_dir)
-    run_dir = cfg.resume_dir or (latest_run(cfg.experiment.name, out) if cfg.resume else out)
+    resume = bool(cfg.resume_dir)
+    run_dir = cfg.resume_dir or out
     try:
         exp = Experiment(cfg, run_dir, OmegaConf.to_yaml(dcfg, resolve=True), resume=resume)
     except RuntimeError as e:

@@ -103,8 +103,18 @@ def test_resume_after_interrupt_is_bit_identical(full_run, tmp_path):
         assert json.load(f)["rollout"] < 2
     assert "resume=true" in out
 
-    p = _learn([f"resume_dir={part}", f"hydra.run.dir={tmp_path / 'resumed_hydra'}"])
+    # a different config is refused, naming the key, before any work
+    p = _learn([f"resume_dir={part}", "planner.num_samples=7"])
+    assert p.returncode != 0 and "planner.num_samples" in p.stderr, p.stderr[-2000:]
+    # the command the interrupt printed, as printed (no experiment=tiny): the run's own config
+    printed = out.split("continue with: ")[1].split()
+    assert printed[:2] == ["python", "scripts/learn.py"], printed
+    p = subprocess.run(
+        [sys.executable, LEARN, *printed[2:], f"hydra.run.dir={tmp_path / 'resumed_hydra'}"],
+        cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "tiny smoke config" in p.stdout
     assert "resuming" in p.stdout
     drop_wall = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
     assert drop_wall(_rows(part)) == drop_wall(_rows(run_dir))
