@@ -51,6 +51,18 @@ def dropped_packets(ds: TransitionDataset, min_repeats: int = 1) -> np.ndarray:
     return ~same
 
 
+def stale_states(ds: TransitionDataset) -> np.ndarray:
+    """Drops rows whose next state repeats the state exactly, on all 9 logged dims (a log packet
+    that never arrived: the host read the previous sample again).
+
+    The IMU's noise makes an exact repeat of a fresh sample all but impossible, so the row's
+    target is not one step of the dynamics but none; the history stacker then drops the ``H-1``
+    rows after it, whose inputs hold the repeat. Not a default: on the nominal sim (2% of
+    packets lost) it removes about 4 rows a drop (``benchmarks/RESULTS.md``).
+    """
+    return ~np.all(ds.next_states == ds.states, axis=1)
+
+
 def control_rate(ds: TransitionDataset) -> float | None:
     """The control rate in Hz from the timestamps of consecutive steps (median), or ``None``
     when the timestamps do not tell (all equal, e.g. a dataset built without them)."""
@@ -107,6 +119,7 @@ RULES: dict[str, Rule] = {
     "euler_jumps": euler_jumps,
     "accel_jumps": accel_jumps,
     "pwm_range": pwm_range,
+    "stale_states": stale_states,
 }
 
 # rate-independent defaults (module doc); on the authors' real 25 Hz flights they remove

@@ -55,6 +55,19 @@ def test_dropped_packets_ignores_repeat_across_a_gap():
     assert _removed(P.dropped_packets(ds)) == []
 
 
+def test_stale_states_removes_exact_repeats_only():
+    ds = _ds(n=8)
+    nxt = ds.next_states.copy()
+    nxt[2] = ds.states[2]  # the packet after step 2 never came: the old sample read again
+    nxt[5] = ds.states[5]
+    nxt[5, 0] += 1e-3  # one dim moved: a fresh sample, however close
+    ds = ds._replace(next_states=nxt)
+    assert _removed(P.stale_states(ds)) == [2]
+    assert _removed(P.stale_states(_ds())) == []
+    _, removed = P.prune(ds, {"stale_states": {}}, control_hz=50.0)
+    assert removed == {"stale_states": 1}
+
+
 def test_euler_jumps_threshold_and_yaw_wrap():
     ds = _ds(n=6)
     s, ns = ds.states.copy(), ds.next_states.copy()
