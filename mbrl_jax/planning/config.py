@@ -75,6 +75,11 @@ class PlannerConfig:
       offset_dims: the predicted state dims the offset estimate corrects (indices into the
         model's predicted state, e.g. ``[0, 1, 2, 3, 4, 5]``: rates and Euler angles); empty:
         every predicted dim. The others keep ``d = 0``.
+      stale_predict: a step whose 9 logged dims repeat the last observation exactly (a log
+        packet that never arrived: the sim's ``obs_drop_prob``, the host loop re-reading its
+        newest sample) is not taken as a new observation: the model's mean one-step prediction
+        for the action applied stands in for its predicted dims, and the offset estimate is not
+        updated (:mod:`mbrl_jax.planning.controller`). Off: the repeat is planned from as is.
     """
 
     name: str = "random_shooter"
@@ -94,6 +99,7 @@ class PlannerConfig:
     devices: int = 1
     offset_rate: float = 0.0
     offset_dims: tuple[int, ...] = ()
+    stale_predict: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,6 +27,13 @@ all when empty), ``d <- (1 - a) d + a (s_t - ŝ_t)``
 (per flight, zero at reset; steps flown open loop, e.g. the take-off ramp, are not counted).
 Every predicted step of the plan's rollout adds ``d`` (the ``offset`` of
 :class:`~mbrl_jax.planning.rollout.ModelProblem`).
+
+Stale observations (``planner.stale_predict``): an observation whose 9 logged dims equal the
+previous one's exactly carries no news (the IMU's noise never repeats; a lost log packet does,
+:func:`mbrl_jax.data.prune.stale_states`). Its predicted dims are replaced by the model's mean
+prediction ``ŝ_t + d`` made one step before (input-only channels, e.g. ``vbat``, are kept), the
+offset is not updated from it, and the next step compares against the raw repeat it saw
+(``PolicyState.raw``), so a run of lost packets is a run of predictions.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.data.dataset import STATE_DIM
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.models.dynamics import DynamicsModel, Normalizer, wrap_degrees
 from mbrl_jax.planning.base import PlannerState, PlanResult, batch_planner, p_eq_array
@@ -62,6 +70,8 @@ class PolicyState(NamedTuple):
       pred: ``[B, S]`` the model's mean prediction of the next observation for the action the
         last plan chose (used with ``offset_rate > 0``).
       has_pred: ``[B]`` bool, ``pred`` belongs to the step just before this observation.
+      raw: ``[B, 9]`` the logged dims of the last observation as received (``stale_predict``
+        compares against it).
     """
 
     params: Any
@@ -74,6 +84,7 @@ class PolicyState(NamedTuple):
     offset: jax.Array
     pred: jax.Array
     has_pred: jax.Array
+    raw: jax.Array
 
 
 class Policy(NamedTuple):
@@ -145,6 +156,8 @@ def make_policy(
     rate = float(getattr(planner_cfg, "offset_rate", 0.0))
     if not 0.0 <= rate <= 1.0:
         raise ValueError(f"planner.offset_rate must be in [0, 1] (0: off), got {rate}")
+    stale_predict = bool(getattr(planner_cfg, "stale_predict", False))
+    track = rate > 0.0 or stale_predict  # the one-step prediction is kept
     planner, rollout = make_model_planner(model, planner_cfg, cost_cfg)
     s_dim = spec.state_dim
     dims = tuple(int(i) for i in getattr(planner_cfg, "offset_dims", ()))
@@ -177,26 +190,35 @@ def make_policy(
             offset=jnp.zeros((b, s_dim), jnp.float32),
             pred=jnp.zeros((b, s_dim), jnp.float32),
             has_pred=jnp.zeros((b,), bool),
+            raw=jnp.zeros((b, STATE_DIM), jnp.float32),
         )
 
     def step(ps: PolicyState, obs, key):
         obs = obs.astype(jnp.float32)
+        fresh = ps.has_pred
+        if stale_predict:
+            logged = obs[:, :STATE_DIM]
+            stale = ps.has_pred & (ps.count > 0) & jnp.all(logged == ps.raw, axis=1)
+            fresh = ps.has_pred & ~stale
+            guess = ps.pred + ps.offset  # the corrected one-step prediction
+            held = obs.at[:, :s_dim].set(jnp.where(wrap, wrap_degrees(guess), guess))
+            obs, ps = jnp.where(stale[:, None], held, obs), ps._replace(raw=logged)
         offset = None
         if rate > 0.0:
             resid = obs[:, :s_dim] - ps.pred
             resid = jnp.where(wrap, wrap_degrees(resid), resid)
             if dims:  # the others keep d = 0
                 resid = jnp.where(jnp.asarray(corrected), resid, 0.0)
-            offset = jnp.where(
-                ps.has_pred[:, None], (1.0 - rate) * ps.offset + rate * resid, ps.offset
-            )
+            offset = jnp.where(fresh[:, None], (1.0 - rate) * ps.offset + rate * resid, ps.offset)
         ps = _observe(ps, obs)
         problem = ModelProblem(ps.params, ps.norm, ps.states, ps.past_actions, offset)
         keys = jax.random.split(key, obs.shape[0])
         planner_state, result = bplanner.plan(ps.planner, problem, keys)
-        if rate > 0.0:
+        if track:
             pred = predict(problem._replace(offset=None), result.action)
-            ps = ps._replace(offset=offset, pred=pred, has_pred=jnp.ones_like(ps.has_pred))
+            ps = ps._replace(pred=pred, has_pred=jnp.ones_like(ps.has_pred))
+        if rate > 0.0:
+            ps = ps._replace(offset=offset)
         ps = _act(ps._replace(planner=planner_state, last=result), result.action)
         return ps, result.action
 

@@ -148,3 +148,36 @@ def test_offset_rate_out_of_range_is_refused():
         make_policy(model, params, norm, RandomShooterConfig(offset_rate=1.5))
     with pytest.raises(ValueError, match="offset_dims must index the model's 9 predicted"):
         make_policy(model, params, norm, RandomShooterConfig(offset_rate=0.2, offset_dims=(9,)))
+
+
+@pytest.mark.parametrize("stale_predict", [False, True])
+def test_a_repeated_observation_is_replaced_by_the_prediction(stale_predict):
+    model, params, norm = build()
+    cfg = RandomShooterConfig(
+        num_samples=16, horizon=3, offset_rate=0.3, stale_predict=stale_predict
+    )
+    policy = make_policy(model, params, norm, cfg)
+    step = jax.jit(policy.step)
+    b = 2
+    bias = jnp.asarray([[0.5, -0.3, 0.2, 2.0, -1.5, 0.1, 8.0, -6.0, 4.0]] * b)
+    ps = policy.init(b)
+    ps = record_step(ps, jnp.zeros((b, 9)), jnp.full((b, 4), 36000.0))
+    obs = sent = jnp.zeros((b, 9))
+    for i in range(12):
+        lost = i in (6, 9, 10)  # the packet never came: the last sample again (twice at 9, 10)
+        before = ps
+        prev = ps.past_actions
+        ps, pwm = step(ps, sent if lost else obs, jax.random.key(i))
+        if lost and stale_predict:  # the corrected prediction stands in; the offset holds
+            want = before.pred + before.offset
+            np.testing.assert_allclose(ps.states[:, 0], want, rtol=1e-6, atol=1e-5)
+            np.testing.assert_array_equal(ps.offset, before.offset)
+        elif lost:  # planned from the repeat as it came, and the offset learns from it
+            np.testing.assert_array_equal(ps.states[:, 0], sent)
+            assert not np.allclose(ps.offset, before.offset)
+        else:
+            np.testing.assert_array_equal(ps.states[:, 0], obs)
+        sent = sent if lost else obs
+        acts = jnp.concatenate([pwm[:, None], prev], 1)
+        mean, _ = model.predict(params, norm, ps.states, acts)
+        obs = mean.mean(0) + bias
