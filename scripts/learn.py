@@ -10,10 +10,10 @@ The run directory is hydra's (``outputs/<experiment>/<date>``); see
 :mod:`mbrl_jax.experiment.learn_hover` for what it holds.
 
 A resumed run keeps the config it was started with (:func:`resumed_config`): its overrides
-(hydra's ``.hydra/overrides.yaml`` in the run directory) are composed again and its
+(``overrides.yaml`` in the run directory) are composed again and its
 ``config.yaml`` laid over them, so ``resume_dir=...`` alone continues ``experiment=paper``. Only
 how it reports may change (:data:`RUNTIME_KEYS`); an override that would change what it
-computes is refused, naming the key.
+computes is refused, naming the key (``experiment.num_rollouts`` may grow: a run extended).
 """
 
 from __future__ import annotations
@@ -31,8 +31,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mbrl_jax.config import CONF_DIR, ConfigError, freeze  # noqa: E402
 
-# what a resumed run may change: how it reports, not what it computes
-RUNTIME_KEYS = ("resume", "resume_dir", "progress", "experiment.plots")
+# what a resumed run may change: how it reports, and how many rollouts it runs (rollout r's
+# randomness is fold_in(seed, r): the rollouts done are what a longer run would have done)
+RUNTIME_KEYS = ("resume", "resume_dir", "progress", "experiment.plots", "experiment.num_rollouts")
+
+
+# the overrides a run was started with, written into its folder at the start (hydra's own copy,
+# .hydra/overrides.yaml, is rewritten by a resume whose hydra.run.dir is the run folder)
+OVERRIDES_FILE = "overrides.yaml"
 
 
 def _flat(node, prefix: str = "") -> dict:
@@ -65,8 +71,11 @@ def resumed_config(dcfg: DictConfig, run_dir: str, task: list[str]) -> DictConfi
     saved_yaml = OmegaConf.load(path)
     runtime = [o for o in task if _override_key(o) in RUNTIME_KEYS]
     semantic = [o for o in task if _override_key(o) not in RUNTIME_KEYS]
-    ov_path = os.path.join(run_dir, ".hydra", "overrides.yaml")
-    saved_ov = list(OmegaConf.load(ov_path)) if os.path.exists(ov_path) else semantic
+    saved_ov = semantic  # a run folder made without learn.py: this command's overrides
+    for name in (OVERRIDES_FILE, os.path.join(".hydra", "overrides.yaml")):  # ours, then hydra's
+        if os.path.exists(os.path.join(run_dir, name)):
+            saved_ov = list(OmegaConf.load(os.path.join(run_dir, name)))
+            break
     saved_ov = [o for o in saved_ov if _override_key(o) not in RUNTIME_KEYS]
     cfg = compose(config_name="config", overrides=saved_ov + runtime)
     try:
@@ -125,6 +134,9 @@ def main(dcfg: DictConfig) -> None:
         exp = Experiment(cfg, run_dir, OmegaConf.to_yaml(dcfg, resolve=True), resume=resume)
     except RuntimeError as e:
         raise SystemExit(f"error: {e}") from None
+    if not resume:
+        task = [o for o in HydraConfig.get().overrides.task if _override_key(o) not in RUNTIME_KEYS]
+        OmegaConf.save(OmegaConf.create(task), os.path.join(run_dir, OVERRIDES_FILE))
     try:
         exp.run(progress=cfg.progress, stop_requested=stop.requested)
     except KeyboardInterrupt:

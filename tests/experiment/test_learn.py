@@ -115,6 +115,7 @@ def test_resume_after_interrupt_is_bit_identical(full_run, tmp_path):
     )  # fmt: skip
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "tiny smoke config" in p.stdout
+    assert os.path.exists(os.path.join(part, "overrides.yaml"))
     assert "resuming" in p.stdout
     drop_wall = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
     assert drop_wall(_rows(part)) == drop_wall(_rows(run_dir))
@@ -127,6 +128,14 @@ def test_resume_after_interrupt_is_bit_identical(full_run, tmp_path):
 
     for x, y in zip(jax.tree.leaves(ca.params), jax.tree.leaves(cb.params), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # a finished run extended by one rollout: the only change a resume may make to it
+    p = subprocess.run(
+        [sys.executable, LEARN, f"resume_dir={part}", "experiment.num_rollouts=3",
+         "experiment.plots=false", f"hydra.run.dir={tmp_path / 'extended_hydra'}"],
+        cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert [int(r["rollout"]) for r in _rows(part)] == [0, 1, 2, 3]
 
 
 def test_refuses_to_overwrite_a_finished_run(full_run):
