@@ -9,6 +9,14 @@ counter-clockwise seen from above, so their drag torque on the body is -z; M2 an
 Mixer check: ``m1 = T - r - p - y``: more roll torque (about +x) needs more thrust on the left
 (M3, M4), more pitch torque (about +y, nose down) more on the back (M2, M3), more yaw torque (+z)
 more on M2 and M4.
+
+Attitude signs: the simulator's true and estimated attitudes are quaternions whose ZYX Euler
+angles (:func:`sim.dynamics.euler_from_quat`) have positive roll lifting the left side and
+positive pitch lowering the nose (a right-handed turn about body +y). The firmware logs
+``stabilizer.pitch`` the other way round, positive NOSE UP (``kalman_core.c``
+``kalmanCoreExternalizeState``: "pitch is inverted for legacy CF2 body coordinate system"; the
+complementary estimator's path in ``stabilizer.c`` inverts it too), and the gyro, roll and yaw as
+they are. The simulated log follows the firmware: :data:`LOG_PITCH_SIGN`.
 """
 
 from __future__ import annotations
@@ -30,6 +38,11 @@ HOME_KEY = "home"
 # rotor (x, y) signs in units of rotor_xy, and the sign of each rotor's yaw drag torque
 ROTOR_SIGNS_XY = np.array([[1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
 YAW_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])
+
+# logged pitch = LOG_PITCH_SIGN * ZYX Euler pitch: the firmware's stabilizer.pitch is positive nose
+# up, the ZYX pitch positive nose down (module docstring); roll, yaw and the gyro keep their signs
+LOG_PITCH_SIGN = -1.0
+LOG_EULER_SIGNS = np.array([1.0, LOG_PITCH_SIGN, 1.0])
 
 # termination reasons, EnvState.reason indexes this tuple
 REASONS = ("running", "angle_limit", "crash", "left_room", "time_cap", "no_liftoff")

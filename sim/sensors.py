@@ -9,10 +9,12 @@ The pipeline each physics substep (rate ``physics_hz``):
 3. every ``physics_hz / estimator_hz`` substeps, the firmware's Mahony complementary filter
    (``sensfusion6.c``, twoKp = 0.8, twoKi = 0.002) on the filtered signals.
 
-:func:`read_obs` turns a :class:`SensorState` into the paper's 9-dim state (deg/s, deg, m/s^2) and
-:func:`quantise_obs` applies the log block's encoding. The noise comes from a counter-based
-Threefry stream (:func:`random_pairs`) turned into normals by :func:`normals_from_words`. All
-functions act on one world; ``vmap`` for batches. References as in :mod:`sim.config`.
+:func:`read_obs` turns a :class:`SensorState` into the paper's 9-dim state (deg/s, deg, m/s^2) as
+the firmware logs it (pitch positive nose up: :func:`log_euler`, :data:`sim.constants.
+LOG_PITCH_SIGN`) and :func:`quantise_obs` applies the log block's encoding. The noise comes
+from a counter-based Threefry stream (:func:`random_pairs`) turned into normals by
+:func:`normals_from_words`. All functions act on one world; ``vmap`` for batches. References as
+in :mod:`sim.config`.
 """
 
 from __future__ import annotations
@@ -25,9 +27,17 @@ import numpy as np
 from flax import struct
 
 from sim.config import SimConfig, estimator_ratio
+from sim.constants import LOG_EULER_SIGNS
 from sim.dynamics import euler_from_quat, sincos
 
 DEG = 180.0 / math.pi
+
+
+def log_euler(q):
+    """``[..., 3]`` (roll, pitch, yaw) in deg of ``[..., 4]`` quaternions, as the firmware logs
+    ``stabilizer.roll/pitch/yaw``: the ZYX Euler angles of :func:`sim.dynamics.euler_from_quat`
+    with the pitch negated (positive nose up, :data:`sim.constants.LOG_PITCH_SIGN`)."""
+    return euler_from_quat(q) * (DEG * LOG_EULER_SIGNS).astype(np.float32)
 
 
 @struct.dataclass
@@ -202,8 +212,10 @@ class SensorModel:
                     or cfg.accel_vibration)  # fmt: skip
 
     def read_obs(self, s: SensorState):
-        """The 9-dim log state ``[wx, wy, wz, roll, pitch, yaw, ax, ay, az]`` (deg/s, deg, m/s²)."""
-        return jnp.concatenate([s.gyro, euler_from_quat(s.q_est) * DEG, s.acc])
+        """The 9-dim log state ``[wx, wy, wz, roll, pitch, yaw, ax, ay, az]`` (deg/s, deg, m/s²):
+        the body-frame gyro and accelerometer, and the estimate's :func:`log_euler` (pitch
+        positive nose up, as the firmware logs it, while ``wy`` is positive nose down)."""
+        return jnp.concatenate([s.gyro, log_euler(s.q_est), s.acc])
 
     def quantise_obs(self, obs):
         """Log-block encoding of ``obs [..., 9]``: all fp16, or 10-bit gyro/accel + float Euler."""

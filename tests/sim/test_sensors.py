@@ -162,3 +162,83 @@ def test_rotor_drag_is_the_configured_coefficient_times_rotor_speed():
     off = dynamics.make_params(dataclasses.replace(cfg, rotor_drag=False))
     force_off, _ = dynamics.rotor_wrench(thrust, vel, off)
     np.testing.assert_allclose(np.asarray(force_off)[:2], 0.0)
+
+
+# ---- the logged attitude's signs: the firmware's, not the ZYX angles' -------------------------
+def _angle_rate_slopes(obs, hz, live=None):
+    """``{dim: (corr, slope)}`` of the logged angle's step change (roll 3, pitch 4) against the
+    gyro (wx 0, wy 1) times the period, over ``obs [T, B, 9]``, the step pairs where ``live
+    [T - 1, B]`` (default all); the check the authors' real flights pass
+    (tests/data/test_dynamicslearn.py)."""
+    obs = np.asarray(obs, np.float64)
+    live = np.ones(obs.shape[:2], bool)[1:] if live is None else live
+    out = {}
+    for angle, rate in ((3, 0), (4, 1)):
+        d = (obs[1:, :, angle] - obs[:-1, :, angle])[live]
+        w = (0.5 * (obs[1:, :, rate] + obs[:-1, :, rate]) / hz)[live]
+        out[angle] = (np.corrcoef(d, w)[0, 1], float(d @ w / (w @ w)))
+    return out
+
+
+def test_logged_pitch_is_nose_up_against_the_gyro_as_on_a_crazyflie():
+    """Random PWMs around hover (noise, filters and the estimator on): the logged pitch falls
+    while the gyro's y (body frame, positive nose down) is positive, the roll rises with the
+    gyro's x. A real Crazyflie logs ``stabilizer.pitch`` that way (corr -0.95, slope -1.08 on
+    the authors' flights); the ZYX pitch, logged before, gave +0.97."""
+    from sim.config import hover_thrust
+    from sim.fast_env import make_env
+    from sim.pwm import hover_pwm
+    from tests.sim.conftest import in_air
+
+    hz, steps, worlds = 25.0, 12, 32
+    cfg = SimConfig(init_attitude_deg=0.0)
+    env = make_env(cfg, hz)
+    keys = jax.random.split(jax.random.key(3), worlds)
+    s0 = jax.vmap(lambda k: in_air(env.reset(k), thrust=hover_thrust(cfg)))(keys)
+    pwm = np.asarray(hover_pwm(cfg)) + np.random.default_rng(0).uniform(
+        -2500.0, 2500.0, (steps, worlds, 4)
+    )
+
+    def body(s, a):
+        s = jax.vmap(env.step)(s, a)
+        return s, (s.obs, s.done)
+
+    run = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])
+    obs, done = run(s0, jnp.asarray(pwm, jnp.float32))
+    obs, done = np.asarray(obs), np.asarray(done)
+    live = ~done[1:]  # a finished flight's state stands still
+    assert live.sum() >= steps * worlds // 2
+    got = _angle_rate_slopes(obs, hz, live)
+    assert np.abs(obs[1:, :, 4][live]).max() > 2.0  # the random PWMs did tilt it
+    corr_roll, slope_roll = got[3]
+    corr_pitch, slope_pitch = got[4]
+    assert corr_roll > 0.9 and 0.7 < slope_roll < 1.3
+    assert corr_pitch < -0.9 and -1.3 < slope_pitch < -0.7, got
+
+
+def test_c_backend_logs_the_same_signs():
+    """The MuJoCo C backend (the UDP simulated Crazyflie's physics) reads the same log state."""
+    from sim.c_env import CrazyflieC
+    from sim.config import hover_thrust
+    from sim.pwm import hover_pwm
+
+    hz = 25.0
+    cfg = SimConfig(init_attitude_deg=0.0, max_time_s=100.0)
+    rng = np.random.default_rng(1)
+    runs = []
+    for seed in range(4):
+        cf = CrazyflieC(cfg, seed=seed)
+        pos = np.asarray(cf.true_state()["pos"], np.float64) + [0.0, 0.0, 1.5]
+        cf.set_body(pos, np.array([1.0, 0.0, 0.0, 0.0]), thrust=hover_thrust(cfg))
+        obs = []
+        for _ in range(10):
+            cf.set_pwm(np.asarray(hover_pwm(cfg)) + rng.uniform(-2500.0, 2500.0, 4))
+            cf.advance(1.0 / hz)
+            obs.append(cf.observe()[0])
+            if cf.done:
+                break
+        if not cf.done:
+            runs.append(np.array(obs))
+    assert runs
+    got = _angle_rate_slopes(np.stack(runs, 1), hz)
+    assert got[3][0] > 0.9 and got[4][0] < -0.9
