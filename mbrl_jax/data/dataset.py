@@ -7,17 +7,30 @@ The simulated Crazyflie (``sim/``) and the hardware host loop (``mbrl_jax.hardwa
 State layout (9, as the Crazyflie logs it; Lambert et al. 2019, eq. 3), see ``STATE_NAMES``:
   ``[wx, wy, wz]`` gyro rates (deg/s), ``[roll, pitch, yaw]`` filtered Euler angles (deg),
   ``[ax, ay, az]`` accelerometer specific force (m/s^2; +9.81 on z at rest).
+
+Signs (:data:`PITCH_SIGN`): the gyro and accelerometer are body-frame, right-handed (x forward,
+y left, z up), so ``wy > 0`` turns the nose DOWN; roll and yaw are the ZYX Euler angles of the
+body-to-world rotation (positive roll lifts the left side); the pitch is the firmware's
+``stabilizer.pitch``, positive NOSE UP: the ZYX pitch negated ("pitch is inverted for legacy CF2
+body coordinate system", crazyflie-firmware ``kalman_core.c``). The authors' real flights show
+it (the pitch's step change against ``wy dt``: correlation -0.95, roll against ``wx dt``: +0.94),
+and the simulator logs the same (:func:`sim.sensors.log_euler`).
 Actions are the four motor PWMs ``[m1, m2, m3, m4]`` in 0..65535 (only the high byte is effective).
 Optional per-row channels: ``vbat`` (battery volts) and ``zrange`` (the height sensor, metres), NaN
 where not logged.
 
 Files are plain ``.npz`` written with ``allow_pickle=False`` and a ``schema``/``version`` field; a
 file of the wrong shape, dtype or version raises :class:`DatasetFormatError` naming the field.
+Version 1 files come from before the simulator logged the firmware's pitch: those it wrote (and
+those of the UDP simulated Crazyflie's journals) hold the pitch negated, positive nose down,
+while a real robot's hold the firmware's sign; the file cannot tell which, so :func:`load`
+refuses them unless told (``v1_source``: ``"sim"`` negates the pitch, ``"robot"`` keeps it).
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import struct
 import tempfile
@@ -26,6 +39,8 @@ import zlib
 from typing import NamedTuple
 
 import numpy as np
+
+from sim.constants import LOG_PITCH_SIGN
 
 STATE_NAMES = ("wx", "wy", "wz", "roll", "pitch", "yaw", "ax", "ay", "az")
 ACTION_NAMES = ("m1", "m2", "m3", "m4")
@@ -37,8 +52,18 @@ EULER = slice(3, 6)
 ACCEL = slice(6, 9)
 ROLL, PITCH, YAW = 3, 4, 5
 
+PITCH_SIGN = LOG_PITCH_SIGN
+"""``-1.0``: ``state[PITCH]`` (deg, positive nose up, as the firmware logs ``stabilizer.pitch``)
+is this times the ZYX Euler pitch (positive nose down, the sign of ``wy``); roll and yaw are the
+ZYX angles themselves. Code that uses the pitch geometrically (a rotation, a PD on ``wy``)
+converts with it. Defined once for the simulated log, :data:`sim.constants.LOG_PITCH_SIGN`."""
+STATE_CONVENTION = "pitch_nose_up"  # what checkpoints record of the state they were trained on
+
 SCHEMA = "mbrl_jax.transitions"
-VERSION = 1
+VERSION = 2  # 2: pitch positive nose up (PITCH_SIGN); 1: a simulator's pitch was nose down
+V1_SOURCES = ("sim", "robot")
+
+log = logging.getLogger(__name__)
 
 # field -> (dtype, trailing shape); the leading axis is the row count n
 FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
@@ -294,13 +319,22 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[:200]}" if text else type(e).__name__
 
 
-def load(path: str | os.PathLike) -> TransitionDataset:
+def load(path: str | os.PathLike, v1_source: str | None = None) -> TransitionDataset:
     """Reads a file written by :func:`save` (or by the hardware logger's export).
 
+    Args:
+      path: the ``.npz``.
+      v1_source: for a version 1 file only, where its data came from: ``"sim"`` (the simulator,
+        or a journal of the UDP simulated Crazyflie: the pitch is negated to the firmware's sign,
+        and a log line says so) or ``"robot"`` (a real Crazyflie: kept). ``None`` refuses one.
+
     Raises:
-      DatasetFormatError: the file is not a transition dataset, has another version, or a field
-        has the wrong dtype or shape; the message names the field and the file.
+      DatasetFormatError: the file is not a transition dataset, has another version (or is
+        version 1 without ``v1_source``), or a field has the wrong dtype or shape; the message
+        names the field and the file.
     """
+    if v1_source not in (None, *V1_SOURCES):
+        raise ValueError(f"v1_source {v1_source!r}: expected one of {V1_SOURCES} or None")
     path = os.fspath(path)
     try:
         npz = np.load(path, allow_pickle=False)
@@ -332,7 +366,13 @@ def load(path: str | os.PathLike) -> TransitionDataset:
             raise DatasetFormatError(
                 f"{path}: field 'version' is {version!r}, expected an integer scalar"
             )
-        if int(version) != VERSION:
+        if int(version) == 1 and v1_source is None:
+            raise DatasetFormatError(
+                f"{path}: field 'version' is 1, written before the logged pitch took the "
+                f"firmware's sign (positive nose up): a simulator's file holds it negated; load "
+                f"it with v1_source='sim' to convert it, or v1_source='robot' for a real robot's"
+            )
+        if int(version) not in (1, VERSION):
             raise DatasetFormatError(
                 f"{path}: field 'version' is {int(version)}, this code reads version {VERSION}"
             )
@@ -349,4 +389,13 @@ def load(path: str | os.PathLike) -> TransitionDataset:
         validate(ds)
     except DatasetFormatError as e:
         raise DatasetFormatError(f"{path}: {e}") from None
+    if int(version) == 1 and v1_source == "sim":
+        log.warning("%s: version 1 simulator data, pitch negated to the firmware's sign", path)
+        ds = ds._replace(states=_negate_pitch(ds.states), next_states=_negate_pitch(ds.next_states))
     return ds
+
+
+def _negate_pitch(states: np.ndarray) -> np.ndarray:
+    out = states.copy()
+    out[:, PITCH] = -out[:, PITCH]
+    return out

@@ -95,8 +95,36 @@ def test_wrong_version_names_the_field(tmp_path):
     arrays = _fields(_ds())
     arrays["version"] = np.array(D.VERSION + 1)
     _write_npz(tmp_path / "v.npz", **arrays)
-    with pytest.raises(D.DatasetFormatError, match="field 'version' is 2"):
+    with pytest.raises(D.DatasetFormatError, match=f"field 'version' is {D.VERSION + 1}"):
         D.load(tmp_path / "v.npz")
+
+
+def test_version_1_is_refused_unless_its_source_is_named(tmp_path, caplog):
+    """Version 1 predates the firmware's pitch sign in the simulated log: refused in one line;
+    ``v1_source='sim'`` negates the pitch of states and next states (and says so), ``'robot'``
+    keeps a real Crazyflie's."""
+    ds = _ds()
+    arrays = {**_fields(ds), "version": np.array(1)}
+    _write_npz(tmp_path / "v1.npz", **arrays)
+    with pytest.raises(D.DatasetFormatError) as e:
+        D.load(tmp_path / "v1.npz")
+    msg = str(e.value)
+    assert "\n" not in msg and "field 'version' is 1" in msg and "v1_source='sim'" in msg
+    with caplog.at_level("WARNING", logger=D.__name__):
+        sim = D.load(tmp_path / "v1.npz", v1_source="sim")
+    assert "pitch negated" in caplog.text
+    others = [i for i in range(9) if i != D.PITCH]
+    for got, old in ((sim.states, ds.states), (sim.next_states, ds.next_states)):
+        np.testing.assert_array_equal(got[:, D.PITCH], -old[:, D.PITCH])
+        np.testing.assert_array_equal(got[:, others], old[:, others])
+    np.testing.assert_array_equal(sim.actions, ds.actions)
+    robot = D.load(tmp_path / "v1.npz", v1_source="robot")
+    assert robot.fingerprint() == ds.fingerprint()
+    # a current file is never converted, and an unknown source is an error
+    D.save(tmp_path / "v2.npz", ds)
+    assert D.load(tmp_path / "v2.npz", v1_source="sim").fingerprint() == ds.fingerprint()
+    with pytest.raises(ValueError, match="v1_source"):
+        D.load(tmp_path / "v2.npz", v1_source="real")
 
 
 def test_foreign_npz_and_missing_fields(tmp_path):

@@ -164,3 +164,21 @@ def test_whole_real_file():
     assert 80 <= rep.gaps <= 110  # "about a hundred places" (README)
     assert rep.history_agreement["state_1tx"] == 1.0  # _1tx repeats _0tx
     assert 0.5 < rep.history_agreement["state_2tx"] < 0.95
+
+
+def test_real_pitch_is_nose_up_against_the_gyro():
+    """The real Crazyflie's ``stabilizer.pitch`` falls while its gyro's y (body frame, positive
+    nose down) is positive, and its roll rises with the gyro's x: the sign convention of
+    :data:`mbrl_jax.data.dataset.PITCH_SIGN`, imported as logged (no flip), and the one the
+    simulated log follows (tests/sim/test_sensors.py). Measured: pitch -0.95 (slope -1.09), roll
+    +0.94 (slope +1.13)."""
+    ds, _ = import_csv(REAL)
+    dt = 1.0 / 25.0
+    got = {}
+    for angle, rate in ((D.ROLL, 0), (D.PITCH, 1)):
+        d = ds.next_states[:, angle] - ds.states[:, angle]
+        w = 0.5 * (ds.states[:, rate] + ds.next_states[:, rate]) * dt  # the step's mean rate
+        got[angle] = (np.corrcoef(d, w)[0, 1], float(d @ w / (w @ w)))
+    assert got[D.ROLL][0] > 0.9 and 0.8 < got[D.ROLL][1] < 1.4, got
+    assert got[D.PITCH][0] < -0.9 and -1.4 < got[D.PITCH][1] < -0.8, got
+    assert D.PITCH_SIGN == -1.0  # logged pitch = -(ZYX pitch, positive nose down)
