@@ -138,7 +138,8 @@ def pd_random_flight_policy(
 
     Per step, per motor, uniform on the 256 grid in ``c ± sigma`` where ``c`` is the command of
     :class:`mbrl_jax.hardware.pd.AttitudePD` (``p_eq`` plus the mixed torques
-    ``-kp roll - kd wx``, ``-kp pitch - kd wy``, ``-kd_yaw wz``, each clipped to ``±limit``) for
+    ``-kp roll - kd wx``, ``+kp pitch - kd wy`` (the logged pitch is positive nose up, ``wy``
+    nose down), ``-kd_yaw wz``, each clipped to ``±limit``) for
     the observed ``[B, 9]`` state. ``sigma = 0`` flies the PD alone. Equal arguments give the
     same (compiled) policy.
     """

@@ -4,8 +4,9 @@ The simulator knows the body's height; a Crazyflie without a height deck does no
 is estimated from the IMU the log block already carries:
 
 * the accelerometer's specific force ``f`` (body frame, m/s^2) is turned to the world vertical
-  with the logged roll and pitch: ``f_z = -sin(pitch) fx + sin(roll) cos(pitch) fy +
-  cos(roll) cos(pitch) fz``;
+  with the logged roll and pitch: ``f_z = -sin(θ) fx + sin(roll) cos(θ) fy + cos(roll) cos(θ)
+  fz``, ``θ = PITCH_SIGN pitch`` the ZYX (nose-down) pitch of the firmware's nose-up logged one
+  (:data:`mbrl_jax.data.dataset.PITCH_SIGN`), so ``f_z = sin(pitch) fx + ...``;
 * the first sample of a flight (motors spinning up, the body on its legs) calibrates gravity as
   the accelerometer reads it, ``g0 = f_z(0)``, which also removes a constant bias;
 * ``a = f_z - g0`` is integrated twice from rest; the floor holds the body, so the estimated
@@ -32,6 +33,8 @@ not passed: the height detector keeps its state rather than fall back to the IMU
 from __future__ import annotations
 
 import math
+
+from mbrl_jax.data.dataset import PITCH_SIGN
 
 G = 9.81
 
@@ -62,7 +65,8 @@ class LiftoffDetector:
     @staticmethod
     def vertical_specific_force(obs) -> float:
         """World-vertical component (m/s^2) of the accelerometer reading of ``obs [9]``."""
-        roll, pitch = math.radians(float(obs[3])), math.radians(float(obs[4]))
+        roll = math.radians(float(obs[3]))
+        pitch = PITCH_SIGN * math.radians(float(obs[4]))  # ZYX, positive nose down
         fx, fy, fz = float(obs[6]), float(obs[7]), float(obs[8])
         cp = math.cos(pitch)
         return -math.sin(pitch) * fx + math.sin(roll) * cp * fy + math.cos(roll) * cp * fz

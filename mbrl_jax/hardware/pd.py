@@ -7,14 +7,18 @@ is what the connect / take off / hover / stop tests fly, and gives a baseline on
 Conventions (``sim/config.py``, firmware ``power_distribution_quadrotor.c``): body x forward,
 y left, z up; motors M1 front-right, M2 back-right, M3 back-left, M4 front-left; a torque about
 +x (``r``), +y (``p``), +z (``y``) in PWM units is mixed as
-``m1 = T - r - p - y, m2 = T - r + p + y, m3 = T + r + p - y, m4 = T + r - p + y``; roll and
-pitch are ZYX Euler angles (positive roll: left side up; positive pitch: nose down).
+``m1 = T - r - p - y, m2 = T - r + p + y, m3 = T + r + p - y, m4 = T + r - p + y``. The gyro is
+body-frame (positive ``wy``: nose down); the roll is the ZYX Euler angle (positive: left side
+up); the logged pitch is the firmware's ``stabilizer.pitch``, positive NOSE UP
+(:data:`mbrl_jax.data.dataset.PITCH_SIGN`), so the nose-down angle the ``p`` torque corrects is
+``PITCH_SIGN * pitch``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from mbrl_jax.data.dataset import PITCH_SIGN
 from sim.pwm import sampling_box
 
 MIX = np.array(
@@ -24,11 +28,13 @@ MIX = np.array(
 
 def pd_command(obs, equilibrium_pwm, kp: float, kd: float, kd_yaw: float, limit: float, xp=np):
     """The attitude PD's PWMs ``[..., 4]`` for observations ``obs [..., 9]`` (deg/s, deg):
-    ``equilibrium_pwm`` plus the mixed torques ``-kp roll - kd wx``, ``-kp pitch - kd wy``,
-    ``-kd_yaw wz``, each clipped to ``±limit``. ``xp``: ``numpy`` (the host loop's
+    ``equilibrium_pwm`` plus the mixed torques ``-kp roll - kd wx``, ``-kp θ - kd wy`` (``θ =
+    PITCH_SIGN pitch``, the nose-down pitch of ``wy``'s sign: ``+kp pitch``), ``-kd_yaw wz``,
+    each clipped to ``±limit``. ``xp``: ``numpy`` (the host loop's
     :class:`AttitudePD`) or ``jax.numpy`` (batched simulated flights), one rule for both."""
     wx, wy, wz, roll, pitch = (obs[..., i] for i in range(5))
-    torque = xp.stack([-kp * roll - kd * wx, -kp * pitch - kd * wy, -kd_yaw * wz], axis=-1)
+    nose_down = PITCH_SIGN * pitch
+    torque = xp.stack([-kp * roll - kd * wx, -kp * nose_down - kd * wy, -kd_yaw * wz], axis=-1)
     return equilibrium_pwm + xp.clip(torque, -limit, limit) @ MIX.T
 
 

@@ -79,3 +79,17 @@ def test_a_height_reading_gives_liftoff_and_landing():
     assert det.t_liftoff == pytest.approx(t_true)
     assert max(heights) > 0.1 and t_land is not None and t_land > t_true
     assert heights[int(round(t_land * HZ)) - 1] < 0.01  # landed means on the floor
+
+
+def test_vertical_specific_force_reads_the_firmware_pitch():
+    """Worked by hand: a body at rest pitched 20 deg NOSE UP (logged pitch +20, the firmware's
+    sign) has its x axis tipped up, so its accelerometer reads ``g (sin 20, 0, cos 20)``; rolled
+    20 deg left side up, ``g (0, sin 20, cos 20)``. Either way the world vertical is ``g``."""
+    g, a = 9.81, np.radians(20.0)
+    nose_up = np.array([0, 0, 0, 0.0, 20.0, 0, g * np.sin(a), 0.0, g * np.cos(a)])
+    left_up = np.array([0, 0, 0, 20.0, 0.0, 0, 0.0, g * np.sin(a), g * np.cos(a)])
+    for obs in (nose_up, left_up):
+        assert LiftoffDetector.vertical_specific_force(obs) == pytest.approx(g, abs=1e-9)
+    # the other pitch sign is another tilt: 40 deg between the body's z and the vertical
+    nose_down = nose_up * np.array([1, 1, 1, 1, -1, 1, 1, 1, 1])
+    assert LiftoffDetector.vertical_specific_force(nose_down) == pytest.approx(g * np.cos(2 * a))
