@@ -80,6 +80,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sim.constants import LOG_PITCH_SIGN
 from sim.pwm import quantize
 
 G = 9.81  # firmware GRAVITY_MAGNITUDE: acc.* is logged in g
@@ -364,18 +365,21 @@ def body_to_heading(v, roll_deg, pitch_deg, inverse: bool = False, xp=np):
 
     The heading frame is the body frame with the roll and pitch taken out: the world frame
     turned by the yaw, x forward and y left in the horizontal plane, z up (:mod:`sim.velocity`).
-    The angles are the 9-dim state's (``state[3]``, ``state[4]``, deg), ZYX Euler angles of the
-    body-to-world rotation ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:func:`sim.dynamics.
-    euler_from_quat`, which the simulated log serves as ``stabilizer.roll/pitch``): positive
-    roll lifts the left side, positive pitch lowers the nose. So::
+    The angles are the logged ones (``stabilizer.roll/pitch``, the 9-dim state's ``state[3]``,
+    ``state[4]``, deg), as the firmware logs them: the roll is the ZYX Euler angle ``φ`` of the
+    body-to-world rotation ``R = Rz(yaw) Ry(θ) Rx(φ)`` (:func:`sim.dynamics.euler_from_quat`;
+    positive lifts the left side), the pitch is positive NOSE UP, the ZYX ``θ`` negated
+    (``θ = LOG_PITCH_SIGN · pitch``, :data:`sim.constants.LOG_PITCH_SIGN`; ``θ > 0`` lowers the
+    nose). So::
 
-        v_heading = Rz(-yaw) R v_body = Ry(pitch) Rx(roll) v_body
+        v_heading = Rz(-yaw) R v_body = Ry(θ) Rx(φ) v_body
 
-    and ``inverse`` applies the transpose, ``v_body = Rx(roll)^T Ry(pitch)^T v_heading``; the
-    yaw is not needed. Rx(a) turns y towards z, Ry(a) turns z towards x (right-handed).
+    and ``inverse`` applies the transpose, ``v_body = Rx(φ)^T Ry(θ)^T v_heading``; the yaw is
+    not needed. Rx(a) turns y towards z, Ry(a) turns z towards x (right-handed).
 
     Args:
-      v: ``[..., 3]`` m/s. roll_deg, pitch_deg: ``[...]`` (broadcast against ``v[..., 0]``).
+      v: ``[..., 3]`` m/s. roll_deg, pitch_deg: ``[...]`` logged (broadcast against
+        ``v[..., 0]``).
       inverse: heading -> body instead.
       xp: ``numpy`` or ``jax.numpy``.
 
@@ -383,13 +387,13 @@ def body_to_heading(v, roll_deg, pitch_deg, inverse: bool = False, xp=np):
       ``[..., 3]`` m/s, in ``v``'s float type.
     """
     v = xp.asarray(v)
-    r, p = xp.deg2rad(roll_deg), xp.deg2rad(pitch_deg)
+    r, p = xp.deg2rad(roll_deg), LOG_PITCH_SIGN * xp.deg2rad(pitch_deg)  # p: ZYX θ
     cr, sr, cp, sp = xp.cos(r), xp.sin(r), xp.cos(p), xp.sin(p)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    if inverse:  # Ry(pitch)^T, then Rx(roll)^T
+    if inverse:  # Ry(θ)^T, then Rx(φ)^T
         x, z = cp * x - sp * z, sp * x + cp * z
         y, z = cr * y + sr * z, -sr * y + cr * z
-    else:  # Rx(roll), then Ry(pitch)
+    else:  # Rx(φ), then Ry(θ)
         y, z = cr * y - sr * z, sr * y + cr * z
         x, z = cp * x + sp * z, -sp * x + cp * z
     return xp.stack([x, y, z], axis=-1).astype(v.dtype)

@@ -100,24 +100,29 @@ def test_zrange_decodes_to_metres_and_out_of_range_to_nan():
 
 # ---- the velocity block and its frames --------------------------------------------------------
 def test_body_to_heading_by_hand():
-    """Worked out on paper: positive pitch lowers the nose, positive roll lifts the left side."""
+    """Worked out on paper, in the firmware's signs: positive logged pitch RAISES the nose
+    (``stabilizer.pitch``), positive roll lifts the left side."""
     s30, c30 = 0.5, math.sqrt(3) / 2
     h = packets.body_to_heading
-    np.testing.assert_allclose(h([1.0, 0.0, 0.0], 0.0, 30.0), [c30, 0.0, -s30], atol=1e-15)
-    np.testing.assert_allclose(h([0.0, 0.0, 1.0], 0.0, 30.0), [s30, 0.0, c30], atol=1e-15)
+    # nose up 30 deg: flying along the body's x climbs, its z axis leans back
+    np.testing.assert_allclose(h([1.0, 0.0, 0.0], 0.0, 30.0), [c30, 0.0, s30], atol=1e-15)
+    np.testing.assert_allclose(h([0.0, 0.0, 1.0], 0.0, 30.0), [-s30, 0.0, c30], atol=1e-15)
+    np.testing.assert_allclose(h([1.0, 0.0, 0.0], 0.0, -30.0), [c30, 0.0, -s30], atol=1e-15)
     np.testing.assert_allclose(h([0.0, 1.0, 0.0], 90.0, 0.0), [0.0, 0.0, 1.0], atol=1e-15)
-    # rolled 90 deg, then pitched 90 deg: body y (up after the roll) is tipped forward
-    np.testing.assert_allclose(h([0.0, 1.0, 0.0], 90.0, 90.0), [1.0, 0.0, 0.0], atol=1e-15)
+    # rolled 90 deg, then nose down 90 deg: body y (up after the roll) is tipped forward
+    np.testing.assert_allclose(h([0.0, 1.0, 0.0], 90.0, -90.0), [1.0, 0.0, 0.0], atol=1e-15)
     np.testing.assert_allclose(h([2.0, -1.0, 0.5], 0.0, 0.0), [2.0, -1.0, 0.5])
 
 
 def test_body_to_heading_is_the_state_attitude_without_its_yaw():
-    """Against the simulator's own rotation: the body-to-world matrix of the quaternion whose ZYX
-    Euler angles the 9-dim state logs (sim.dynamics, as sim/sensors.py's read_obs), with the
-    yaw turned back, takes a body-frame velocity where body_to_heading does."""
+    """Against the simulator's own rotation: the body-to-world matrix of the quaternion whose
+    logged angles the 9-dim state holds (sim.sensors.log_euler, as read_obs: the ZYX angles with
+    the pitch negated), with the yaw turned back, takes a body-frame velocity where
+    body_to_heading of those logged angles does."""
     import jax.numpy as jnp
 
     from sim import dynamics
+    from sim.sensors import log_euler
 
     rng = np.random.default_rng(0)
     rpy = rng.uniform(-1, 1, (64, 3)) * [1.4, 1.4, 3.1]
@@ -129,7 +134,9 @@ def test_body_to_heading_is_the_state_attitude_without_its_yaw():
     world = np.einsum("nij,nj->ni", rot, v)
     heading = np.stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1],
                         world[:, 2]], -1)  # fmt: skip
-    got = packets.body_to_heading(v, np.rad2deg(rpy[:, 0]), np.rad2deg(rpy[:, 1]))
+    logged = np.asarray(log_euler(q), np.float64)
+    np.testing.assert_allclose(logged[:, 1], -np.rad2deg(rpy[:, 1]), atol=1e-3)
+    got = packets.body_to_heading(v, logged[:, 0], logged[:, 1])
     np.testing.assert_allclose(got, heading, atol=1e-5)  # the float32 quaternion's precision
 
 

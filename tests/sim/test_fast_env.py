@@ -75,9 +75,12 @@ def test_one_motor_step_turns_body_as_the_firmware_mixer():
     np.testing.assert_array_equal(np.sign(omega), mixer)
     gyro = np.asarray(states.obs[:, -1, 0:3])
     np.testing.assert_array_equal(np.sign(gyro), mixer)
-    # roll/pitch angles follow (yaw slower): M1 front-right up -> roll < 0 and nose up (pitch < 0)
+    # roll/pitch angles follow (yaw slower): M1 front-right up -> roll < 0 and nose up (ZYX
+    # pitch < 0); the log's pitch is the firmware's, positive nose up (sim.constants)
     rpy = np.asarray(dyn.euler_from_quat(states.quat[:, -1]))
     np.testing.assert_array_equal(np.sign(rpy[:, :2]), mixer[:, :2])
+    logged = np.asarray(states.obs[:, -1, 3:5])
+    np.testing.assert_array_equal(np.sign(logged), mixer[:, :2] * [1, -1])
 
 
 def test_motor_lag_time_constant_from_step():
