@@ -220,6 +220,7 @@ def fly_mpc(cfg, model, params, norm, num: int, seed: int) -> dict:
     q = np.asarray(traj.quat)
     rpy = np.asarray(jax.vmap(dyn.euler_from_quat)(jnp.asarray(q.reshape(-1, 4)))) * DEG
     rpy = rpy.reshape(q.shape[:-1] + (3,))
+    rp_logged = rpy[..., :2] * constants.LOG_EULER_SIGNS[:2]  # the true (roll, pitch), logged signs
     h = np.asarray(traj.height)[air]
     reasons = [constants.REASONS[int(x)] for x in np.asarray(traj.reason)]
     return {
@@ -232,10 +233,10 @@ def fly_mpc(cfg, model, params, norm, num: int, seed: int) -> dict:
         if h.size
         else None,
         "fly_max_h_m": float(h.max()) if h.size else None,
-        # per flight, the time-mean of the true and of the logged roll and pitch while airborne:
-        # a mean tilt is what drifts the body out of the room
+        # per flight, the time-mean of the true and of the logged roll and pitch while airborne
+        # (both in the log's signs, pitch positive nose up): a mean tilt drifts the body away
         "fly_mean_true_rp_deg": [
-            [round(float(x), 2) for x in rpy[air[:, b], b, :2].mean(0)] for b in range(num)
+            [round(float(x), 2) for x in rp_logged[air[:, b], b].mean(0)] for b in range(num)
         ],
         "fly_mean_logged_rp_deg": [
             [round(float(x), 2) for x in np.asarray(traj.obs)[air[:, b], b, 3:5].mean(0)]

@@ -54,7 +54,7 @@ from sim.config import SimConfig
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import EnvState, make_env
 from sim.flow import flow_counts
-from sim.sensors import DEG
+from sim.sensors import DEG, log_euler
 from sim.zranger import slant_range
 
 
@@ -63,17 +63,18 @@ def state_vector(s: EnvState, score: str, cfg: SimConfig, flow: bool = False) ->
     (``[..., 12]`` with ``flow``: then the optical flow ``flow_x``, ``flow_y``).
 
     ``obs``: what the log block delivers and the sensors read; ``true``: body rates (deg/s),
-    Euler angles (deg), the noise-free slant range (m) and flow (counts) of the true state.
+    Euler angles (deg, in the log's signs: :func:`sim.sensors.log_euler`, pitch positive nose
+    up), the noise-free slant range (m) and flow (counts) of the true state.
     """
     if score == "obs":
         extra = [s.zrange[..., None]] + [s.flow] * flow
         return jnp.concatenate([s.obs, *extra], axis=-1)
-    rpy = jax.vmap(dyn.euler_from_quat)(s.quat.reshape(-1, 4)).reshape(s.quat.shape[:-1] + (3,))
+    rpy = log_euler(s.quat.reshape(-1, 4)).reshape(s.quat.shape[:-1] + (3,))
     r22 = jax.vmap(lambda q: dyn.quat_to_mat(q)[2, 2])(s.quat.reshape(-1, 4))
     r22 = r22.reshape(s.quat.shape[:-1])
     h = slant_range(s.pos[..., 2], r22, cfg)
     zeros = jnp.zeros(s.pos.shape[:-1] + (3,))
-    out = jnp.concatenate([s.omega * DEG, rpy * DEG, zeros, h[..., None]], axis=-1)
+    out = jnp.concatenate([s.omega * DEG, rpy, zeros, h[..., None]], axis=-1)
     if not flow:
         return out
     q, v, w = (x.reshape(-1, x.shape[-1]) for x in (s.quat, s.vel, s.omega))
