@@ -3,9 +3,10 @@
 A checkpoint is one step directory ``<dir>/<step>/`` with two orbax items:
 
 * ``state``: the pytree ``{'params', 'normalizer'[, 'opt_state']}`` (``StandardSave``);
-* ``meta``: JSON (``JsonSave``): format name and version, the model spec, the train config the
-  optimiser state belongs to, the resolved experiment config as a JSON string, the dataset
-  fingerprint, the rollout index, the step and scalar metrics.
+* ``meta``: JSON (``JsonSave``): format name and version, the state convention the model was
+  trained in (``state_convention``, :data:`mbrl_jax.data.dataset.STATE_CONVENTION`), the model
+  spec, the train config the optimiser state belongs to, the resolved experiment config as a
+  JSON string, the dataset fingerprint, the rollout index, the step and scalar metrics.
 
 Atomicity is orbax's: a step is written under ``<step>.orbax-checkpoint-tmp-*`` and renamed when
 complete, and only finalised steps are listed, so a save killed half-way is never picked as the
@@ -16,7 +17,10 @@ Restoring needs nothing but the directory: the spec rebuilds the model, the trai
 rebuilds the optimiser's state structure, and the restored arrays are bitwise the saved ones, so
 the restored model predicts identically. A directory that is not an mbrl_jax checkpoint, a step
 whose files are damaged, or an unknown format version raises :class:`CheckpointError` with the
-path and what is wrong (never a traceback from inside orbax).
+path and what is wrong (never a traceback from inside orbax). So does a checkpoint of another
+state convention: those saved before ``state_convention`` existed were trained on the pitch of
+the simulator's old log, positive nose down (the firmware's, and now the simulator's, is nose
+up), and would predict it with the wrong sign.
 
 Works with the ``orbax.checkpoint`` ``args`` API (0.5 and later; tested on 0.12.x).
 """
@@ -36,6 +40,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from etils import epath
 
+from mbrl_jax.data.dataset import STATE_CONVENTION
 from mbrl_jax.models.dynamics import DynamicsModel, DynamicsSpec, Normalizer, make_dynamics
 from mbrl_jax.models.ensemble import Params
 from mbrl_jax.training.config import (
@@ -221,6 +226,7 @@ class CheckpointManager:
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
+            "state_convention": STATE_CONVENTION,
             "step": int(step),
             "spec": spec_to_dict(spec),
             "train_config": None if train_config is None else _jsonable(train_config),
@@ -283,6 +289,14 @@ class CheckpointManager:
                 f"{where}: checkpoint format version {meta.get('version')!r}, this code reads "
                 f"version {FORMAT_VERSION}"
             )
+        if meta.get("state_convention") != STATE_CONVENTION:
+            got = meta.get("state_convention")
+            raise CheckpointError(
+                f"{where}: trained on state convention {got!r}, this code's is "
+                f"{STATE_CONVENTION!r}"
+                + (" (saved before the logged pitch took the firmware's sign, positive nose "
+                   "up: its model predicts the pitch negated; retrain it)" if got is None else "")
+            )  # fmt: skip
         return meta
 
     def restore(self, step: int | None = None, *, spec: DynamicsSpec | None = None) -> Checkpoint:

@@ -197,6 +197,17 @@ def test_damaged_steps_give_clear_errors(tmp_path, trained):
     meta_file.write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="format version 99, this code reads version 1"):
         CheckpointManager(tmp_path).restore(1)
+    # meta of step 1 again: saved before the state convention was recorded (pitch nose down)
+    del meta["state_convention"]
+    meta["version"] = 1
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="state convention None.*pitch negated") as e:
+        CheckpointManager(tmp_path).restore(1)
+    assert "\n" not in str(e.value)
+    meta["state_convention"] = "pitch_nose_down"
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="'pitch_nose_down', this code's is 'pitch_nose_up'"):
+        CheckpointManager(tmp_path).restore(1)
     # state of step 2: every data file truncated
     damaged = 0
     for root, _, files in os.walk(tmp_path / "2" / "state"):
