@@ -46,6 +46,11 @@ changes it at run time, seen by the next connection) sets the firmware's read-on
 as in the firmware, and reads the physics' height sensor (``physics.zrange``, m: the C
 backend's model of :mod:`sim.zranger`) with a deck and 0 without one.
 
+The state variables are the physics' 9-dim log state (:meth:`sim.sensors.SensorModel.read_obs`):
+``stabilizer.pitch`` has the firmware's sign, positive nose up, as on a Crazyflie (before the
+dataset format's version 2 this server served the ZYX pitch, positive nose down: journals and
+datasets flown against it then hold that sign, :mod:`mbrl_jax.data.dataset`).
+
 The Kalman filter's body-frame velocity ``kalman.statePX/PY/PZ`` (float, m/s) is always in the
 log TOC, and the estimator param ``stabilizer.estimator`` (read-only here) in the param TOC:
 with a Flow v2 deck the Kalman filter runs and they carry the physics' onboard estimate

@@ -4,7 +4,10 @@ The authors' file holds one row per control step of real Crazyflie 2.0 flights a
 with suffix ``_0tx``, three history steps ``_1tx .. _3tx``, the PWMs ``m1pwm .. m4pwm`` with
 ``_0tu .. _3tu``, the next state ``_1fx``, ``flight times`` (ms, restarting at each flight) and
 ``vbat`` (mV). Its state order is ``omega x y z, pitch, roll, yaw, lina x y z``; this project's is
-``wx wy wz, roll, pitch, yaw, ax ay az`` (:data:`~mbrl_jax.data.dataset.STATE_NAMES`), same units.
+``wx wy wz, roll, pitch, yaw, ax ay az`` (:data:`~mbrl_jax.data.dataset.STATE_NAMES`), same units
+and signs: the file is the firmware's log, its pitch positive nose up (its step change against
+``omegay dt``: correlation -0.95), which is this project's convention
+(:data:`~mbrl_jax.data.dataset.PITCH_SIGN`), so nothing is negated.
 
 Flights and gaps:
 

@@ -37,6 +37,12 @@ before the first valid reading and past the hold. The row is kept either way: a 
 observes the channel skips it (:func:`mbrl_jax.data.history.stack_history`), an IMU-only model
 trains on it.
 
+The state is journaled as the link receives it, so a real Crazyflie's pitch always has the
+firmware's sign (``stabilizer.pitch``, positive nose up: :data:`~mbrl_jax.data.dataset.
+PITCH_SIGN`). A journal flown against the simulated UDP Crazyflie (``udp://`` in the header's
+``uri``) before the dataset format's version 2 holds the simulator's old sign, positive nose
+down; nothing in the journal says so, and :func:`flight_to_dataset` does not convert it.
+
 The header names its ``step_format``; journals written before the velocity channels (format
 :data:`STEP_FORMAT_V2`, 128-byte steps without ``vel_*``) read with the velocities NaN, those
 written before the height channel (:data:`STEP_FORMAT_V1`, 124-byte steps without ``zrange``)
