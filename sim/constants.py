@@ -14,9 +14,10 @@ Attitude signs: the simulator's true and estimated attitudes are quaternions who
 angles (:func:`sim.dynamics.euler_from_quat`) have positive roll lifting the left side and
 positive pitch lowering the nose (a right-handed turn about body +y). The firmware logs
 ``stabilizer.pitch`` the other way round, positive NOSE UP (``kalman_core.c``
-``kalmanCoreExternalizeState``: "pitch is inverted for legacy CF2 body coordinate system"; the
-complementary estimator's path in ``stabilizer.c`` inverts it too), and the gyro, roll and yaw as
-they are. The simulated log follows the firmware: :data:`LOG_PITCH_SIGN`.
+``kalmanCoreExternalizeState``: "pitch is inverted for legacy CF2 body coordinate system"; for
+the complementary filter ``sensfusion6GetEulerRPY`` takes ``asin(2 (qx qz - qw qy))``, the same
+sign), and the gyro, roll and yaw as they are. The simulated log follows the firmware:
+:data:`LOG_PITCH_SIGN`.
 """
 
 from __future__ import annotations
