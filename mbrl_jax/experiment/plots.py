@@ -64,7 +64,7 @@ def pitch_rollouts(
         ax.axhline(40, color="r", lw=0.5, ls=":")
         ax.axhline(-40, color="r", lw=0.5, ls=":")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("pitch (deg)")
+    axes[0][0].set_ylabel("pitch (deg, + nose up)")
     return _save(fig, path)
 
 
