@@ -2,7 +2,7 @@
 # Issue 14 item 4's GPU targets for height-aware hovering, in one device call: the paper's sizes
 # (experiment=hover_height_paper: E=5 of 2x250, N=5000, T=12 at 50 Hz, 12 rollouts of 10 flights)
 # with the height channel (model.extra_channels=[zrange]) and cost=hover_height on the nominal
-# sim, 3 seeds. Not run yet (no GPU in the session that wrote it). Prints each
+# sim, 3 seeds (run in sessions 15 and 17: benchmarks/RESULTS.md). Prints each
 # run's table; the targets: >= 90% of flights at the 10 s cap, |h-h*| <= 10 cm while airborne,
 # RMS pitch & roll <= 3 deg, reached with <= 3,000 trained points (the table's columns
 # "at cap", "|h-h*|", "RMS p&r", "trained").
@@ -10,6 +10,10 @@
 # (run tool, carry [".whl"]):  bash benchmarks/hover_height_gpu.sh [seeds...]   (default: 0 1 2)
 # Each seed is capped at CAP seconds (default 540: experiment=paper took 4.4 min on one H100, so
 # within a 10-minute device call pass one seed a call: bash benchmarks/hover_height_gpu.sh 1).
+# Three seeds side by side on one GPU (session 17: 555 s for R0-R10 of each on one H100), with
+# XLA_PYTHON_CLIENT_PREALLOCATE=false: for s in 0 1 2; do (bash ... $s &); done; wait (wait, not
+# pgrep -f: the device command's own command line holds the script's name); the rest with
+# python scripts/learn.py resume_dir=/tmp/hover_height_runs/seedS.
 # DRIFT=1 adds experiment=hover_drift's levers at the paper's sizes (the velocity estimate's
 # drift term, blind yaw, relative height, height terms x5; benchmarks/RESULTS.md, "The onboard
 # velocity estimate"): DRIFT=1 bash benchmarks/hover_height_gpu.sh 0 (the paper's random shooter
