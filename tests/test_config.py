@@ -94,6 +94,7 @@ def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_t
     assert drift.cost.height_lookahead_s == 0.4 and height.cost.height_lookahead_s == 0.0
     assert drift.cost.drift_weight > 0 and height.cost.drift_weight == 0.0
     assert drift.planner == height.planner and drift.experiment.name == "hover_drift"
+    assert (drift.experiment.num_rollouts, height.experiment.num_rollouts) == (7, 5)
     assert drift.model.blind_inputs == ("yaw",) and drift.model.relative_inputs == ("zrange",)
     assert drift.cost.height_weight == 5 * height.cost.height_weight
     with pytest.raises(ConfigError, match="drift_weight > 0 needs the model's vel_x channel"):

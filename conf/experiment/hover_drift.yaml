@@ -21,10 +21,15 @@
 # On a robot the hardware link logs the estimate with a Flow v2 deck (the Kalman filter's
 # kalman.statePX/PY/PZ, turned into the heading frame); without one fly.py refuses such a model
 # before arming with one line naming the deck.
+# 7 rollouts (2026-12-22, after the pitch took the firmware's sign; 3 seeds): R5 100% of flights
+# at the 10 s cap in all three, R7 100 / 80 / 100%, 4.3-4.9 cm from the target height; the two
+# more rollouts are for robots slower to learn: a laggy radio (20 ms / 12 ms, 8% of packets
+# lost) first hovers at R7 (100% at the cap).
 defaults:
   - hover_height
 experiment:
   name: hover_drift
+  num_rollouts: 7
   note: "height hold + velocity estimate: experiment=hover_height with vel_x, vel_y, vel_z channels, cost.drift_weight 3000, height terms x5 on the height 0.4 s ahead, yaw blind, height relative"
 model:
   extra_channels: [zrange, vel_x, vel_y, vel_z]
