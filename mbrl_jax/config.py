@@ -290,6 +290,12 @@ def validate_planner(p: Any, group: str = "planner") -> None:
         rate,
         "0 with backend pallas (the fused kernel adds no offset)",
     )
+    _need(
+        not p.stale_predict or p.backend != "pallas",
+        f"{group}.stale_predict",
+        p.stale_predict,
+        "false with backend pallas (its one-step prediction is the XLA rollout's)",
+    )
     if hasattr(p, "num_elites"):  # CEM
         _at_least_one(group, p, ("iterations",))
         _need(

@@ -279,6 +279,7 @@ OUT_OF_RANGE = [
     ("cost.action_scale=0", "cost.action_scale"),
     ("planner.offset_rate=1.5", "planner.offset_rate"),
     ("planner.offset_rate=0.2 planner.backend=pallas", "planner.offset_rate"),
+    ("planner.stale_predict=true planner.backend=pallas", "planner.stale_predict"),
     ("control.hz=0", "control.hz"),
     ("control.hz=60", "control.hz / sim.physics_hz"),
     ("sim.mass=0", "sim.mass"),
