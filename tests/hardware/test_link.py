@@ -43,13 +43,12 @@ class HopAndLand:
         return pwm if self.n <= self.climb else 0.85 * pwm
 
 
-def _true_height_log(link, out: list):
-    """Logs the simulated body's true COM height (sim-only ``stateEstimate.z``) every 10 ms, with
-    the Kalman filter's ``kalman.statePZ`` and the sim's own climb-rate estimate ``sim.velZ``."""
+def _float_log(link, name: str, names, out: list):
+    """Starts a 10 ms log block of the float variables ``names`` on ``link``; each sample is
+    appended to ``out`` as ``(host time, *values)``."""
     from cflib.crazyflie.log import LogConfig
 
-    names = ("stateEstimate.z", "kalman.statePZ", "sim.velZ")
-    lc = LogConfig("truth", 10)
+    lc = LogConfig(name, 10)
     for n in names:
         lc.add_variable(n, "float")
     link.cf.log.add_config(lc)
@@ -58,6 +57,12 @@ def _true_height_log(link, out: list):
     )
     lc.start()
     return lc
+
+
+def _true_height_log(link, out: list):
+    """Logs the simulated body's true COM height (sim-only ``stateEstimate.z``) every 10 ms, with
+    the Kalman filter's ``kalman.statePZ`` and the sim's own climb-rate estimate ``sim.velZ``."""
+    return _float_log(link, "truth", ("stateEstimate.z", "kalman.statePZ", "sim.velZ"), out)
 
 
 def test_a_height_deck_is_logged_close_to_the_true_height_and_lands_the_flight(deck_sim, tmp_path):
@@ -153,18 +158,8 @@ class DriftPD:
 def _estimate_log(link, out: list):
     """Logs the sim's own heading-frame estimate (sim-only ``sim.velX/Y/Z``) and the body-frame
     ``kalman.statePX/PY/PZ`` it serves, of one sample, every 10 ms."""
-    from cflib.crazyflie.log import LogConfig
-
     names = ["sim.velX", "sim.velY", "sim.velZ", *(v.name for v in packets.VELOCITY_BLOCK[:3])]
-    lc = LogConfig("estimate", 10)
-    for n in names:
-        lc.add_variable(n, "float")
-    link.cf.log.add_config(lc)
-    lc.data_received_cb.add_callback(
-        lambda ts, d, _: out.append((time.monotonic(), *(d[n] for n in names)))
-    )
-    lc.start()
-    return lc
+    return _float_log(link, "estimate", names, out)
 
 
 def test_a_flow_deck_delivers_the_sims_velocity_estimate_in_the_heading_frame(deck_sim, tmp_path):
