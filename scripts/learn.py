@@ -50,8 +50,11 @@ def _flat(node, prefix: str = "") -> dict:
     return out
 
 
-def _override_key(override: str) -> str:
-    return override.split("=", 1)[0].lstrip("+~")
+def _split(overrides) -> tuple[list[str], list[str]]:
+    """``(run-time, the others)`` of hydra overrides ``key=value``, by :data:`RUNTIME_KEYS`."""
+    keys = [o.split("=", 1)[0].lstrip("+~") for o in overrides]
+    runtime = [o for o, k in zip(overrides, keys, strict=True) if k in RUNTIME_KEYS]
+    return runtime, [o for o, k in zip(overrides, keys, strict=True) if k not in RUNTIME_KEYS]
 
 
 def resumed_config(dcfg: DictConfig, run_dir: str, task: list[str]) -> DictConfig:
@@ -69,14 +72,12 @@ def resumed_config(dcfg: DictConfig, run_dir: str, task: list[str]) -> DictConfi
     if not os.path.exists(path):
         raise SystemExit(f"error: {run_dir}: no config.yaml, cannot resume it")
     saved_yaml = OmegaConf.load(path)
-    runtime = [o for o in task if _override_key(o) in RUNTIME_KEYS]
-    semantic = [o for o in task if _override_key(o) not in RUNTIME_KEYS]
+    runtime, semantic = _split(task)
     saved_ov = semantic  # a run folder made without learn.py: this command's overrides
     for name in (OVERRIDES_FILE, os.path.join(".hydra", "overrides.yaml")):  # ours, then hydra's
         if os.path.exists(os.path.join(run_dir, name)):
-            saved_ov = list(OmegaConf.load(os.path.join(run_dir, name)))
+            saved_ov = _split(list(OmegaConf.load(os.path.join(run_dir, name))))[1]
             break
-    saved_ov = [o for o in saved_ov if _override_key(o) not in RUNTIME_KEYS]
     cfg = compose(config_name="config", overrides=saved_ov + runtime)
     try:
         cfg = OmegaConf.merge(cfg, {k: v for k, v in saved_yaml.items() if k not in RUNTIME_KEYS})
@@ -118,8 +119,7 @@ def main(dcfg: DictConfig) -> None:
         logging.getLogger(noisy).setLevel(logging.WARNING)
     out = HydraConfig.get().runtime.output_dir
     if dcfg.resume or dcfg.resume_dir:
-        name = dcfg.experiment.name
-        run_dir = dcfg.resume_dir or latest_run(name, out)
+        run_dir = dcfg.resume_dir or latest_run(dcfg.experiment.name, out)
         dcfg = resumed_config(dcfg, run_dir, list(HydraConfig.get().overrides.task))
     try:
         cfg = freeze(dcfg)
@@ -135,7 +135,7 @@ def main(dcfg: DictConfig) -> None:
     except RuntimeError as e:
         raise SystemExit(f"error: {e}") from None
     if not resume:
-        task = [o for o in HydraConfig.get().overrides.task if _override_key(o) not in RUNTIME_KEYS]
+        task = _split(list(HydraConfig.get().overrides.task))[1]
         OmegaConf.save(OmegaConf.create(task), os.path.join(run_dir, OVERRIDES_FILE))
     try:
         exp.run(progress=cfg.progress, stop_requested=stop.requested)
