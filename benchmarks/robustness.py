@@ -3,6 +3,7 @@
     python -m benchmarks.robustness                 # takeoff of every variant, 256 flights each
     python -m benchmarks.robustness --quick         # 32 flights each (CI smoke)
     python -m benchmarks.robustness --learn --variants nominal,heavy15   # + the main job each
+    python -m benchmarks.robustness --takeoff-pd 300,20   # the takeoff with attitude feedback
 
 Each variant is a set of :class:`sim.config.SimConfig` overrides (body, motors, battery, sensors,
 radio timing). The takeoff part flies the default :class:`sim.episode.TakeoffProfile` of the
@@ -11,6 +12,12 @@ at the hand-over: the share of flights >= ``liftoff_height`` above rest, the tru
 vertical speed (p5 / p50 / p95), and flights already ended (tipped over). ``--learn`` runs the
 learning experiment (``experiment`` config, default the CPU default) on each variant with the
 same defaults and reports its last rollout's table row.
+
+``--takeoff-pd KP,KD`` measures a takeoff with attitude feedback, not built into the episode
+(a prototype for the lever of ``benchmarks/RESULTS.md``, "Robots unlike the nominal one, 7
+rollouts"): each takeoff step commands the profile's PWMs plus the differential torques of
+:func:`mbrl_jax.hardware.pd.pd_command` (``kp`` PWM/deg, ``kd`` PWM/(deg/s), yaw-rate gain 10,
+limit 8000) on the step's observation. The hand-over tilt and body rate show what it buys.
 
 Prints one JSON line per variant and a closing table.
 """
@@ -27,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbrl_jax.hardware.pd import pd_command
 from sim import dynamics as dyn
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
@@ -47,35 +55,46 @@ VARIANTS: dict[str, dict] = {
 }
 
 
-def _handover_fn(cfg: SimConfig, hz: float, flights: int):
+def _handover_fn(cfg: SimConfig, hz: float, flights: int, pd_gains=None):
     env = make_env(cfg, hz)
+
+    def command(s, u):
+        cmd = jnp.broadcast_to(u, (flights, 4))
+        if pd_gains is None:
+            return cmd
+        kp, kd = pd_gains
+        return jnp.clip(cmd + pd_command(s.obs, 0.0, kp, kd, 10.0, 8000.0, xp=jnp), 0.0, 65535.0)
 
     @jax.jit
     def run(schedule, key):
         s = jax.vmap(env.reset)(jax.random.split(key, flights))
 
         def body(s, u):
-            return jax.vmap(env.step)(s, jnp.broadcast_to(u, (flights, 4))), None
+            return jax.vmap(env.step)(s, command(s, u)), None
 
         s, _ = jax.lax.scan(body, s, schedule)
         rpy = jax.vmap(dyn.euler_from_quat)(s.quat)
         tilt = jnp.degrees(jnp.max(jnp.abs(rpy[:, :2]), axis=1))
-        return s.pos[:, 2] - rest_height(cfg), s.vel[:, 2], s.done, tilt
+        rate = jnp.degrees(jnp.linalg.norm(s.omega[:, :2], axis=1))
+        return s.pos[:, 2] - rest_height(cfg), s.vel[:, 2], s.done, tilt, rate
 
     return run
 
 
-def takeoff_stats(cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int):
+def takeoff_stats(
+    cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int, pd_gains=None
+):
+    """Hand-over statistics of ``flights`` takeoffs (``pd_gains=(kp, kd)``: with feedback)."""
     sched = jnp.asarray(takeoff_schedule(profile, NOMINAL_P_EQ, hz))
-    h, vz, done, tilt = (
-        np.asarray(x) for x in _handover_fn(cfg, hz, flights)(sched, jax.random.key(seed))
-    )
+    run = _handover_fn(cfg, hz, flights, pd_gains)
+    h, vz, done, tilt, rate = (np.asarray(x) for x in run(sched, jax.random.key(seed)))
     pct = lambda x: [float(np.percentile(x, q)) for q in (5, 50, 95)]  # noqa: E731
     return {
         "airborne_at_handover": float(np.mean(h >= cfg.liftoff_height)),
         "height_m_p5_p50_p95": pct(h),
         "vz_mps_p5_p50_p95": pct(vz),
         "tilt_deg_p50_p95": pct(tilt)[1:],
+        "roll_pitch_rate_dps_p50_p95": pct(rate)[1:],
         "ended_during_takeoff": float(np.mean(done)),
     }
 
@@ -105,7 +124,22 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--quick", action="store_true", help="32 flights per variant")
     ap.add_argument("--learn", action="store_true", help="also run the learning experiment")
     ap.add_argument("--experiment", default="learn_hover", help="experiment config for --learn")
+    ap.add_argument(
+        "--takeoff-pd", default=None, metavar="KP,KD", help="takeoff with attitude feedback"
+    )
     args = ap.parse_args(argv)
+    pd_gains = None
+    if args.takeoff_pd is not None:
+        try:
+            pd_gains = tuple(float(x) for x in args.takeoff_pd.split(","))
+        except ValueError:
+            pd_gains = ()
+        if len(pd_gains) != 2 or not all(g >= 0 for g in pd_gains):
+            ap.error(f"--takeoff-pd {args.takeoff_pd!r}: expected KP,KD, two numbers >= 0")
+        if args.learn:
+            ap.error(
+                "--takeoff-pd measures the takeoff only: the experiment's takeoff is open loop"
+            )
     flights = args.flights or (32 if args.quick else 256)
     names = [v for v in args.variants.split(",") if v]
     unknown = [v for v in names if v not in VARIANTS]
@@ -115,15 +149,16 @@ def main(argv=None) -> list[dict]:
     for name in names:
         ov = VARIANTS[name]
         cfg = SimConfig(**ov)
+        stats = takeoff_stats(cfg, TakeoffProfile(), args.hz, flights, args.seed, pd_gains)
         rec = {"bench": "robustness", "variant": name, "overrides": ov, "flights": flights,
-               "hz": args.hz, "device": jax.devices()[0].device_kind,
-               **takeoff_stats(cfg, TakeoffProfile(), args.hz, flights, args.seed)}  # fmt: skip
+               "hz": args.hz, "device": jax.devices()[0].device_kind, "takeoff_pd": pd_gains,
+               **stats}  # fmt: skip
         if args.learn:
             rec["learn"] = learn_stats(ov, args.experiment, args.seed)
         print(json.dumps(rec), flush=True)
         out.append(rec)
     head = f"\n{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
-    head += f" {'tilt p50/p95':>12} {'tipped':>6}" + (
+    head += f" {'tilt p50/p95':>12} {'rate p50/p95':>12} {'tipped':>6}" + (
         "  last rollout: lifted, at cap, mean time" if args.learn else ""
     )
     print(head)
@@ -131,7 +166,9 @@ def main(argv=None) -> list[dict]:
         h = "/".join(f"{100 * x:.1f}" for x in r["height_m_p5_p50_p95"])
         line = f"{r['variant']:<14} {r['airborne_at_handover']:>8.0%} {h:>20} "
         tilt = "/".join(f"{x:.1f}" for x in r["tilt_deg_p50_p95"])
-        line += f"{r['vz_mps_p5_p50_p95'][1]:>12.2f} {tilt:>12} {r['ended_during_takeoff']:>6.0%}"
+        rate = "/".join(f"{x:.0f}" for x in r["roll_pitch_rate_dps_p50_p95"])
+        line += f"{r['vz_mps_p5_p50_p95'][1]:>12.2f} {tilt:>12} {rate:>12}"
+        line += f" {r['ended_during_takeoff']:>6.0%}"
         if "learn" in r:
             lr = r["learn"]
             line += (
