@@ -16,8 +16,9 @@ same defaults and reports its last rollout's table row.
 ``--takeoff-pd KP,KD`` measures a takeoff with attitude feedback, not built into the episode
 (a prototype for the lever of ``benchmarks/RESULTS.md``, "Robots unlike the nominal one, 7
 rollouts"): each takeoff step commands the profile's PWMs plus the differential torques of
-:func:`mbrl_jax.hardware.pd.pd_command` (``kp`` PWM/deg, ``kd`` PWM/(deg/s), yaw-rate gain 10,
-limit 8000) on the step's observation. The hand-over tilt and body rate show what it buys.
+:func:`mbrl_jax.hardware.pd.pd_command` (``kp`` PWM/deg, ``kd`` PWM/(deg/s), the yaw-rate gain
+and limit of :class:`~mbrl_jax.hardware.pd.AttitudePD`'s defaults) on the step's observation.
+The hand-over tilt and body rate show what it buys.
 
 Prints one JSON line per variant and a closing table.
 """
@@ -34,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.hardware.pd import pd_command
+from mbrl_jax.hardware.pd import AttitudePD, pd_command
 from sim import dynamics as dyn
 from sim.config import SimConfig
 from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
@@ -58,12 +59,13 @@ VARIANTS: dict[str, dict] = {
 def _handover_fn(cfg: SimConfig, hz: float, flights: int, pd_gains=None):
     env = make_env(cfg, hz)
 
-    def command(s, u):
+    pd = None if pd_gains is None else AttitudePD(np.zeros(4), *pd_gains)  # its yaw gain, limit
+
+    def command(s, u):  # the env quantises and bounds the PWMs as the firmware does
         cmd = jnp.broadcast_to(u, (flights, 4))
-        if pd_gains is None:
+        if pd is None:
             return cmd
-        kp, kd = pd_gains
-        return jnp.clip(cmd + pd_command(s.obs, 0.0, kp, kd, 10.0, 8000.0, xp=jnp), 0.0, 65535.0)
+        return cmd + pd_command(s.obs, 0.0, pd.kp, pd.kd, pd.kd_yaw, pd.limit, xp=jnp)
 
     @jax.jit
     def run(schedule, key):
