@@ -58,7 +58,7 @@ from mbrl_jax.planning.costs import flow_speed, make_cost, trajectory_cost
 from mbrl_jax.training import dynamics_spec, fit
 from mbrl_jax.training.checkpoint import CheckpointManager
 from sim import constants
-from sim.episode import episode_steps, takeoff_schedule
+from sim.episode import episode_steps, takeoff_gains, takeoff_schedule
 from sim.fast_env import make_env
 
 DIMS = {"roll": 3, "pitch": 4, "wx": 0, "wy": 1}
@@ -200,7 +200,8 @@ def random_flights(cfg, num: int, seed: int):
     p_eq = np.asarray(p_eq_array(cfg.planner))
     pol = random_flight_policy(p_eq, float(cfg.planner.sigma))
     takeoff = takeoff_schedule(cfg.takeoff, p_eq, hz)
-    traj = fly(env, pol, None, jax.random.key(seed), num, episode_steps(cfg.sim, hz), takeoff)
+    traj = fly(env, pol, None, jax.random.key(seed), num, episode_steps(cfg.sim, hz), takeoff,
+               takeoff_gains=takeoff_gains(cfg.takeoff))  # fmt: skip
     return trajectory_to_dataset(traj, 10_000)
 
 
@@ -212,7 +213,8 @@ def fly_mpc(cfg, model, params, norm, num: int, seed: int) -> dict:
     pol = make_policy(model, params, norm, cfg.planner, cfg.cost)
     fp = mpc_flight_policy(pol, tuple(model.spec.extra_channels))
     traj = fly(env, fp, pol.init(num, params, norm), jax.random.key(seed), num,
-               episode_steps(cfg.sim, hz), takeoff_schedule(cfg.takeoff, p_eq, hz))  # fmt: skip
+               episode_steps(cfg.sim, hz), takeoff_schedule(cfg.takeoff, p_eq, hz),
+               takeoff_gains=takeoff_gains(cfg.takeoff))  # fmt: skip
     air = np.asarray(traj.airborne)
     from sim import dynamics as dyn
     from sim.sensors import DEG

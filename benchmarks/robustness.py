@@ -13,12 +13,13 @@ vertical speed (p5 / p50 / p95), and flights already ended (tipped over). ``--le
 learning experiment (``experiment`` config, default the CPU default) on each variant with the
 same defaults and reports its last rollout's table row.
 
-``--takeoff-pd KP,KD`` measures a takeoff with attitude feedback, not built into the episode
-(a prototype for the lever of ``benchmarks/RESULTS.md``, "Robots unlike the nominal one, 7
-rollouts"): each takeoff step commands the profile's PWMs plus the differential torques of
-:func:`mbrl_jax.hardware.pd.pd_command` (``kp`` PWM/deg, ``kd`` PWM/(deg/s), the yaw-rate gain
-and limit of :class:`~mbrl_jax.hardware.pd.AttitudePD`'s defaults) on the step's observation.
-The hand-over tilt and body rate show what it buys.
+``--takeoff-pd KP,KD`` flies the takeoff with attitude feedback (the profile's ``kp``, ``kd``,
+and ``kd_yaw`` / ``torque_limit`` of :class:`~mbrl_jax.hardware.pd.AttitudePD`'s defaults,
+:class:`sim.episode.TakeoffProfile`): each takeoff step commands the ramp's PWMs plus the
+attitude PD's torques on the step's observation (:func:`mbrl_jax.hardware.pd.takeoff_command`,
+the rule of the simulated flights and the hardware loop). The hand-over tilt and body rate show
+what it buys; with ``--learn`` the experiment flies the same takeoff
+(``takeoff.kp=KP takeoff.kd=KD takeoff.kd_yaw=...``).
 
 Prints one JSON line per variant and a closing table.
 """
@@ -35,10 +36,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.hardware.pd import AttitudePD, pd_command
+from mbrl_jax.hardware.pd import AttitudePD, takeoff_command
 from sim import dynamics as dyn
 from sim.config import SimConfig
-from sim.episode import TakeoffProfile, rest_height, takeoff_schedule
+from sim.episode import TakeoffProfile, rest_height, takeoff_gains, takeoff_schedule
 from sim.fast_env import make_env
 
 NOMINAL_P_EQ = 36344.1  # planner.p_eq of conf/planner/*.yaml: the nominal robot's hover PWM
@@ -56,16 +57,11 @@ VARIANTS: dict[str, dict] = {
 }
 
 
-def _handover_fn(cfg: SimConfig, hz: float, flights: int, pd_gains=None):
+def _handover_fn(cfg: SimConfig, hz: float, flights: int, gains=None):
     env = make_env(cfg, hz)
 
-    pd = None if pd_gains is None else AttitudePD(np.zeros(4), *pd_gains)  # its yaw gain, limit
-
     def command(s, u):  # the env quantises and bounds the PWMs as the firmware does
-        cmd = jnp.broadcast_to(u, (flights, 4))
-        if pd is None:
-            return cmd
-        return cmd + pd_command(s.obs, 0.0, pd.kp, pd.kd, pd.kd_yaw, pd.limit, xp=jnp)
+        return takeoff_command(u, s.obs, gains, xp=jnp)
 
     @jax.jit
     def run(schedule, key):
@@ -83,12 +79,19 @@ def _handover_fn(cfg: SimConfig, hz: float, flights: int, pd_gains=None):
     return run
 
 
-def takeoff_stats(
-    cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int, pd_gains=None
-):
-    """Hand-over statistics of ``flights`` takeoffs (``pd_gains=(kp, kd)``: with feedback)."""
+def pd_profile(kp: float, kd: float) -> TakeoffProfile:
+    """The default takeoff with attitude feedback ``kp``, ``kd`` (and the attitude PD's yaw-rate
+    gain and torque limit)."""
+    pd = AttitudePD(np.zeros(4))
+    return dataclasses.replace(
+        TakeoffProfile(), kp=kp, kd=kd, kd_yaw=pd.kd_yaw, torque_limit=pd.limit
+    )
+
+
+def takeoff_stats(cfg: SimConfig, profile: TakeoffProfile, hz: float, flights: int, seed: int):
+    """Hand-over statistics of ``flights`` takeoffs of ``profile`` (with its feedback, if any)."""
     sched = jnp.asarray(takeoff_schedule(profile, NOMINAL_P_EQ, hz))
-    run = _handover_fn(cfg, hz, flights, pd_gains)
+    run = _handover_fn(cfg, hz, flights, takeoff_gains(profile))
     h, vz, done, tilt, rate = (np.asarray(x) for x in run(sched, jax.random.key(seed)))
     pct = lambda x: [float(np.percentile(x, q)) for q in (5, 50, 95)]  # noqa: E731
     return {
@@ -101,13 +104,16 @@ def takeoff_stats(
     }
 
 
-def learn_stats(overrides: dict, experiment: str, seed: int) -> dict:
-    """Runs ``scripts/learn.py``'s experiment on a variant; its last table row."""
+def learn_stats(overrides: dict, experiment: str, seed: int, profile: TakeoffProfile | None = None):
+    """Runs ``scripts/learn.py``'s experiment on a variant; its last table row. ``profile``:
+    the takeoff's attitude feedback (its gains; default the experiment's takeoff)."""
     from mbrl_jax.config import compose, freeze, to_yaml
     from mbrl_jax.experiment.learn_hover import Experiment
 
     ov = [f"experiment={experiment}", f"seed={seed}", "progress=false", "experiment.plots=false"]
     ov += [f"sim.{k}={json.dumps(v)}" for k, v in overrides.items()]
+    if profile is not None:
+        ov += [f"takeoff.{k}={getattr(profile, k)}" for k in ("kp", "kd", "kd_yaw", "torque_limit")]
     dcfg = compose(ov)
     cfg = freeze(dcfg)
     with tempfile.TemporaryDirectory() as d:
@@ -138,10 +144,7 @@ def main(argv=None) -> list[dict]:
             pd_gains = ()
         if len(pd_gains) != 2 or not all(g >= 0 for g in pd_gains):
             ap.error(f"--takeoff-pd {args.takeoff_pd!r}: expected KP,KD, two numbers >= 0")
-        if args.learn:
-            ap.error(
-                "--takeoff-pd measures the takeoff only: the experiment's takeoff is open loop"
-            )
+    profile = TakeoffProfile() if pd_gains is None else pd_profile(*pd_gains)
     flights = args.flights or (32 if args.quick else 256)
     names = [v for v in args.variants.split(",") if v]
     unknown = [v for v in names if v not in VARIANTS]
@@ -151,12 +154,14 @@ def main(argv=None) -> list[dict]:
     for name in names:
         ov = VARIANTS[name]
         cfg = SimConfig(**ov)
-        stats = takeoff_stats(cfg, TakeoffProfile(), args.hz, flights, args.seed, pd_gains)
+        stats = takeoff_stats(cfg, profile, args.hz, flights, args.seed)
         rec = {"bench": "robustness", "variant": name, "overrides": ov, "flights": flights,
                "hz": args.hz, "device": jax.devices()[0].device_kind, "takeoff_pd": pd_gains,
                **stats}  # fmt: skip
         if args.learn:
-            rec["learn"] = learn_stats(ov, args.experiment, args.seed)
+            rec["learn"] = learn_stats(
+                ov, args.experiment, args.seed, None if pd_gains is None else profile
+            )
         print(json.dumps(rec), flush=True)
         out.append(rec)
     head = f"\n{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"

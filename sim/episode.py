@@ -14,7 +14,9 @@ One rule for every backend (fast, MJX, C, the UDP Crazyflie's ground truth) and 
 
 The takeoff is the paper's "clean" 250 ms open-loop ramp, as a :class:`TakeoffProfile` of the
 vehicle's equilibrium PWMs (what a user knows of a robot, not the simulator's true hover), so the
-same object drives the simulated flights and the real ones (:func:`takeoff_schedule`).
+same object drives the simulated flights and the real ones (:func:`takeoff_schedule`). Its
+optional attitude feedback (:func:`takeoff_gains`: the attitude PD's torques on the observed
+state added to the ramp, ``mbrl_jax.hardware.pd.takeoff_command``) is off by default.
 """
 
 from __future__ import annotations
@@ -96,6 +98,14 @@ class TakeoffProfile:
     ``linear``: the paper's ramp from ``start_frac`` to ``peak_frac`` over ``duration_s``
     (``rise_s``, ``fall_s`` and ``end_frac`` unused). Registered as the ``takeoff`` node of the
     root config and of fly.py.
+
+    Attitude feedback (off while ``kp``, ``kd`` and ``kd_yaw`` are all 0, the default): each
+    takeoff step adds the attitude PD's mixed torques on the observed state to the ramp's PWMs
+    (``-kp roll - kd wx``, ``+kp pitch - kd wy``, ``-kd_yaw wz`` in PWM per deg and deg/s, each
+    clipped to ``±torque_limit``; :func:`mbrl_jax.hardware.pd.pd_command`), in the simulated
+    flights and the hardware loop alike. An open-loop ramp tilts a robot with unequal motors by
+    the square of the time it flies uncontrolled (a 10% weak motor: 20 deg at the hand-over);
+    ``kp=300 kd=20 kd_yaw=10`` cuts that about 3x (``benchmarks/robustness.py``).
     """
 
     shape: str = "trapezoid"
@@ -107,6 +117,10 @@ class TakeoffProfile:
     end_frac: float = 0.95
     rise_s: float = 0.04
     fall_s: float = 0.08
+    kp: float = 0.0
+    kd: float = 0.0
+    kd_yaw: float = 0.0
+    torque_limit: float = 8000.0
 
 
 def validate_takeoff(p: TakeoffProfile) -> None:
@@ -125,6 +139,21 @@ def validate_takeoff(p: TakeoffProfile) -> None:
             f"takeoff.rise_s + fall_s = {p.rise_s + p.fall_s} must be within duration_s="
             f"{p.duration_s} (both >= 0)"
         )
+    for name in ("kp", "kd", "kd_yaw"):
+        v = getattr(p, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"takeoff.{name}={v} must be a finite gain >= 0 (0: no feedback)")
+    if not (math.isfinite(p.torque_limit) and p.torque_limit > 0):
+        raise ValueError(f"takeoff.torque_limit={p.torque_limit} must be > 0 (PWM)")
+
+
+def takeoff_gains(p: TakeoffProfile) -> tuple[float, float, float, float] | None:
+    """``(kp, kd, kd_yaw, torque_limit)`` of the takeoff's attitude feedback, ``None`` when it
+    is off (every gain 0): what :func:`mbrl_jax.hardware.pd.takeoff_command` takes."""
+    validate_takeoff(p)
+    if p.kp == p.kd == p.kd_yaw == 0:
+        return None
+    return (float(p.kp), float(p.kd), float(p.kd_yaw), float(p.torque_limit))
 
 
 def takeoff_fraction(p: TakeoffProfile, t) -> np.ndarray:

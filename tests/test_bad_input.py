@@ -291,6 +291,9 @@ OUT_OF_RANGE = [
     ("experiment.flights_per_rollout=0", "experiment.flights_per_rollout"),
     ("experiment.keep_checkpoints=0", "experiment.keep_checkpoints"),
     ("seed=-1", "seed"),
+    ("takeoff.kp=-300", "takeoff.kp"),
+    ("takeoff.kd=nan", "takeoff.kd"),
+    ("takeoff.kp=300 takeoff.torque_limit=0", "takeoff.torque_limit"),
 ]
 
 MISTYPED = [
@@ -306,6 +309,7 @@ MISTYPED = [
     "experiment.num_rollouts=many",
     "seed=x",
     "planner.nope=1",
+    "takeoff.kp=stiff",
 ]
 
 

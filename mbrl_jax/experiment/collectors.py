@@ -42,7 +42,7 @@ from mbrl_jax.models.dynamics import Normalizer
 from mbrl_jax.planning.base import p_eq_array
 from mbrl_jax.planning.controller import make_policy
 from sim import constants as sim_constants
-from sim.episode import episode_steps, takeoff_schedule
+from sim.episode import episode_steps, takeoff_gains, takeoff_schedule
 from sim.fast_env import make_env
 
 # (flights done, steps flown of the current batch): a progress bar's hook
@@ -121,6 +121,7 @@ class SimCollector:
         self.p_eq = np.asarray(p_eq_array(cfg.planner))
         # the vehicle's equilibrium PWMs, not the simulator's true hover: as on a real robot
         self.takeoff = takeoff_schedule(cfg.takeoff, self.p_eq, hz)
+        self.takeoff_gains = takeoff_gains(cfg.takeoff)  # None: the ramp flown open loop
         params0 = model.init(jax.random.key(0))
         self.mpc = make_policy(model, params0, identity_normalizer(model.spec),
                                cfg.planner, cfg.cost)  # fmt: skip
@@ -132,7 +133,7 @@ class SimCollector:
             ds, trajs = collect_random(
                 self.env, key, exp.initial_points, self.p_eq, float(self.cfg.planner.sigma),
                 self.takeoff, num, self.max_steps, chunk=exp.chunk_steps, progress=progress,
-                flight_id_offset=first_flight_id,
+                flight_id_offset=first_flight_id, takeoff_gains=self.takeoff_gains,
             )  # fmt: skip
             flights = [
                 f
@@ -150,7 +151,7 @@ class SimCollector:
             ps = self.mpc.init(num, params, norm)
             traj = fly(
                 self.env, self.mpc_policy, ps, key, num, self.max_steps, self.takeoff,
-                chunk=exp.chunk_steps, progress=progress,
+                chunk=exp.chunk_steps, progress=progress, takeoff_gains=self.takeoff_gains,
             )  # fmt: skip
             ds, flights, trajs = (
                 trajectory_to_dataset(traj, first_flight_id),

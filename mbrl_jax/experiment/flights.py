@@ -31,6 +31,7 @@ import numpy as np
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
+from mbrl_jax.hardware.pd import pd_command, takeoff_command
 from sim import pwm
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import Env
@@ -150,8 +151,6 @@ def pd_random_flight_policy(
 
 @functools.lru_cache(maxsize=16)
 def _pd_random_flight_policy(p_eq: tuple[float, ...], sigma: float, gains: tuple) -> FlightPolicy:
-    from mbrl_jax.hardware.pd import pd_command
-
     centre = jnp.asarray(p_eq, jnp.float32)
 
     def step(state, obs, key):
@@ -178,7 +177,7 @@ class FlightCarry(NamedTuple):
     t: jax.Array
 
 
-def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int):
+def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int, takeoff_gains=None):
     """``advance(carry) -> (carry, rows)``: ``chunk`` control steps of every flight, pure.
 
     Args:
@@ -186,6 +185,9 @@ def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int):
       policy: see :class:`FlightPolicy`.
       takeoff: ``[K, 4]`` PWMs flown open loop at steps ``0..K-1`` (``K = 0``: none).
       chunk: steps per call.
+      takeoff_gains: the takeoff's attitude feedback (:func:`sim.episode.takeoff_gains`; ``None``:
+        the ramp alone), added to the ramp on each flight's observed state
+        (:func:`mbrl_jax.hardware.pd.takeoff_command`).
 
     Returns:
       ``advance``; ``rows`` are :func:`step_record`'s fields, each with a leading ``[chunk]`` axis.
@@ -202,7 +204,7 @@ def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int):
 
         def open_loop(ps):
             ramp = takeoff[jnp.minimum(t, k_takeoff - 1)]
-            pwm_cmd = jnp.broadcast_to(ramp, (s.obs.shape[0], 4))
+            pwm_cmd = takeoff_command(ramp, s.obs, takeoff_gains, xp=jnp).astype(jnp.float32)
             return policy.record(ps, obs, pwm_cmd), pwm_cmd
 
         def closed_loop(ps):
@@ -224,8 +226,8 @@ def make_chunk(env: Env, policy: FlightPolicy, takeoff, chunk: int):
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_chunk(env: Env, policy: FlightPolicy, takeoff: tuple, chunk: int):
-    return jax.jit(make_chunk(env, policy, np.array(takeoff, np.float32), chunk))
+def _compiled_chunk(env: Env, policy: FlightPolicy, takeoff: tuple, chunk: int, gains):
+    return jax.jit(make_chunk(env, policy, np.array(takeoff, np.float32), chunk, gains))
 
 
 @functools.lru_cache(maxsize=16)
@@ -244,10 +246,11 @@ def fly(
     chunk: int = 25,
     progress: Callable[[int, int], None] | None = None,
     devices: list | None = None,
+    takeoff_gains: tuple | None = None,
 ) -> Trajectory:
     """Flies ``num_flights`` flights from the ground at once, until all are done.
 
-    Compiles once per (env, policy, takeoff, chunk) and batch size; later calls reuse it.
+    Compiles once per (env, policy, takeoff, gains, chunk) and batch size; later calls reuse it.
 
     Args:
       env: the fast batched env (:func:`sim.fast_env.make_env`); its config's episode rule
@@ -261,13 +264,16 @@ def fly(
       progress: called with (flights done, steps flown) after each chunk.
       devices: devices to spread the flights over (default: all; the most that divide
         ``num_flights`` are used, see :mod:`mbrl_jax.experiment.sharding`).
+      takeoff_gains: the takeoff's attitude feedback (:func:`sim.episode.takeoff_gains`), or
+        ``None`` (default): the ramp flown open loop.
 
     Returns:
       a :class:`Trajectory` (numpy) with ``T`` = the steps flown (a multiple of ``chunk``).
     """
     k_reset, k_run = jax.random.split(key)
     tk = tuple(map(tuple, np.asarray(takeoff, np.float32).reshape(-1, 4).tolist()))
-    advance = _compiled_chunk(env, policy, tk, int(chunk))
+    gains = None if takeoff_gains is None else tuple(float(g) for g in takeoff_gains)
+    advance = _compiled_chunk(env, policy, tk, int(chunk), gains)
     mesh = batch_mesh(int(num_flights), devices)
     carry = FlightCarry(
         shard_batch(_compiled_reset(env, int(num_flights))(k_reset), mesh),
@@ -304,6 +310,7 @@ def collect_random(
     progress: Callable[[int, int], None] | None = None,
     flight_id_offset: int = 0,
     policy: FlightPolicy | None = None,
+    takeoff_gains: tuple | None = None,
 ) -> tuple[ds_lib.TransitionDataset, list[Trajectory]]:
     """Random-action data: exactly ``num_points`` rows from whole batches of flights.
 
@@ -316,6 +323,7 @@ def collect_random(
       policy: a stateless :class:`FlightPolicy` to fly instead (e.g.
         :func:`pd_random_flight_policy`); ``p_eq`` still sets the takeoff ramp.
       takeoff: ``[K, 4]`` ramp; default the default :class:`sim.episode.TakeoffProfile` of ``p_eq``.
+      takeoff_gains: the takeoff's attitude feedback, as :func:`fly`'s.
       max_steps: default :func:`sim.episode.episode_steps` of the env's config.
       chunk / progress: as :func:`fly`'s.
 
@@ -333,7 +341,7 @@ def collect_random(
     while total < num_points:
         i = len(trajs)
         traj = fly(env, policy, None, jax.random.fold_in(key, i), num_flights, max_steps, takeoff,
-                   chunk=chunk, progress=progress)  # fmt: skip
+                   chunk=chunk, progress=progress, takeoff_gains=takeoff_gains)  # fmt: skip
         parts.append(trajectory_to_dataset(traj, flight_id_offset + i * num_flights))
         trajs.append(traj)
         total += len(parts[-1])

@@ -12,9 +12,10 @@ loop
    40 deg angle limit, battery) and builds the controller's observation from it: the 9 logged
    dims plus the extra channels the controller's model observes (:mod:`.channels`; a NaN
    reading holds the last valid one for at most ``link_timeout_s`` of step deadlines);
-3. during the first steps flies the open-loop takeoff (:func:`sim.episode.takeoff_schedule` of the
-   equilibrium PWMs, the same profile as the simulated flights; fed to the controller's
-   ``record`` if it has one), afterwards asks ``controller.act(state)``;
+3. during the first steps flies the takeoff (:func:`sim.episode.takeoff_schedule` of the
+   equilibrium PWMs, the same profile as the simulated flights, with its attitude feedback on
+   the logged state when its gains are set, :func:`~.pd.takeoff_command`; fed to the
+   controller's ``record`` if it has one), afterwards asks ``controller.act(state)``;
 4. validates and clamps the PWMs (:func:`~.safety.check_action`), quantises them to the
    firmware's 256-step grid and sends them with the next sequence id;
 5. appends the step to the flight journal (:mod:`.flightlog`) and pets the guardian.
@@ -57,9 +58,10 @@ from mbrl_jax.hardware.channels import (
 )
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.flightlog import FLAG_MISSED, FLAG_NEW_SAMPLE, FlightLogWriter, StepRecord
+from mbrl_jax.hardware.pd import takeoff_command
 from mbrl_jax.hardware.safety import Guardian, SafetyStop, StateMonitor, StopReason, check_action
 from sim import packets
-from sim.episode import TakeoffProfile, takeoff_schedule
+from sim.episode import TakeoffProfile, takeoff_gains, takeoff_schedule
 
 
 class Controller(Protocol):
@@ -186,7 +188,9 @@ def fly(
       cfg: validated :class:`~.config.HardwareConfig`.
       writer: the flight's journal, closed by the caller.
       guardian: the running :class:`~.safety.Guardian` (signals, stuck-loop watchdog).
-      takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
+      takeoff: the takeoff profile (default :class:`sim.episode.TakeoffProfile`): its ramp, plus
+        its attitude feedback on the logged state when its gains are set
+        (:func:`~.pd.takeoff_command`).
 
     Returns:
       :class:`FlightResult`: why it ended (a clear message), timing, the journal path.
@@ -220,7 +224,8 @@ class _Flight:
     """One flight's loop state: the setup, one control tick, the stop (driven by :func:`fly`).
 
     Attributes (besides the arguments of :func:`fly`): ``channels`` the controller's extra
-    channels; ``monitor`` the state checks; ``ramp`` ``[K, 4]`` the open-loop takeoff PWMs;
+    channels; ``monitor`` the state checks; ``ramp`` ``[K, 4]`` the takeoff's ramp PWMs and
+    ``takeoff_gains`` its feedback (``None``: open loop);
     ``liftoff`` the detector; ``lat`` / ``late`` per-step latency / wake-up lateness (s);
     ``missed``, ``consec`` missed deadlines in all / in a row; ``paired`` of ``n_pair`` steps
     whose state echoed the previous command; ``seq`` the last command id; ``last_count`` the
@@ -247,8 +252,9 @@ class _Flight:
             cfg.link_timeout_s,
             cfg.max_frozen_samples,
         )
-        self.ramp = takeoff_schedule(takeoff or TakeoffProfile(), cfg.equilibrium_pwm,
-                                     cfg.control_hz)  # fmt: skip
+        profile = takeoff or TakeoffProfile()
+        self.ramp = takeoff_schedule(profile, cfg.equilibrium_pwm, cfg.control_hz)
+        self.takeoff_gains = takeoff_gains(profile)  # None: the ramp flown open loop
         self.liftoff = LiftoffDetector(cfg.liftoff_height)
         self.echo_mode = cfg.command_mode == "app"
         self.record = getattr(controller, "record", None)
@@ -305,7 +311,8 @@ class _Flight:
             self.n_pair += 1
             self.paired += int(sample.seq == self.seq)
         if k < len(self.ramp):
-            phase, raw = 0, self.ramp[k].astype(np.float64)
+            phase, raw = 0, takeoff_command(self.ramp[k].astype(np.float64), obs.astype(np.float64),
+                                            self.takeoff_gains)  # fmt: skip
         else:
             phase, raw = 1, self.controller.act(ctrl_obs)
         pwm, fault = check_action(raw, cfg.pwm_min, cfg.pwm_max)

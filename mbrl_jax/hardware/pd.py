@@ -38,6 +38,17 @@ def pd_command(obs, equilibrium_pwm, kp: float, kd: float, kd_yaw: float, limit:
     return equilibrium_pwm + xp.clip(torque, -limit, limit) @ MIX.T
 
 
+def takeoff_command(ramp, obs, gains, xp=np):
+    """The takeoff's PWMs ``[..., 4]`` at one step: the ramp's row ``ramp [4]`` for every
+    observation ``obs [..., 9]``, plus (``gains``, :func:`sim.episode.takeoff_gains`'s
+    ``(kp, kd, kd_yaw, limit)``) the attitude PD's mixed torques on it (:func:`pd_command` with
+    the ramp as its centre); ``gains=None``: the ramp alone. The one rule of the simulated
+    flights (``xp=jax.numpy``), the hardware loop and ``benchmarks/robustness.py``."""
+    if gains is None:
+        return xp.broadcast_to(ramp, (*obs.shape[:-1], 4))
+    return pd_command(obs, ramp, *gains, xp=xp)
+
+
 class HoverController:
     """Always ``pwm`` (``[4]``): open-loop hover, e.g. to measure the equilibrium PWMs."""
 

@@ -68,7 +68,6 @@ def test_robustness_takeoff_with_attitude_feedback_hands_over_less_tilted():
         ["--takeoff-pd", "300"],
         ["--takeoff-pd", "a,b"],
         ["--takeoff-pd", "-1,2"],
-        ["--takeoff-pd", "300,20", "--learn"],
     ],  # fmt: skip
 )
 def test_robustness_refuses_a_bad_takeoff_pd(extra, capsys):

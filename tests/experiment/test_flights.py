@@ -8,11 +8,13 @@ import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.experiment import flights
+from mbrl_jax.hardware.pd import pd_command
 from sim import constants
+from sim import dynamics as dyn
 from sim.config import SimConfig
-from sim.episode import TakeoffProfile, takeoff_schedule
+from sim.episode import TakeoffProfile, takeoff_gains, takeoff_schedule
 from sim.fast_env import make_env
-from sim.pwm import hover_pwm
+from sim.pwm import hover_pwm, quantize
 
 STEPS, B = 16, 2
 
@@ -98,6 +100,38 @@ def test_flights_compile_once_fly_the_ramp_and_stop_at_done():
     np.testing.assert_array_equal(ds.vel_y[first], traj.vel_est[: n[0], 0, 1])
     skipped = flights.trajectory_to_dataset(traj, skip_steps=len(ramp))
     assert len(skipped) == n.sum() - 3 * len(ramp) and skipped.steps.min() == len(ramp)
+
+
+def test_takeoff_feedback_adds_the_pd_torques_on_each_flights_observed_state():
+    """With the takeoff's gains, each ramp step commands the ramp plus the attitude PD's torques
+    on that flight's observation (the hardware loop's rule), and a weak motor's takeoff hands
+    over less tilted than the same flights flown open loop."""
+    env = make_env(SimConfig(thrust_scale=(1.0, 0.9, 1.0, 1.0)), 50)
+    p_eq = np.full(4, 36344.1, np.float32)  # the nominal robot's, as a user would configure
+    prof = TakeoffProfile(kp=300.0, kd=20.0, kd_yaw=10.0)
+    ramp, gains = takeoff_schedule(prof, p_eq, 50), takeoff_gains(prof)
+    k, b = len(ramp), 16
+    hover = flights.FlightPolicy(
+        step=lambda ps, obs, key: (ps, jnp.broadcast_to(jnp.asarray(p_eq), (obs.shape[0], 4))),
+        record=lambda ps, obs, pwm: ps,
+    )
+
+    def handover(g):
+        traj = flights.fly(env, hover, None, jax.random.key(3), b, k, ramp, chunk=k,
+                           takeoff_gains=g)  # fmt: skip
+        rpy = np.asarray(jax.vmap(dyn.euler_from_quat)(jnp.asarray(traj.quat[k - 1])))
+        return traj, np.degrees(np.abs(rpy[:, :2]).max(1))
+
+    traj, tilt = handover(gains)
+    open_traj, open_tilt = handover(None)
+    np.testing.assert_array_equal(open_traj.actions, np.broadcast_to(ramp[:, None], (k, b, 4)))
+    # in float32, as flown: a ramp PWM on the 256 grid minus a tiny torque floors a step lower
+    obs, rows = jnp.asarray(traj.obs[:k]), jnp.asarray(ramp[:, None])
+    want = np.asarray(quantize(pd_command(obs, rows, *gains, xp=jnp).astype(jnp.float32)))
+    valid = traj.valid[:k]
+    np.testing.assert_array_equal(traj.actions[:k][valid], want[valid])
+    assert np.abs(traj.actions[:k][valid] - ramp[:, None].repeat(b, 1)[valid]).max() >= 256
+    assert np.median(tilt) < 0.6 * np.median(open_tilt), (np.median(tilt), np.median(open_tilt))
 
 
 def test_commands_are_applied_as_the_firmware_applies_them():

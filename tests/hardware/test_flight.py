@@ -25,11 +25,13 @@ import pytest
 
 from mbrl_jax.data import dataset
 from mbrl_jax.hardware import flightlog
-from mbrl_jax.hardware.pd import AttitudePD
+from mbrl_jax.hardware.pd import AttitudePD, pd_command
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
 from mbrl_jax.hardware.sim_server import FaultyController, first_zero, injected_at
 from sim import fw_core, packets
+from sim.episode import TakeoffProfile, takeoff_schedule
+from sim.pwm import quantize
 from tests.hardware.conftest import SimServer, make_cfg, open_link, set_faults, zero_since
 
 PERIOD = 1 / 50.0
@@ -87,6 +89,30 @@ def test_take_off_hover_stop_and_find_the_flight(sim, tmp_path):
     flying = [r for r in rows if r[2] == "app" and r[0] > result.t_stop - 3.0]
     assert max(max(p) for _, p, _ in flying) >= 0.9 * cfg.equilibrium_pwm[0]
     assert zero_since(rows, result.t_trigger) - result.t_trigger < PERIOD + SLACK
+
+
+def test_takeoff_feedback_flies_the_ramp_plus_the_pd_on_the_logged_state(sim, tmp_path):
+    """With the takeoff's gains set, every takeoff step of a real-time flight sends the ramp
+    plus the attitude PD's torques on that step's logged state: the simulated flights' rule."""
+    cfg = make_cfg(sim, tmp_path, max_flight_s=0.5)
+    prof = TakeoffProfile(kp=300.0, kd=20.0, kd_yaw=10.0)
+    link = open_link(cfg)
+    try:
+        set_faults(link)
+        (result,) = run_flights(cfg, AttitudePD(cfg.equilibrium_pwm), 1, link=link,
+                                verbose=False, takeoff=prof)  # fmt: skip
+    finally:
+        link.close()
+    assert result.reason is StopReason.COMPLETED, result.message
+    st = flightlog.read_flight(result.journal).steps
+    ramp = takeoff_schedule(prof, cfg.equilibrium_pwm, cfg.control_hz)
+    up = st["phase"] == 0
+    steps = st["step"][up]
+    assert len(steps) >= len(ramp) - 2 and steps.max() < len(ramp)  # a miss may skip a step
+    want = pd_command(st["state"][up].astype(np.float64), ramp[steps], 300.0, 20.0, 10.0, 8000.0)
+    np.testing.assert_allclose(st["pwm_raw"][up], want, atol=0.05)
+    assert np.abs(st["pwm_raw"][up] - ramp[steps]).max() > 20.0  # the feedback acted
+    np.testing.assert_array_equal(st["pwm_sent"][up], quantize(st["pwm_raw"][up]))
 
 
 @pytest.mark.parametrize(

@@ -20,6 +20,7 @@ from sim.episode import (
     episode_steps,
     rest_height,
     takeoff_fraction,
+    takeoff_gains,
     takeoff_schedule,
 )
 from sim.fast_env import make_env
@@ -156,6 +157,20 @@ def test_takeoff_schedule_shapes_and_grid():
         takeoff_schedule(TakeoffProfile(shape="cubic"), p_eq, 50)
     with pytest.raises(ValueError, match="rise_s"):
         takeoff_schedule(TakeoffProfile(rise_s=0.2, fall_s=0.1), p_eq, 50)
+
+
+def test_takeoff_feedback_is_off_by_default_and_its_gains_are_checked():
+    assert takeoff_gains(TakeoffProfile()) is None
+    fb = TakeoffProfile(kp=300.0, kd=20.0)
+    assert takeoff_gains(fb) == (300.0, 20.0, 0.0, 8000.0)
+    assert takeoff_gains(TakeoffProfile(kd_yaw=5.0)) == (0.0, 0.0, 5.0, 8000.0)
+    for bad, field in ((dict(kp=-1.0), "takeoff.kp"), (dict(kd=float("nan")), "takeoff.kd"),
+                       (dict(kd_yaw=float("inf")), "takeoff.kd_yaw"),
+                       (dict(kp=1.0, torque_limit=0.0), "takeoff.torque_limit")):  # fmt: skip
+        with pytest.raises(ValueError, match=field):
+            takeoff_gains(TakeoffProfile(**bad))
+        with pytest.raises(ValueError, match=field):  # the schedule checks the same profile
+            takeoff_schedule(TakeoffProfile(**bad), 36000.0, 50)
 
 
 def test_default_takeoff_leaves_the_floor_on_the_nominal_sim():
