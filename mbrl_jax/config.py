@@ -71,8 +71,9 @@ class VehicleConfig:
     ``${vehicle.angle_limit_deg}``. ``scripts/learn.py`` flies ``sim_crazyflie`` (these
     defaults); ``scripts/fly.py`` (``conf/fly.yaml``) the vehicle named like its ``hardware``
     link (``crazyflie``: the authors' robot, ``sim_udp``: the simulated Crazyflie over cflib),
-    or the one ``vehicle=`` names. The open-loop takeoff (fractions of ``equilibrium_pwm``) is
-    the root ``takeoff`` node and the rate ``control.hz``; both are shared by every vehicle.
+    or the one ``vehicle=`` names. The takeoff (fractions of ``equilibrium_pwm``, optional
+    attitude feedback) is the root ``takeoff`` node and the rate ``control.hz``; both are shared
+    by every vehicle.
 
     Attributes:
       name: label of the vehicle (its ``conf/vehicle/<name>.yaml``).
@@ -119,7 +120,7 @@ class ExperimentConfig:
 
     What a flight is (liftoff, airborne-time cap, the termination limits) is the simulator's
     episode rule (``sim.liftoff_height``, ``sim.max_time_s``, ``sim.max_angle_deg``, ...,
-    :mod:`sim.episode`); the open-loop takeoff is the root ``takeoff`` node.
+    :mod:`sim.episode`); the takeoff is the root ``takeoff`` node.
 
       plots: write the figures after each rollout.
       note: printed at start (e.g. why the CPU default uses a smaller N and E).

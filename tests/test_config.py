@@ -31,7 +31,7 @@ from mbrl_jax.schema import schema_node
 from mbrl_jax.training.config import ModelConfig
 from sim import pwm
 from sim.config import SimConfig
-from sim.episode import takeoff_schedule
+from sim.episode import takeoff_gains, takeoff_schedule
 
 
 @pytest.mark.parametrize(
@@ -97,6 +97,10 @@ def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_t
     assert (drift.experiment.num_rollouts, height.experiment.num_rollouts) == (7, 5)
     assert drift.model.blind_inputs == ("yaw",) and drift.model.relative_inputs == ("zrange",)
     assert drift.cost.height_weight == 5 * height.cost.height_weight
+    # the takeoff with attitude feedback (the PD's torques on the ramp), the other presets open loop
+    assert takeoff_gains(drift.takeoff) == (300.0, 20.0, 10.0, 8000.0)
+    assert takeoff_gains(height.takeoff) is None
+    assert drift.takeoff.peak_frac == height.takeoff.peak_frac
     with pytest.raises(ConfigError, match="drift_weight > 0 needs the model's vel_x channel"):
         freeze(compose(["experiment=hover_height", "cost.drift_weight=10"]))
     with pytest.raises(ConfigError, match="sim.vel_est_gain"):
@@ -118,6 +122,7 @@ def test_paper_presets_fly_the_paper_sizes_with_their_rollout_backends():
     assert drift.planner.backend == "xla" and drift.cost == small.cost
     assert drift.model.extra_channels == small.model.extra_channels
     assert drift.experiment.initial_points == small.experiment.initial_points == 1600
+    assert drift.takeoff == small.takeoff and takeoff_gains(paper.takeoff) is None
 
 
 def test_frozen_config_refuses_writes_and_hashes():

@@ -25,6 +25,14 @@
 # at the 10 s cap in all three, R7 100 / 80 / 100%, 4.3-4.9 cm from the target height; the two
 # more rollouts are for robots slower to learn: a laggy radio (20 ms / 12 ms, 8% of packets
 # lost) first hovers at R7 (100% at the cap).
+# The takeoff with attitude feedback (2026-12-24): the attitude PD's torques on the observed
+# state added to the open-loop ramp (sim.episode.TakeoffProfile kp / kd / kd_yaw; the hardware
+# loop flies the same). Open loop, unequal motors tilt the body by the square of the time it
+# flies uncontrolled (a 10% weak motor: 20 deg at the hand-over, and the learning never
+# recovered: R7 60% / 20% at the cap). With it, 3 seeds of the nominal robot: 100% at the cap
+# from R3 on (R2 80 / 100 / 100% from 2,225-2,378 trained points; open loop R3-R4 from
+# 3,044-5,117), and the weak motor, the laggy radio: 100% from R3 (benchmarks/RESULTS.md,
+# "The takeoff with attitude feedback").
 defaults:
   - hover_height
 experiment:
@@ -40,3 +48,7 @@ cost:
   height_weight: 5000.0
   vz_weight: 500.0
   height_lookahead_s: 0.4
+takeoff:
+  kp: 300.0
+  kd: 20.0
+  kd_yaw: 10.0

@@ -41,7 +41,8 @@ class HardwareConfig:
       liftoff_height: liftoff is the body this far above its resting height (m), as in the
         simulator (:mod:`sim.episode`); estimated by :mod:`mbrl_jax.hardware.airborne`.
       liftoff_window_s: a flight that has not lifted off this long after its start stops
-        (``NO_LIFTOFF``, 0 s of flight). The open-loop takeoff is the root ``takeoff`` node.
+        (``NO_LIFTOFF``, 0 s of flight). The takeoff (ramp, optional attitude feedback) is the
+        root ``takeoff`` node.
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg;
         ``vehicle.angle_limit_deg``).
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.

@@ -133,7 +133,8 @@ def run_flights(
         channels named by its ``channels``, :mod:`.channels`).
       link: an open link to reuse (closed by the caller), else one is opened and closed here.
       between_flights: called with the next flight id before each flight (e.g. wait for Enter).
-      takeoff: the open-loop takeoff profile (default :class:`sim.episode.TakeoffProfile`).
+      takeoff: the takeoff profile, its ramp and attitude feedback (default
+        :class:`sim.episode.TakeoffProfile`).
       journal_fields: more JSON-able fields for every journal's header (the learning loop's
         ``learn_rollout``).
 
