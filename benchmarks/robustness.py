@@ -6,20 +6,21 @@
     python -m benchmarks.robustness --takeoff-pd 300,20   # the takeoff with attitude feedback
 
 Each variant is a set of :class:`sim.config.SimConfig` overrides (body, motors, battery, sensors,
-radio timing). The takeoff part flies the default :class:`sim.episode.TakeoffProfile` of the
-*nominal* equilibrium PWM (what a user would configure, not the variant's true hover) and reports
+radio timing). The takeoff part flies the takeoff of the ``--experiment`` config (a
+:class:`sim.episode.TakeoffProfile`: ``learn_hover``'s open-loop ramp by default,
+``hover_drift``'s with attitude feedback) of the *nominal* equilibrium PWM (what a user would
+configure, not the variant's true hover), the same takeoff ``--learn`` learns with, and reports
 at the hand-over: the share of flights >= ``liftoff_height`` above rest, the true height and
 vertical speed (p5 / p50 / p95), and flights already ended (tipped over). ``--learn`` runs the
 learning experiment (``experiment`` config, default the CPU default) on each variant with the
 same defaults and reports its last rollout's table row.
 
-``--takeoff-pd KP,KD`` flies the takeoff with attitude feedback (the profile's ``kp``, ``kd``,
-and ``kd_yaw`` / ``torque_limit`` of :class:`~mbrl_jax.hardware.pd.AttitudePD`'s defaults,
-:class:`sim.episode.TakeoffProfile`): each takeoff step commands the ramp's PWMs plus the
-attitude PD's torques on the step's observation (:func:`mbrl_jax.hardware.pd.takeoff_command`,
-the rule of the simulated flights and the hardware loop). The hand-over tilt and body rate show
-what it buys; with ``--learn`` the experiment flies the same takeoff
-(``takeoff.kp=KP takeoff.kd=KD takeoff.kd_yaw=...``).
+``--takeoff-pd KP,KD`` sets that takeoff's attitude feedback (the profile's ``kp``, ``kd``,
+and ``kd_yaw`` / ``torque_limit`` of :class:`~mbrl_jax.hardware.pd.AttitudePD`'s defaults):
+each takeoff step commands the ramp's PWMs plus the attitude PD's torques on the step's
+observation (:func:`mbrl_jax.hardware.pd.takeoff_command`, the rule of the simulated flights
+and the hardware loop). The hand-over tilt and body rate show what it buys; with ``--learn``
+the experiment flies the same takeoff (``takeoff.kp=KP takeoff.kd=KD takeoff.kd_yaw=...``).
 
 Prints one JSON line per variant and a closing table.
 """
@@ -79,12 +80,19 @@ def _handover_fn(cfg: SimConfig, hz: float, flights: int, gains=None):
     return run
 
 
-def pd_profile(kp: float, kd: float) -> TakeoffProfile:
-    """The default takeoff with attitude feedback ``kp``, ``kd`` (and the attitude PD's yaw-rate
-    gain and torque limit)."""
+def experiment_takeoff(experiment: str) -> TakeoffProfile:
+    """The takeoff profile of an experiment config (``conf/experiment/<name>.yaml``)."""
+    from mbrl_jax.config import compose, freeze
+
+    return freeze(compose([f"experiment={experiment}"])).takeoff
+
+
+def pd_profile(kp: float, kd: float, base: TakeoffProfile | None = None) -> TakeoffProfile:
+    """``base`` (default :class:`TakeoffProfile`'s) with attitude feedback ``kp``, ``kd`` (and
+    the attitude PD's yaw-rate gain and torque limit)."""
     pd = AttitudePD(np.zeros(4))
     return dataclasses.replace(
-        TakeoffProfile(), kp=kp, kd=kd, kd_yaw=pd.kd_yaw, torque_limit=pd.limit
+        base or TakeoffProfile(), kp=kp, kd=kd, kd_yaw=pd.kd_yaw, torque_limit=pd.limit
     )
 
 
@@ -144,7 +152,9 @@ def main(argv=None) -> list[dict]:
             pd_gains = ()
         if len(pd_gains) != 2 or not all(g >= 0 for g in pd_gains):
             ap.error(f"--takeoff-pd {args.takeoff_pd!r}: expected KP,KD, two numbers >= 0")
-    profile = TakeoffProfile() if pd_gains is None else pd_profile(*pd_gains)
+    profile = experiment_takeoff(args.experiment)
+    if pd_gains is not None:
+        profile = pd_profile(*pd_gains, profile)
     flights = args.flights or (32 if args.quick else 256)
     names = [v for v in args.variants.split(",") if v]
     unknown = [v for v in names if v not in VARIANTS]
@@ -157,6 +167,7 @@ def main(argv=None) -> list[dict]:
         stats = takeoff_stats(cfg, profile, args.hz, flights, args.seed)
         rec = {"bench": "robustness", "variant": name, "overrides": ov, "flights": flights,
                "hz": args.hz, "device": jax.devices()[0].device_kind, "takeoff_pd": pd_gains,
+               "experiment": args.experiment, "takeoff_gains": takeoff_gains(profile),
                **stats}  # fmt: skip
         if args.learn:
             rec["learn"] = learn_stats(
@@ -164,7 +175,9 @@ def main(argv=None) -> list[dict]:
             )
         print(json.dumps(rec), flush=True)
         out.append(rec)
-    head = f"\n{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
+    gains = takeoff_gains(profile)
+    print(f"\nexperiment={args.experiment}; takeoff feedback (kp, kd, kd_yaw, limit): {gains}")
+    head = f"{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
     head += f" {'tilt p50/p95':>12} {'rate p50/p95':>12} {'tipped':>6}" + (
         "  last rollout: lifted, at cap, mean time" if args.learn else ""
     )

@@ -60,6 +60,11 @@ def test_robustness_takeoff_with_attitude_feedback_hands_over_less_tilted():
     )
     assert rate_fb[0] < 0.5 * rate_ol[0], (rate_ol, rate_fb)
     assert abs(fed_back["airborne_at_handover"] - open_loop["airborne_at_handover"]) <= 0.15
+    # the takeoff part flies the --experiment config's takeoff: hover_drift's has these gains
+    (preset,) = robustness.main([*args, "--experiment", "hover_drift"])
+    assert open_loop["takeoff_gains"] is None and preset["takeoff_pd"] is None
+    assert preset["takeoff_gains"] == fed_back["takeoff_gains"] == (300.0, 20.0, 10.0, 8000.0)
+    assert preset["tilt_deg_p50_p95"] == fed_back["tilt_deg_p50_p95"]
 
 
 @pytest.mark.parametrize(
