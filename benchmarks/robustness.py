@@ -155,6 +155,7 @@ def main(argv=None) -> list[dict]:
     profile = experiment_takeoff(args.experiment)
     if pd_gains is not None:
         profile = pd_profile(*pd_gains, profile)
+    gains = takeoff_gains(profile)
     flights = args.flights or (32 if args.quick else 256)
     names = [v for v in args.variants.split(",") if v]
     unknown = [v for v in names if v not in VARIANTS]
@@ -167,7 +168,7 @@ def main(argv=None) -> list[dict]:
         stats = takeoff_stats(cfg, profile, args.hz, flights, args.seed)
         rec = {"bench": "robustness", "variant": name, "overrides": ov, "flights": flights,
                "hz": args.hz, "device": jax.devices()[0].device_kind, "takeoff_pd": pd_gains,
-               "experiment": args.experiment, "takeoff_gains": takeoff_gains(profile),
+               "experiment": args.experiment, "takeoff_gains": gains,
                **stats}  # fmt: skip
         if args.learn:
             rec["learn"] = learn_stats(
@@ -175,7 +176,6 @@ def main(argv=None) -> list[dict]:
             )
         print(json.dumps(rec), flush=True)
         out.append(rec)
-    gains = takeoff_gains(profile)
     print(f"\nexperiment={args.experiment}; takeoff feedback (kp, kd, kd_yaw, limit): {gains}")
     head = f"{'variant':<14} {'airborne':>8} {'h p5/p50/p95 (cm)':>20} {'vz p50 (m/s)':>12}"
     head += f" {'tilt p50/p95':>12} {'rate p50/p95':>12} {'tipped':>6}" + (
