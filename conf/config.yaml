@@ -15,6 +15,11 @@ defaults:
   - control: 50hz
   - experiment: learn_hover
 
+# the random-action flights of the initial data (ExploreProfile in mbrl_jax/hardware/pd.py):
+# the paper's uniform PWMs in the planner's box unless a preset sets the PD, offset or cap
+explore:
+  sigma: ${planner.sigma}
+
 seed: 0
 resume: false
 resume_dir: null

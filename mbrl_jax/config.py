@@ -28,6 +28,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from mbrl_jax.hardware.config import HardwareConfig
 from mbrl_jax.hardware.config import validate as validate_hardware
+from mbrl_jax.hardware.pd import ExploreProfile, validate_explore
 from mbrl_jax.models.propagation import PRECISIONS, PROPAGATIONS
 from mbrl_jax.planning.config import (
     HOVER_PWM,
@@ -180,6 +181,7 @@ class Config:
     sim: SimConfig = MISSING
     hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
     takeoff: TakeoffProfile = dataclasses.field(default_factory=TakeoffProfile)
+    explore: ExploreProfile = dataclasses.field(default_factory=ExploreProfile)
     experiment: ExperimentConfig = MISSING
     fly: FlyConfig = dataclasses.field(default_factory=FlyConfig)
     seed: int = 0
@@ -414,6 +416,7 @@ def validate(cfg: Any) -> Any:
     try:
         validate_hardware(cfg.hardware)
         validate_takeoff(cfg.takeoff)
+        validate_explore(cfg.explore)
     except ValueError as e:
         raise ConfigError(str(e)) from None
     _need(

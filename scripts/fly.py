@@ -85,7 +85,9 @@ def make_controller(cfg: Config):
     if kind == "hover":
         return HoverController(hw.equilibrium_pwm)
     if kind == "random":
-        return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(cfg.seed))
+        return RandomActions(
+            hw.equilibrium_pwm, hw.sigma, np.random.default_rng(cfg.seed), profile=cfg.explore
+        )
     if not checkpoint:
         raise ValueError(
             "fly.controller=mpc needs fly.checkpoint=<dir> (or fly.controller=pd|hover|random)"

@@ -294,6 +294,10 @@ OUT_OF_RANGE = [
     ("takeoff.kp=-300", "takeoff.kp"),
     ("takeoff.kd=nan", "takeoff.kd"),
     ("takeoff.kp=300 takeoff.torque_limit=0", "takeoff.torque_limit"),
+    ("explore.kp=-150", "explore.kp"),
+    ("explore.collective=inf", "explore.collective"),
+    ("explore.max_s=-1", "explore.max_s"),
+    ("explore.torque_limit=0", "explore.torque_limit"),
 ]
 
 MISTYPED = [
@@ -310,6 +314,7 @@ MISTYPED = [
     "seed=x",
     "planner.nope=1",
     "takeoff.kp=stiff",
+    "explore.nope=1",
 ]
 
 

@@ -33,6 +33,15 @@
 # from R3 on (R2 80 / 100 / 100% from 2,225-2,378 trained points; open loop R3-R4 from
 # 3,044-5,117), and the weak motor, the laggy radio: 100% from R3 (benchmarks/RESULTS.md,
 # "The takeoff with attitude feedback").
+# The random-action flights around the attitude PD (2026-12-24, `explore`: ExploreProfile in
+# mbrl_jax/hardware/pd.py): per-step PWMs uniform in +-3000 around the PD's
+# command (kp 150, kd 15: 300 / 20 tips a sustained flight over within 2 s), plus one
+# collective offset per flight in +-2500, each flight ended at 1.8 s airborne. The paper's
+# random actions tip the body over in ~0.5 s and hold little of how the collective moves the
+# height: the first model flew too high or too low (24-59 cm off at its first hovering
+# rollout, R2, on CPU; 11-43 cm at the paper's sizes). With these flights the first model,
+# trained on the 1600 random points alone, hovers (benchmarks/RESULTS.md, "Random-action
+# flights around the attitude PD").
 defaults:
   - hover_height
 experiment:
@@ -52,3 +61,10 @@ takeoff:
   kp: 300.0
   kd: 20.0
   kd_yaw: 10.0
+explore:
+  sigma: 3000.0  # the sim's planner.sigma, set here so a robot's random flights (fly.py) match
+  kp: 150.0
+  kd: 15.0
+  kd_yaw: 10.0
+  collective: 2500.0
+  max_s: 1.8

@@ -22,6 +22,7 @@ them is its own business:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -126,14 +127,23 @@ class SimCollector:
         self.mpc = make_policy(model, params0, identity_normalizer(model.spec),
                                cfg.planner, cfg.cost)  # fmt: skip
         self.mpc_policy = mpc_flight_policy(self.mpc, tuple(model.spec.extra_channels))
+        # the random-action flights (cfg.explore): their own airborne cap, explore.max_s
+        self.explore = cfg.explore
+        cap = float(cfg.explore.max_s)
+        if 0 < cap < float(cfg.sim.max_time_s):
+            sim_r = dataclasses.replace(cfg.sim, max_time_s=cap)
+            self.env_random, self.max_steps_random = make_env(sim_r, hz), episode_steps(sim_r, hz)
+        else:
+            self.env_random, self.max_steps_random = self.env, self.max_steps
 
     def collect(self, model, key, rollout, first_flight_id, progress=None) -> Collected:
         exp, num = self.cfg.experiment, self.cfg.experiment.flights_per_rollout
         if model is None:
             ds, trajs = collect_random(
-                self.env, key, exp.initial_points, self.p_eq, float(self.cfg.planner.sigma),
-                self.takeoff, num, self.max_steps, chunk=exp.chunk_steps, progress=progress,
-                flight_id_offset=first_flight_id, takeoff_gains=self.takeoff_gains,
+                self.env_random, key, exp.initial_points, self.p_eq, takeoff=self.takeoff,
+                num_flights=num, max_steps=self.max_steps_random, chunk=exp.chunk_steps,
+                progress=progress, flight_id_offset=first_flight_id,
+                takeoff_gains=self.takeoff_gains, explore=self.explore,
             )  # fmt: skip
             flights = [
                 f
@@ -166,5 +176,6 @@ class SimCollector:
             reason_names=sim_constants.REASONS,
             pitch_roll_deg=np.concatenate([flown_pitch_roll(t) for t in trajs]),
             heights_m=[h for t in trajs for h in airborne_heights(t)],
-            time_cap_s=float(self.cfg.sim.max_time_s),
+            # rollout 0's flights end at their own cap (explore.max_s) when it is shorter
+            time_cap_s=float((self.env_random if model is None else self.env).cfg.max_time_s),
         )

@@ -31,7 +31,13 @@ import numpy as np
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.data.history import ordered_channels
 from mbrl_jax.experiment.sharding import batch_mesh, shard_batch, shard_policy_state
-from mbrl_jax.hardware.pd import pd_command, takeoff_command
+from mbrl_jax.hardware.pd import (
+    ExploreProfile,
+    explore_centre,
+    explore_gains,
+    pd_command,
+    takeoff_command,
+)
 from sim import pwm
 from sim.episode import TakeoffProfile, episode_steps, rest_height, takeoff_schedule
 from sim.fast_env import Env
@@ -158,6 +164,39 @@ def _pd_random_flight_policy(p_eq: tuple[float, ...], sigma: float, gains: tuple
         return state, pwm.sample(key, c, sigma) if sigma > 0 else c
 
     return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
+
+
+def explore_policy(p_eq, profile: ExploreProfile) -> FlightPolicy:
+    """The random-action flights of ``profile`` (:class:`~mbrl_jax.hardware.pd.ExploreProfile`):
+    per step, per motor, uniform on the 256 grid in ``c ± profile.sigma``, ``c`` =
+    :func:`~mbrl_jax.hardware.pd.explore_centre` of the observed ``[B, 9]`` state and the
+    flight's collective offset, the policy state ``[B, 1]`` (:func:`explore_offsets`). The
+    paper's profile (no gains, no offset) is :func:`random_flight_policy` itself, state ``None``."""
+    p_eq = tuple(float(x) for x in np.broadcast_to(np.asarray(p_eq, np.float64), (4,)))
+    gains = explore_gains(profile)
+    if gains is None and profile.collective == 0:
+        return random_flight_policy(p_eq, profile.sigma)
+    return _explore_policy(p_eq, float(profile.sigma), gains)
+
+
+@functools.lru_cache(maxsize=16)
+def _explore_policy(p_eq: tuple[float, ...], sigma: float, gains) -> FlightPolicy:
+    centre = jnp.asarray(p_eq, jnp.float32)
+
+    def step(offset, obs, key):
+        c = explore_centre(obs, centre, offset, gains, xp=jnp).astype(jnp.float32)  # [B, 4]
+        return offset, pwm.sample(key, c, sigma) if sigma > 0 else c
+
+    return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
+
+
+def explore_offsets(key: jax.Array, num_flights: int, profile: ExploreProfile):
+    """``[B, 1]`` the flights' collective offsets, uniform in ``± profile.collective`` (float32),
+    or ``None`` for the paper's profile (the stateless :func:`random_flight_policy`)."""
+    if explore_gains(profile) is None and profile.collective == 0:
+        return None
+    c = float(profile.collective)
+    return jax.random.uniform(key, (int(num_flights), 1), jnp.float32, -c, c)
 
 
 def mpc_flight_policy(policy, channels: tuple[str, ...] = ()) -> FlightPolicy:
@@ -311,6 +350,7 @@ def collect_random(
     flight_id_offset: int = 0,
     policy: FlightPolicy | None = None,
     takeoff_gains: tuple | None = None,
+    explore: ExploreProfile | None = None,
 ) -> tuple[ds_lib.TransitionDataset, list[Trajectory]]:
     """Random-action data: exactly ``num_points`` rows from whole batches of flights.
 
@@ -324,6 +364,10 @@ def collect_random(
         :func:`pd_random_flight_policy`); ``p_eq`` still sets the takeoff ramp.
       takeoff: ``[K, 4]`` ramp; default the default :class:`sim.episode.TakeoffProfile` of ``p_eq``.
       takeoff_gains: the takeoff's attitude feedback, as :func:`fly`'s.
+      explore: fly :func:`explore_policy` of this profile instead (``sigma`` and ``policy``
+        unused), each batch's offsets :func:`explore_offsets` of ``fold_in(batch key, 1)``; its
+        ``max_s`` is the env's to apply (:class:`~mbrl_jax.experiment.collectors.SimCollector`
+        flies an env whose ``sim.max_time_s`` it caps).
       max_steps: default :func:`sim.episode.episode_steps` of the env's config.
       chunk / progress: as :func:`fly`'s.
 
@@ -335,13 +379,19 @@ def collect_random(
         takeoff = takeoff_schedule(TakeoffProfile(), p_eq, env.control_hz)
     if max_steps is None:
         max_steps = episode_steps(env.cfg, env.control_hz)
-    if policy is None:
+    if explore is not None:
+        policy = explore_policy(p_eq, explore)
+    elif policy is None:
         policy = random_flight_policy(p_eq, sigma)
     parts, trajs, total = [], [], 0
     while total < num_points:
         i = len(trajs)
-        traj = fly(env, policy, None, jax.random.fold_in(key, i), num_flights, max_steps, takeoff,
-                   chunk=chunk, progress=progress, takeoff_gains=takeoff_gains)  # fmt: skip
+        k = jax.random.fold_in(key, i)
+        state = None
+        if explore is not None:
+            state = explore_offsets(jax.random.fold_in(k, 1), num_flights, explore)
+        traj = fly(env, policy, state, k, num_flights, max_steps, takeoff, chunk=chunk,
+                   progress=progress, takeoff_gains=takeoff_gains)  # fmt: skip
         parts.append(trajectory_to_dataset(traj, flight_id_offset + i * num_flights))
         trajs.append(traj)
         total += len(parts[-1])

@@ -16,6 +16,8 @@ up); the logged pitch is the firmware's ``stabilizer.pitch``, positive NOSE UP
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from mbrl_jax.data.dataset import PITCH_SIGN
@@ -47,6 +49,63 @@ def takeoff_command(ramp, obs, gains, xp=np):
     if gains is None:
         return xp.broadcast_to(ramp, (*obs.shape[:-1], 4))
     return pd_command(obs, ramp, *gains, xp=xp)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreProfile:
+    """The random-action flights of the initial data (rollout 0): the root ``explore`` node, flown
+    by the simulated flights (:func:`mbrl_jax.experiment.flights.explore_policy`) and on a robot
+    (:class:`RandomActions`) by one rule, :func:`explore_centre`.
+
+    Each step, each motor's PWM is uniform on the 256 grid in ``c +- sigma``. With every field
+    but ``sigma`` at its default, ``c = p_eq``: the paper's random actions. ``kp`` / ``kd`` /
+    ``kd_yaw`` > 0 (PWM per deg and deg/s, torques clipped to ``+-torque_limit``) centre ``c``
+    on the attitude PD's command for the observed state (:func:`pd_command`), so the flights
+    stay level for seconds instead of tipping over in a fraction of one; ``collective`` > 0
+    adds one offset to all four motors, drawn per flight uniform in ``+-collective``, so the
+    flights climb and sink at different rates (the data then holds the collective thrust's
+    effect on the climb, which per-step noise averages away). ``max_s`` > 0 ends a random-action
+    flight after that long airborne (the simulator's ``sim.max_time_s``, the hardware's
+    ``hardware.max_flight_s``, whichever is shorter), so the initial points come from more
+    flights. In ``conf/config.yaml`` ``sigma`` is ``${planner.sigma}`` (the random shooter's
+    box; on a robot, ``conf/fly.yaml``, the vehicle's ``sigma``).
+    """
+
+    sigma: float = 5000.0
+    kp: float = 0.0
+    kd: float = 0.0
+    kd_yaw: float = 0.0
+    torque_limit: float = 8000.0
+    collective: float = 0.0
+    max_s: float = 0.0
+
+
+def validate_explore(p: ExploreProfile) -> None:
+    """Raises ``ValueError`` naming the first out-of-range field (``explore.x``)."""
+    for name in ("sigma", "kp", "kd", "kd_yaw", "collective", "max_s"):
+        v = getattr(p, name)
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"explore.{name}={v} must be finite and >= 0")
+    if not (np.isfinite(p.torque_limit) and p.torque_limit > 0):
+        raise ValueError(f"explore.torque_limit={p.torque_limit} must be finite and > 0")
+
+
+def explore_gains(p: ExploreProfile) -> tuple[float, float, float, float] | None:
+    """``(kp, kd, kd_yaw, torque_limit)`` of the random-action flights' PD, ``None`` when off."""
+    if p.kp == p.kd == p.kd_yaw == 0:
+        return None
+    return (float(p.kp), float(p.kd), float(p.kd_yaw), float(p.torque_limit))
+
+
+def explore_centre(obs, p_eq, offset, gains, xp=np):
+    """The centre ``c [..., 4]`` of a random-action step's box: ``p_eq + offset`` (``offset``
+    ``[..., 1]``, the flight's collective offset), plus with ``gains`` (:func:`explore_gains`)
+    the attitude PD's mixed torques on ``obs [..., 9]``. One rule for the simulated flights
+    (``xp=jax.numpy``) and :class:`RandomActions`."""
+    centre = p_eq + offset
+    if gains is None:
+        return xp.broadcast_to(centre, (*obs.shape[:-1], 4))
+    return pd_command(obs, centre, *gains, xp=xp)
 
 
 class HoverController:
@@ -89,19 +148,36 @@ class AttitudePD:
 
 
 class RandomActions:
-    """Uniform PWMs on the 256 grid in ``p_eq +- sigma`` each step (the paper's initial data).
+    """Uniform PWMs on the 256 grid in ``c +- sigma`` each step: the paper's initial data with
+    ``c = p_eq``, or (``profile``, :class:`ExploreProfile`) around :func:`explore_centre`: the
+    attitude PD's command for the observed state plus a collective offset drawn per flight.
 
     Args:
-      p_eq: ``[4]`` centre PWMs. sigma: half-width. rng: a seeded ``np.random.Generator``.
+      p_eq: ``[4]`` centre PWMs. sigma: half-width (``profile.sigma`` when a profile is given).
+      rng: a seeded ``np.random.Generator``. profile: the random-action flights' profile.
     """
 
-    def __init__(self, p_eq, sigma: float, rng: np.random.Generator):
-        self.lo, self.hi = sampling_box(np.asarray(p_eq, np.float64), sigma)
+    def __init__(self, p_eq, sigma: float, rng: np.random.Generator,
+                 profile: ExploreProfile | None = None):  # fmt: skip
+        self.p_eq = np.asarray(p_eq, np.float64).reshape(4)
+        self.profile = profile
+        self.sigma = float(profile.sigma if profile is not None else sigma)
+        self.gains = None if profile is None else explore_gains(profile)
+        self.collective = 0.0 if profile is None else float(profile.collective)
+        self.lo, self.hi = sampling_box(self.p_eq, self.sigma)
         self.rng = rng
+        self.offset = 0.0
 
     def reset(self) -> None:
-        pass
+        """A new flight: draws its collective offset (none when ``collective`` is 0)."""
+        if self.collective > 0:
+            self.offset = float(self.rng.uniform(-self.collective, self.collective))
 
     def act(self, obs) -> np.ndarray:
-        del obs
-        return self.rng.integers(self.lo, self.hi + 1).astype(np.float64) * 256.0
+        if self.gains is None and self.offset == 0.0:
+            lo, hi = self.lo, self.hi
+        else:
+            obs = np.asarray(obs, np.float64)[:9]
+            c = explore_centre(obs, self.p_eq, np.array([self.offset]), self.gains)
+            lo, hi = sampling_box(c, self.sigma)
+        return self.rng.integers(lo, hi + 1).astype(np.float64) * 256.0

@@ -18,6 +18,7 @@ back from their journals.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -251,8 +252,9 @@ class RadioCollector:
     ``learn_rollout`` in its header; the rollout's rows are its journals' pairs
     (:func:`~.flightlog.flight_to_dataset`), read back as any flight log is. Rollout 0 flies
     ``fly.initial_flights`` random-action flights
-    (:class:`~.pd.RandomActions` in ``hardware.equilibrium_pwm +- hardware.sigma``, seeded from
-    the rollout's key); rollout ``r`` flies ``experiment.flights_per_rollout`` flights of the
+    (:class:`~.pd.RandomActions` of the ``explore`` profile around ``hardware.equilibrium_pwm``,
+    seeded from the rollout's key, ended after ``explore.max_s`` airborne when it is set);
+    rollout ``r`` flies ``experiment.flights_per_rollout`` flights of the
     MPC (``planner``, ``cost``) on the loop's model.
 
     With ``reuse`` (a resumed run), journals of the rollout being collected that are already in
@@ -280,7 +282,8 @@ class RadioCollector:
         hw = self.hw
         if model is None:
             seed = np.asarray(jax.random.key_data(key)).astype(np.uint32)
-            return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(seed))
+            return RandomActions(hw.equilibrium_pwm, hw.sigma, np.random.default_rng(seed),
+                                 profile=self.cfg.explore)  # fmt: skip
         params, norm = model
         if self.mpc is None:
             from mbrl_jax.planning.controller import MPCController
@@ -312,8 +315,11 @@ class RadioCollector:
         if paths and self.verbose:
             print(f"rollout {rollout}: {len(paths)} logged flight(s) reused", flush=True)
         if len(paths) < n:
+            hw, cap = self.hw, float(self.cfg.explore.max_s)
+            if model is None and 0 < cap < hw.max_flight_s:  # explore.max_s: random flights' cap
+                hw = dataclasses.replace(hw, max_flight_s=cap)
             results = run_flights(
-                self.hw, self._controller(model, key), n - len(paths), self.link,
+                hw, self._controller(model, key), n - len(paths), self.link,
                 verbose=self.verbose, takeoff=self.cfg.takeoff,
                 journal_fields={"learn_rollout": rollout},
             )  # fmt: skip

@@ -48,6 +48,21 @@ def test_random_rollout_is_the_initial_points_with_ids_from_the_first_flight_id(
     assert again.dataset.fingerprint() == got.dataset.fingerprint()
 
 
+def test_random_rollout_flies_the_explore_profile_to_its_own_cap():
+    """``explore`` with the PD and ``max_s``: the random-action flights end at ``max_s``
+    airborne (the MPC's flights keep ``sim.max_time_s``), as the hardware's do."""
+    ov = ["explore.kp=150", "explore.kd=15", "explore.kd_yaw=10", "explore.collective=1500",
+          "explore.max_s=0.3"]  # fmt: skip
+    cfg = freeze(compose(SMALL + ov))
+    c = SimCollector(cfg, make_dynamics(dynamics_spec(cfg.model)))
+    assert c.max_steps_random < c.max_steps
+    got = c.collect(None, jax.random.key(3), 0, 0)
+    assert len(got.dataset) == 60
+    assert max(got.times_s) <= 0.3 + 1e-6 < cfg.sim.max_time_s
+    assert got.time_cap_s == pytest.approx(0.3)  # the table's "at cap" of rollout 0: its cap
+    assert "time_cap" in {f["reason"] for f in got.flights}
+
+
 def test_mpc_rollout_flies_the_given_model_for_each_flight(collector):
     cfg, model, c = collector
     params = model.init(jax.random.key(1))

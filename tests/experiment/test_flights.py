@@ -8,7 +8,7 @@ import numpy as np
 
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.experiment import flights
-from mbrl_jax.hardware.pd import pd_command
+from mbrl_jax.hardware.pd import ExploreProfile, explore_centre, explore_gains, pd_command
 from sim import constants
 from sim import dynamics as dyn
 from sim.config import SimConfig
@@ -173,3 +173,40 @@ def test_random_collection_has_exact_points_and_schema():
     assert flights.random_flight_policy(hover_pwm(env.cfg), 5000) is flights.random_flight_policy(
         np.asarray(hover_pwm(env.cfg), np.float64), 5000.0
     )
+
+
+def test_explore_flights_centre_each_step_on_the_pd_plus_the_flights_offset():
+    """``explore`` with gains and a collective offset: after the ramp every flown PWM lies in
+    ``c +- sigma`` of :func:`~mbrl_jax.hardware.pd.explore_centre` on that flight's own
+    observation and offset (the hardware's rule), the offsets differ between flights, the PD
+    keeps the flights level longer than the paper's random actions, and ``max_s`` (the env's
+    ``sim.max_time_s``) ends them at the cap. The paper's profile is the paper's policy."""
+    prof = ExploreProfile(sigma=1000.0, kp=150.0, kd=15.0, kd_yaw=10.0, collective=2000.0)
+    env = make_env(SimConfig(max_time_s=1.0), 50)
+    p_eq = np.asarray(hover_pwm(env.cfg), np.float32)
+    ramp = takeoff_schedule(TakeoffProfile(), p_eq, 50)
+    k, b = len(ramp), 8
+    key = jax.random.key(5)
+    ds, (traj, *_) = flights.collect_random(env, key, 8 * 40, p_eq, takeoff=ramp, num_flights=b,
+                                            explore=prof)  # fmt: skip
+    offsets = np.asarray(flights.explore_offsets(jax.random.fold_in(jax.random.fold_in(key, 0), 1),
+                                                 b, prof))  # fmt: skip
+    assert offsets.shape == (b, 1) and np.abs(offsets).max() <= 2000.0 and np.ptp(offsets) > 500.0
+    obs, act, valid = traj.obs[k:], traj.actions[k:], traj.valid[k:]
+    c = np.asarray(explore_centre(jnp.asarray(obs), jnp.asarray(p_eq), jnp.asarray(offsets),
+                                  explore_gains(prof), xp=jnp))  # fmt: skip
+    dev = (act - c)[valid]
+    assert np.abs(dev).max() <= 1000.0 + 1e-3 and abs(dev.mean()) < 150.0
+    assert np.all(act[valid] % 256 == 0)
+    assert np.abs(c - (p_eq + offsets))[valid].max() > 200.0  # the PD acted
+    # level flights to the 1 s cap, against the paper's random actions tipping over
+    names = [constants.REASONS[int(r)] for r in traj.reason]
+    assert names.count("time_cap") >= b // 2, names
+    _, (ptraj, *_) = flights.collect_random(
+        env, key, 8 * 40, p_eq, takeoff=ramp, num_flights=b, explore=ExploreProfile()
+    )
+    assert traj.flight_time.mean() > 2 * ptraj.flight_time.mean()
+    assert flights.explore_policy(p_eq, ExploreProfile(sigma=5000.0)) is (
+        flights.random_flight_policy(p_eq, 5000.0)
+    )
+    assert flights.explore_offsets(key, b, ExploreProfile()) is None

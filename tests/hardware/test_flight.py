@@ -25,7 +25,14 @@ import pytest
 
 from mbrl_jax.data import dataset
 from mbrl_jax.hardware import flightlog
-from mbrl_jax.hardware.pd import AttitudePD, pd_command
+from mbrl_jax.hardware.pd import (
+    AttitudePD,
+    ExploreProfile,
+    RandomActions,
+    explore_centre,
+    explore_gains,
+    pd_command,
+)
 from mbrl_jax.hardware.safety import StopReason
 from mbrl_jax.hardware.session import run_flights
 from mbrl_jax.hardware.sim_server import FaultyController, first_zero, injected_at
@@ -113,6 +120,29 @@ def test_takeoff_feedback_flies_the_ramp_plus_the_pd_on_the_logged_state(sim, tm
     np.testing.assert_allclose(st["pwm_raw"][up], want, atol=0.05)
     assert np.abs(st["pwm_raw"][up] - ramp[steps]).max() > 20.0  # the feedback acted
     np.testing.assert_array_equal(st["pwm_sent"][up], quantize(st["pwm_raw"][up]))
+
+
+def test_explore_flights_send_the_pd_plus_the_flights_offset_in_the_box(sim, tmp_path):
+    """``RandomActions`` of an ``explore`` profile with gains and a collective offset, flown in
+    real time over cflib: every controller step's command lies in ``c +- sigma`` of
+    :func:`~mbrl_jax.hardware.pd.explore_centre` on that step's logged state and the flight's
+    offset (the simulated flights' rule), on the 256 grid, and the PD acted."""
+    cfg = make_cfg(sim, tmp_path, max_flight_s=0.6)
+    prof = ExploreProfile(sigma=1000.0, kp=150.0, kd=15.0, kd_yaw=10.0, collective=2000.0)
+    ctrl = RandomActions(cfg.equilibrium_pwm, 5000.0, np.random.default_rng(4), profile=prof)
+    cfg, result = _fly(sim, tmp_path, ctrl, max_flight_s=0.6)
+    assert result.reason is StopReason.COMPLETED, result.message
+    assert 0 < abs(ctrl.offset) <= 2000.0  # drawn at the flight's reset
+    st = flightlog.read_flight(result.journal).steps
+    ctl = st["phase"] == 1
+    assert ctl.sum() >= 20
+    p_eq = np.asarray(cfg.equilibrium_pwm, np.float64)
+    c = explore_centre(st["state"][ctl].astype(np.float64), p_eq, np.array([ctrl.offset]),
+                       explore_gains(prof))  # fmt: skip
+    k = st["pwm_raw"][ctl] / 256.0
+    np.testing.assert_array_equal(k, np.round(k))
+    assert np.all(k >= np.ceil((c - 1000.0) / 256.0)) and np.all(k <= np.floor((c + 1000.0) / 256))
+    assert np.abs(c - (p_eq + ctrl.offset)).max() > 100.0  # the PD acted
 
 
 @pytest.mark.parametrize(

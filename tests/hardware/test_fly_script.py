@@ -43,6 +43,8 @@ def _fly(sim, tmp_path, *overrides, popen=False):
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
+# the random-action flights around the attitude PD, ended at 0.5 s airborne (explore.max_s)
+EXPLORE = ["explore.kp=150", "explore.kd=15", "explore.kd_yaw=10", "explore.max_s=0.5"]
 LOOP = ["fly.learn=true", "fly.initial_flights=2", "experiment.num_rollouts=1",
         "experiment.flights_per_rollout=1", "progress=false"]  # fmt: skip
 
@@ -52,7 +54,7 @@ def learned(sim, tmp_path_factory):
     """``fly.learn=true``: 2 random-action flights and a model (rollout 0), one MPC flight and a
     retrained model (rollout 1): the loop of ``scripts/learn.py`` on the radio."""
     tmp = tmp_path_factory.mktemp("learn")
-    p = _fly(sim, tmp, *LOOP, *TINY)
+    p = _fly(sim, tmp, *LOOP, *EXPLORE, *TINY)
     return tmp, p
 
 
@@ -87,6 +89,9 @@ def test_learning_loop_logs_flights_checkpoints_and_prints_the_table(learned):
     assert [(int(f["flight_id"]), int(f["rollout"])) for f in _flights(logs)] == [
         (0, 0), (1, 0), (2, 1),
     ]  # fmt: skip
+    # explore.max_s ends the random-action flights (the PD holds them level until then)
+    random_times = [float(f["time_s"]) for f in _flights(logs) if int(f["rollout"]) == 0]
+    assert max(random_times) <= 0.5 + 0.05 and max(random_times) >= 0.45, random_times
     run = ds_lib.load(str(logs / "dataset.npz"))
     assert run.fingerprint() == data.fingerprint() == ckpt.restore(1).fingerprint
     assert [int(r["trained_points"]) for r in rows] == [0, int(rows[0]["collected_points"])]
