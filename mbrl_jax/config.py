@@ -121,7 +121,8 @@ class ExperimentConfig:
 
     What a flight is (liftoff, airborne-time cap, the termination limits) is the simulator's
     episode rule (``sim.liftoff_height``, ``sim.max_time_s``, ``sim.max_angle_deg``, ...,
-    :mod:`sim.episode`); the takeoff is the root ``takeoff`` node.
+    :mod:`sim.episode`); the takeoff is the root ``takeoff`` node, the random-action flights
+    of ``initial_points`` the root ``explore`` node (:class:`~mbrl_jax.hardware.pd.ExploreProfile`).
 
       plots: write the figures after each rollout.
       note: printed at start (e.g. why the CPU default uses a smaller N and E).
