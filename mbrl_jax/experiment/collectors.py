@@ -128,7 +128,6 @@ class SimCollector:
                                cfg.planner, cfg.cost)  # fmt: skip
         self.mpc_policy = mpc_flight_policy(self.mpc, tuple(model.spec.extra_channels))
         # the random-action flights (cfg.explore): their own airborne cap, explore.max_s
-        self.explore = cfg.explore
         cap = float(cfg.explore.max_s)
         if 0 < cap < float(cfg.sim.max_time_s):
             sim_r = dataclasses.replace(cfg.sim, max_time_s=cap)
@@ -143,7 +142,7 @@ class SimCollector:
                 self.env_random, key, exp.initial_points, self.p_eq, takeoff=self.takeoff,
                 num_flights=num, max_steps=self.max_steps_random, chunk=exp.chunk_steps,
                 progress=progress, flight_id_offset=first_flight_id,
-                takeoff_gains=self.takeoff_gains, explore=self.explore,
+                takeoff_gains=self.takeoff_gains, explore=self.cfg.explore,
             )  # fmt: skip
             flights = [
                 f

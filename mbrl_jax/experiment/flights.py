@@ -173,10 +173,14 @@ def explore_policy(p_eq, profile: ExploreProfile) -> FlightPolicy:
     flight's collective offset, the policy state ``[B, 1]`` (:func:`explore_offsets`). The
     paper's profile (no gains, no offset) is :func:`random_flight_policy` itself, state ``None``."""
     p_eq = tuple(float(x) for x in np.broadcast_to(np.asarray(p_eq, np.float64), (4,)))
-    gains = explore_gains(profile)
-    if gains is None and profile.collective == 0:
+    if _is_paper(profile):
         return random_flight_policy(p_eq, profile.sigma)
-    return _explore_policy(p_eq, float(profile.sigma), gains)
+    return _explore_policy(p_eq, float(profile.sigma), explore_gains(profile))
+
+
+def _is_paper(profile: ExploreProfile) -> bool:
+    """No PD and no offset: the paper's stateless random actions."""
+    return explore_gains(profile) is None and profile.collective == 0
 
 
 @functools.lru_cache(maxsize=16)
@@ -193,7 +197,7 @@ def _explore_policy(p_eq: tuple[float, ...], sigma: float, gains) -> FlightPolic
 def explore_offsets(key: jax.Array, num_flights: int, profile: ExploreProfile):
     """``[B, 1]`` the flights' collective offsets, uniform in ``± profile.collective`` (float32),
     or ``None`` for the paper's profile (the stateless :func:`random_flight_policy`)."""
-    if explore_gains(profile) is None and profile.collective == 0:
+    if _is_paper(profile):
         return None
     c = float(profile.collective)
     return jax.random.uniform(key, (int(num_flights), 1), jnp.float32, -c, c)

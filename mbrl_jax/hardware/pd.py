@@ -160,7 +160,6 @@ class RandomActions:
     def __init__(self, p_eq, sigma: float, rng: np.random.Generator,
                  profile: ExploreProfile | None = None):  # fmt: skip
         self.p_eq = np.asarray(p_eq, np.float64).reshape(4)
-        self.profile = profile
         self.sigma = float(profile.sigma if profile is not None else sigma)
         self.gains = None if profile is None else explore_gains(profile)
         self.collective = 0.0 if profile is None else float(profile.collective)
