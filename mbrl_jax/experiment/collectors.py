@@ -39,6 +39,7 @@ from mbrl_jax.experiment.flights import (
     mpc_flight_policy,
     trajectory_to_dataset,
 )
+from mbrl_jax.hardware.pd import explore_cap
 from mbrl_jax.models.dynamics import Normalizer
 from mbrl_jax.planning.base import p_eq_array
 from mbrl_jax.planning.controller import make_policy
@@ -128,8 +129,8 @@ class SimCollector:
                                cfg.planner, cfg.cost)  # fmt: skip
         self.mpc_policy = mpc_flight_policy(self.mpc, tuple(model.spec.extra_channels))
         # the random-action flights (cfg.explore): their own airborne cap, explore.max_s
-        cap = float(cfg.explore.max_s)
-        if 0 < cap < float(cfg.sim.max_time_s):
+        cap = explore_cap(cfg.explore, float(cfg.sim.max_time_s))
+        if cap < float(cfg.sim.max_time_s):
             sim_r = dataclasses.replace(cfg.sim, max_time_s=cap)
             self.env_random, self.max_steps_random = make_env(sim_r, hz), episode_steps(sim_r, hz)
         else:

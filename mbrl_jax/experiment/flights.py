@@ -35,7 +35,6 @@ from mbrl_jax.hardware.pd import (
     ExploreProfile,
     explore_centre,
     explore_gains,
-    pd_command,
     takeoff_command,
 )
 from sim import pwm
@@ -152,18 +151,7 @@ def pd_random_flight_policy(
     """
     p_eq = tuple(float(x) for x in np.broadcast_to(np.asarray(p_eq, np.float64), (4,)))
     gains = (float(kp), float(kd), float(kd_yaw), float(limit))
-    return _pd_random_flight_policy(p_eq, float(sigma), gains)
-
-
-@functools.lru_cache(maxsize=16)
-def _pd_random_flight_policy(p_eq: tuple[float, ...], sigma: float, gains: tuple) -> FlightPolicy:
-    centre = jnp.asarray(p_eq, jnp.float32)
-
-    def step(state, obs, key):
-        c = pd_command(obs, centre, *gains, xp=jnp).astype(jnp.float32)  # [B, 4]
-        return state, pwm.sample(key, c, sigma) if sigma > 0 else c
-
-    return FlightPolicy(step=step, record=lambda state, obs, pwm_cmd: state)
+    return _explore_policy(p_eq, float(sigma), gains)  # explore_policy without an offset
 
 
 def explore_policy(p_eq, profile: ExploreProfile) -> FlightPolicy:
@@ -187,7 +175,7 @@ def _is_paper(profile: ExploreProfile) -> bool:
 def _explore_policy(p_eq: tuple[float, ...], sigma: float, gains) -> FlightPolicy:
     centre = jnp.asarray(p_eq, jnp.float32)
 
-    def step(offset, obs, key):
+    def step(offset, obs, key):  # offset [B, 1] or None (pd_random_flight_policy)
         c = explore_centre(obs, centre, offset, gains, xp=jnp).astype(jnp.float32)  # [B, 4]
         return offset, pwm.sample(key, c, sigma) if sigma > 0 else c
 

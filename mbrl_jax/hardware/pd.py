@@ -97,12 +97,18 @@ def explore_gains(p: ExploreProfile) -> tuple[float, float, float, float] | None
     return (float(p.kp), float(p.kd), float(p.kd_yaw), float(p.torque_limit))
 
 
+def explore_cap(p: ExploreProfile, cap_s: float) -> float:
+    """The random-action flights' airborne cap: ``p.max_s`` when set and shorter than the
+    flight cap ``cap_s`` (``sim.max_time_s``, ``hardware.max_flight_s``), else ``cap_s``."""
+    return float(p.max_s) if 0 < p.max_s < cap_s else float(cap_s)
+
+
 def explore_centre(obs, p_eq, offset, gains, xp=np):
     """The centre ``c [..., 4]`` of a random-action step's box: ``p_eq + offset`` (``offset``
-    ``[..., 1]``, the flight's collective offset), plus with ``gains`` (:func:`explore_gains`)
-    the attitude PD's mixed torques on ``obs [..., 9]``. One rule for the simulated flights
-    (``xp=jax.numpy``) and :class:`RandomActions`."""
-    centre = p_eq + offset
+    ``[..., 1]``, the flight's collective offset, or ``None``: none), plus with ``gains``
+    (:func:`explore_gains`) the attitude PD's mixed torques on ``obs [..., 9]``. One rule for
+    the simulated flights (``xp=jax.numpy``) and :class:`RandomActions`."""
+    centre = p_eq if offset is None else p_eq + offset
     if gains is None:
         return xp.broadcast_to(centre, (*obs.shape[:-1], 4))
     return pd_command(obs, centre, *gains, xp=xp)

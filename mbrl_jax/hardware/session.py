@@ -32,6 +32,7 @@ from mbrl_jax.hardware.channels import controller_channels, missing_channel, res
 from mbrl_jax.hardware.config import HardwareConfig, validate
 from mbrl_jax.hardware.link import CrazyflieLink, LinkError
 from mbrl_jax.hardware.loop import Controller, FlightResult, fly
+from mbrl_jax.hardware.pd import explore_cap
 from mbrl_jax.hardware.safety import Guardian, StopReason
 from sim import packets
 from sim.episode import TakeoffProfile
@@ -315,8 +316,9 @@ class RadioCollector:
         if paths and self.verbose:
             print(f"rollout {rollout}: {len(paths)} logged flight(s) reused", flush=True)
         if len(paths) < n:
-            hw, cap = self.hw, float(self.cfg.explore.max_s)
-            if model is None and 0 < cap < hw.max_flight_s:  # explore.max_s: random flights' cap
+            hw = self.hw
+            if model is None:  # explore.max_s: the random flights' cap
+                cap = explore_cap(self.cfg.explore, hw.max_flight_s)
                 hw = dataclasses.replace(hw, max_flight_s=cap)
             results = run_flights(
                 hw, self._controller(model, key), n - len(paths), self.link,

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbrl_jax.hardware.pd import AttitudePD, pd_command
+from mbrl_jax.hardware.pd import AttitudePD, ExploreProfile, explore_cap, pd_command
 from sim import dynamics
 from sim.config import hover_thrust
 from sim.fast_env import make_env
@@ -65,3 +65,13 @@ def test_pd_pitch_torque_sign_by_hand():
     # a nose-down rate (wy > 0) is damped with a nose-up torque
     pwm = AttitudePD(eq, kp=0.0, kd=10.0, kd_yaw=0.0).act(np.r_[0, 50.0, 0, 0, 0, 0, 0, 0, 9.81])
     np.testing.assert_allclose(pwm - eq, [500.0, -500.0, -500.0, 500.0])
+
+
+def test_explore_cap_is_the_shorter_of_max_s_and_the_flight_cap():
+    """``explore.max_s`` caps the random flights only when set and shorter than the flight cap:
+    the one rule of the simulated collector (``sim.max_time_s``) and the robot's
+    (``hardware.max_flight_s``)."""
+    assert explore_cap(ExploreProfile(), 10.0) == 10.0  # 0: off
+    assert explore_cap(ExploreProfile(max_s=1.8), 10.0) == 1.8
+    assert explore_cap(ExploreProfile(max_s=12.0), 10.0) == 10.0
+    assert explore_cap(ExploreProfile(max_s=10.0), 10.0) == 10.0
