@@ -300,6 +300,7 @@ def validate_planner(p: Any, group: str = "planner") -> None:
         p.stale_predict,
         "false with backend pallas (its one-step prediction is the XLA rollout's)",
     )
+    _non_negative(group, p, ("data_box",))
     if hasattr(p, "num_elites"):  # CEM
         _at_least_one(group, p, ("iterations",))
         _need(

@@ -65,6 +65,20 @@ def p_eq_array(cfg, action_dim: int = 4) -> jax.Array:
     return jnp.broadcast_to(p, (action_dim,))
 
 
+def search_bounds(cfg, problem):
+    """``(lo, hi)`` each candidate PWM is clipped to: ``[pwm_min, pwm_max]`` (floats), and with
+    ``cfg.data_box = k > 0`` also the model's training interval (``problem.norm``'s
+    ``action_low..action_high``) scaled by ``k`` about its centre (``[A]`` arrays)."""
+    lo, hi = float(cfg.pwm_min), float(cfg.pwm_max)
+    k = float(getattr(cfg, "data_box", 0.0))
+    if k <= 0:
+        return lo, hi
+    norm = problem.norm
+    mid = 0.5 * (norm.action_high + norm.action_low)
+    half = 0.5 * k * (norm.action_high - norm.action_low)
+    return jnp.maximum(lo, mid - half), jnp.minimum(hi, mid + half)
+
+
 def shift_sequence(seq, fill):
     """``[T, A]`` -> ``[a_1, ..., a_{T-1}, fill]``: the previous solution moved one step on."""
     return jnp.concatenate([seq[1:], jnp.broadcast_to(fill, seq[:1].shape)], axis=0)

@@ -19,6 +19,7 @@ from mbrl_jax.planning.base import (
     finish,
     initial_state,
     p_eq_array,
+    search_bounds,
     shift_sequence,
 )
 from mbrl_jax.planning.config import CEMConfig
@@ -42,6 +43,7 @@ def make_cem(cfg: CEMConfig, score, action_dim: int = 4) -> Planner:
         p_eq = p_eq_array(cfg, action_dim)
         mean = shift_sequence(state.mean, p_eq)
         std = jnp.full_like(mean, float(cfg.sigma))
+        lo, hi = search_bounds(cfg, problem)
 
         def iteration(carry, xs):
             mean, std, best_seq, best_cost = carry
@@ -49,7 +51,7 @@ def make_cem(cfg: CEMConfig, score, action_dim: int = 4) -> Planner:
             k_eps, k_roll = jax.random.split(k)
             eps = jax.random.normal(k_eps, (n, t_len, action_dim))
             eps = eps.at[0].multiply(jnp.where(i == 0, 0.0, 1.0))
-            cand = jnp.clip(mean + std * eps, cfg.pwm_min, cfg.pwm_max)
+            cand = jnp.clip(mean + std * eps, lo, hi)
             costs = jnp.nan_to_num(score(problem, cand, k_roll), nan=jnp.inf)
             neg, idx = jax.lax.top_k(-costs, k_el)
             elites = cand[idx]

@@ -75,6 +75,12 @@ class PlannerConfig:
       offset_dims: the predicted state dims the offset estimate corrects (indices into the
         model's predicted state, e.g. ``[0, 1, 2, 3, 4, 5]``: rates and Euler angles); empty:
         every predicted dim. The others keep ``d = 0``.
+      data_box: 0 (the default, the paper): candidates span ``[pwm_min, pwm_max]``. ``k > 0``:
+        each motor's candidates are also clipped to its training interval (the model's
+        normaliser: the data's min..max under ``train.action_scaling=minmax``, mean +- std
+        under ``standard``) scaled by ``k`` about its centre, so the planner does not pick
+        PWMs the model never saw (a model extrapolated there can promise what the body does
+        not do). ``1``: the training range itself.
       stale_predict: a step whose 9 logged dims repeat the last observation exactly (a log
         packet that never arrived: the sim's ``obs_drop_prob``, the host loop re-reading its
         newest sample) is not taken as a new observation: the model's mean one-step prediction
@@ -100,6 +106,7 @@ class PlannerConfig:
     offset_rate: float = 0.0
     offset_dims: tuple[int, ...] = ()
     stale_predict: bool = False
+    data_box: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,6 +21,7 @@ from mbrl_jax.planning.base import (
     finish,
     initial_state,
     p_eq_array,
+    search_bounds,
     shift_sequence,
 )
 from mbrl_jax.planning.config import MPPIConfig
@@ -73,12 +74,13 @@ def make_mppi(cfg: MPPIConfig, score, action_dim: int = 4) -> Planner:
     def plan(state: PlannerState, problem, key: jax.Array):
         p_eq = p_eq_array(cfg, action_dim)
         nominal = shift_sequence(state.mean, p_eq)
+        lo, hi = search_bounds(cfg, problem)
 
         def iteration(carry, k):
             nominal, _ = carry
             k_eps, k_roll = jax.random.split(k)
             eps = filtered_noise(k_eps, (n, t_len, action_dim), cfg.beta).at[0].set(0.0)
-            cand = jnp.clip(nominal + perturbation(cfg, eps), cfg.pwm_min, cfg.pwm_max)
+            cand = jnp.clip(nominal + perturbation(cfg, eps), lo, hi)
             costs = jnp.nan_to_num(score(problem, cand, k_roll), nan=jnp.inf)
             w = jax.nn.softmax(-(costs - costs.min()) / cfg.temperature)
             nominal = jnp.einsum("n,nta->ta", w, cand)

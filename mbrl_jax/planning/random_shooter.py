@@ -11,7 +11,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mbrl_jax.planning.base import Planner, PlannerState, finish, initial_state, p_eq_array
+from mbrl_jax.planning.base import (
+    Planner,
+    PlannerState,
+    finish,
+    initial_state,
+    p_eq_array,
+    search_bounds,
+)
 from mbrl_jax.planning.config import RandomShooterConfig
 from sim import pwm
 
@@ -37,6 +44,8 @@ def make_random_shooter(cfg: RandomShooterConfig, score, action_dim: int = 4) ->
     def plan(state: PlannerState, problem, key: jax.Array):
         k_sample, k_roll = jax.random.split(key)
         cand = sample_candidates(k_sample, cfg, action_dim)
+        if cfg.data_box > 0:  # the model's training range (base.search_bounds)
+            cand = jnp.clip(cand, *search_bounds(cfg, problem))
         costs = jnp.nan_to_num(score(problem, cand[:, None, :], k_roll), nan=jnp.inf)
         best = jnp.argmin(costs)
         seq = jnp.broadcast_to(cand[best], state.mean.shape)

@@ -155,3 +155,50 @@ def test_mppi_collective_sigma_is_validated():
     assert cfg.planner.collective_sigma == 6000.0
     with pytest.raises(ConfigError, match="planner.collective_sigma"):
         freeze(compose(["planner=mppi", "planner.collective_sigma=-1"]))
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        RandomShooterConfig(num_samples=2000, horizon=3, sigma=12000.0),
+        CEMConfig(num_samples=300, horizon=3, sigma=6000.0, iterations=4, num_elites=30),
+        MPPIConfig(num_samples=300, horizon=3, sigma=6000.0, iterations=4),
+    ],
+    ids=["random_shooter", "cem", "mppi"],
+)
+def test_data_box_keeps_every_planner_inside_the_models_training_range(cfg):
+    """``data_box``: a cost that pays for high PWMs drives each planner to ``pwm_max`` (off),
+    or to the top of the normaliser's action interval, scaled about its centre (1 and 1.5); the
+    floor of a cost that pays for low PWMs likewise."""
+    from mbrl_jax.models.dynamics import Normalizer
+
+    low = jnp.array([30000.0, 31000.0, 32000.0, 33000.0])
+    high = jnp.array([40000.0, 41000.0, 42000.0, 43000.0])
+    z = jnp.zeros(9)
+    norm = Normalizer(z, z + 1, low, high, z, z + 1)
+    problem = ModelProblem(None, norm, None, None)
+    for sign in (1.0, -1.0):  # +: the higher the better; -: the lower
+        score = lambda problem, a, key, sign=sign: -sign * jnp.sum(a, axis=(1, 2))  # noqa: E731
+        for k in (0.0, 1.0, 1.5):
+            c = dataclasses.replace(cfg, data_box=k, p_eq=(36000.0,) * 4)
+            planner = make_planner(c, score)
+            state = planner.init()
+            for i in range(3):  # warm starts walk MPPI's and CEM's nominal to the bound
+                state, res = jax.jit(planner.plan)(state, problem, jax.random.key(i))
+            a = np.asarray(res.sequence[0])
+            mid, half = (low + high) / 2, max(k, 1.5) * (high - low) / 2
+            edge = np.asarray(mid + sign * half)
+            if k == 0:  # off: the planner goes past the widest box
+                assert np.any(sign * (a - edge) > 1000.0), (k, sign, a, edge)
+                continue
+            edge = np.asarray(mid + sign * k * (high - low) / 2)
+            assert np.all(sign * (a - edge) <= 1e-3), (k, sign, a, edge)  # never beyond it
+            assert np.all(np.abs(a - edge) < 2500.0), (k, sign, a, edge)  # and driven to it
+
+
+def test_data_box_is_validated():
+    from mbrl_jax.config import ConfigError, compose, freeze
+
+    assert freeze(compose(["planner.data_box=1.2"])).planner.data_box == 1.2
+    with pytest.raises(ConfigError, match="planner.data_box"):
+        freeze(compose(["planner=mppi", "planner.data_box=-1"]))
