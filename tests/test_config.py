@@ -93,7 +93,10 @@ def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_t
     assert drift.model.extra_channels == ("zrange", "vel_x", "vel_y", "vel_z")
     assert drift.cost.height_lookahead_s == 0.4 and height.cost.height_lookahead_s == 0.0
     assert drift.cost.drift_weight > 0 and height.cost.drift_weight == 0.0
-    assert drift.planner == height.planner and drift.experiment.name == "hover_drift"
+    assert drift.experiment.name == "hover_drift"
+    # the planner inside the training data's PWM range, else hover_height's
+    assert drift.planner.data_box == 1.0 and height.planner.data_box == 0.0
+    assert dataclasses.replace(drift.planner, data_box=0.0) == height.planner
     assert (drift.experiment.num_rollouts, height.experiment.num_rollouts) == (7, 5)
     assert drift.model.blind_inputs == ("yaw",) and drift.model.relative_inputs == ("zrange",)
     assert drift.cost.height_weight == 5 * height.cost.height_weight
@@ -120,6 +123,7 @@ def test_paper_presets_fly_the_paper_sizes_with_their_rollout_backends():
     assert drift.planner.name == "mppi" and drift.planner.num_samples == 1700
     assert drift.planner.offset_rate == small.planner.offset_rate > 0  # needs the XLA rollout
     assert drift.planner.backend == "xla" and drift.cost == small.cost
+    assert drift.planner.data_box == small.planner.data_box == 1.0
     assert drift.model.extra_channels == small.model.extra_channels
     assert drift.experiment.initial_points == small.experiment.initial_points == 1600
     assert drift.takeoff == small.takeoff and takeoff_gains(paper.takeoff) is None

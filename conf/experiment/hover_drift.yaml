@@ -42,6 +42,13 @@
 # rollout, R2, on CPU; 11-43 cm at the paper's sizes). With these flights the first model,
 # trained on the 1600 random points alone, hovers (benchmarks/RESULTS.md, "Random-action
 # flights around the attitude PD").
+# The planner inside the data (2026-12-24, planner.data_box 1: every candidate PWM clipped to the
+# training data's range, the normaliser's min..max per motor): the first model, trained on
+# the random-action flights around the PD (PWMs ~28,000-56,000), was asked by MPPI about PWMs
+# of 20,000-65,000 it had never seen, and a plan that the extrapolated model promised kept
+# level tipped the body over within 0.6 s in some seeds. CPU, 4 seeds: R1 100 / 100 / 40 /
+# 100% at the 10 s cap (without: 100 / 40 / 20 / 80%), every flight from R2 on at the cap
+# (benchmarks/RESULTS.md, "The planner inside the data").
 defaults:
   - hover_height
 experiment:
@@ -52,6 +59,8 @@ model:
   extra_channels: [zrange, vel_x, vel_y, vel_z]
   blind_inputs: [yaw]
   relative_inputs: [zrange]
+planner:
+  data_box: 1.0
 cost:
   drift_weight: 3000.0
   height_weight: 5000.0
