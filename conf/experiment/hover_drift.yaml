@@ -46,9 +46,9 @@
 # training data's range, the normaliser's min..max per motor): the first model, trained on
 # the random-action flights around the PD (PWMs ~28,000-56,000), was asked by MPPI about PWMs
 # of 20,000-65,000 it had never seen, and a plan that the extrapolated model promised kept
-# level tipped the body over within 0.6 s in some seeds. CPU, 4 seeds: R1 100 / 100 / 40 /
-# 100% at the 10 s cap (without: 100 / 40 / 20 / 80%), every flight from R2 on at the cap
-# (benchmarks/RESULTS.md, "The planner inside the data").
+# level tipped the body over within 0.6 s in some seeds. CPU, seeds 0-5: R1 with every flight
+# at the 10 s cap in 5 of 6 (without: 3 of 6), every flight from R2 on at the cap (4 seeds run
+# to R7; benchmarks/RESULTS.md, "The planner inside the data").
 defaults:
   - hover_height
 experiment:
