@@ -151,6 +151,12 @@ def takeoff_gains(p: TakeoffProfile) -> tuple[float, float, float, float] | None
     """``(kp, kd, kd_yaw, torque_limit)`` of the takeoff's attitude feedback, ``None`` when it
     is off (every gain 0): what :func:`mbrl_jax.hardware.pd.takeoff_command` takes."""
     validate_takeoff(p)
+    return attitude_gains(p)
+
+
+def attitude_gains(p) -> tuple[float, float, float, float] | None:
+    """``(kp, kd, kd_yaw, torque_limit)`` of a profile with those fields (the takeoff's, the
+    random-action flights' ``ExploreProfile``), ``None`` when every gain is 0 (no feedback)."""
     if p.kp == p.kd == p.kd_yaw == 0:
         return None
     return (float(p.kp), float(p.kd), float(p.kd_yaw), float(p.torque_limit))

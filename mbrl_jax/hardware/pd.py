@@ -21,6 +21,7 @@ import dataclasses
 import numpy as np
 
 from mbrl_jax.data.dataset import PITCH_SIGN
+from sim.episode import attitude_gains
 from sim.pwm import sampling_box
 
 MIX = np.array(
@@ -91,10 +92,9 @@ def validate_explore(p: ExploreProfile) -> None:
 
 
 def explore_gains(p: ExploreProfile) -> tuple[float, float, float, float] | None:
-    """``(kp, kd, kd_yaw, torque_limit)`` of the random-action flights' PD, ``None`` when off."""
-    if p.kp == p.kd == p.kd_yaw == 0:
-        return None
-    return (float(p.kp), float(p.kd), float(p.kd_yaw), float(p.torque_limit))
+    """``(kp, kd, kd_yaw, torque_limit)`` of the random-action flights' PD, ``None`` when off
+    (:func:`sim.episode.attitude_gains`, the takeoff's rule)."""
+    return attitude_gains(p)
 
 
 def explore_cap(p: ExploreProfile, cap_s: float) -> float:
