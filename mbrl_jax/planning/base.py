@@ -70,7 +70,7 @@ def search_bounds(cfg, problem):
     ``cfg.data_box = k > 0`` also the model's training interval (``problem.norm``'s
     ``action_low..action_high``) scaled by ``k`` about its centre (``[A]`` arrays)."""
     lo, hi = float(cfg.pwm_min), float(cfg.pwm_max)
-    k = float(getattr(cfg, "data_box", 0.0))
+    k = float(cfg.data_box)
     if k <= 0:
         return lo, hi
     norm = problem.norm
