@@ -31,19 +31,28 @@ def _fly(tmp_path, *overrides):
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize(
-    "override,words",
-    [
-        ("planner.horizon=0", "planner.horizon=0: must be >= 1"),
-        ("fly.flights=0", "fly.flights=0: must be >= 1"),
-        ("fly.controller=lqr", "fly.controller='lqr': must be in"),
-        ("hardware.control_hz=25", "hardware.control_hz=25.0: must be control.hz (50)"),
-        ("hardware.height_sensor=maybe", "hardware.height_sensor: 'maybe'"),
-    ],
-)
-def test_an_out_of_range_value_is_a_config_error_before_any_work(tmp_path, override, words):
-    """Range errors of every group stop fly.py with one line before the link is opened (the
-    URI here answers nothing: an attempt to connect would take 5 s and say so)."""
+RANGE_ERRORS = [
+    ("planner.horizon=0", "planner.horizon=0: must be >= 1"),
+    ("fly.flights=0", "fly.flights=0: must be >= 1"),
+    ("fly.controller=lqr", "fly.controller='lqr': must be in"),
+    ("hardware.control_hz=25", "hardware.control_hz=25.0: must be control.hz (50)"),
+    ("hardware.height_sensor=maybe", "hardware.height_sensor: 'maybe'"),
+]
+
+
+@pytest.mark.parametrize("override,words", RANGE_ERRORS)
+def test_an_out_of_range_value_of_every_group_is_a_config_error(override, words):
+    """What fly.py checks first (``freeze`` of the composed config, below): a range error of
+    each group is one ValueError naming the key and the rule."""
+    with pytest.raises(ValueError) as e:
+        freeze(compose(["hardware=sim_udp", override], config_name="fly"))
+    assert words in str(e.value) and "\n" not in str(e.value).strip()
+
+
+def test_fly_py_stops_on_a_config_error_with_one_line_before_any_work(tmp_path):
+    """fly.py prints a range error as one line and exits 2 before the link is opened (the URI
+    here answers nothing: an attempt to connect would take 5 s and say so)."""
+    override, words = RANGE_ERRORS[3]
     t0 = time.monotonic()
     p = _fly(tmp_path, override)
     assert p.returncode == 2, p.stdout[-3000:] + p.stderr[-3000:]
