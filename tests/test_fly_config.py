@@ -42,7 +42,7 @@ RANGE_ERRORS = [
 
 @pytest.mark.parametrize("override,words", RANGE_ERRORS)
 def test_an_out_of_range_value_of_every_group_is_a_config_error(override, words):
-    """What fly.py checks first (``freeze`` of the composed config, below): a range error of
+    """What fly.py checks first (``freeze`` of the composed config): a range error of
     each group is one ValueError naming the key and the rule."""
     with pytest.raises(ValueError) as e:
         freeze(compose(["hardware=sim_udp", override], config_name="fly"))
