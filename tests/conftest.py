@@ -18,6 +18,7 @@ from __future__ import annotations
 import atexit
 import os
 import shutil
+import sys
 import tempfile
 
 _OPT = "--xla_backend_optimization_level=2"
@@ -51,6 +52,23 @@ XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 def xla_flags(*extra: str) -> str:
     """The suite's ``XLA_FLAGS`` with ``extra`` appended (e.g. a virtual device count)."""
     return " ".join([XLA_FLAGS, *extra]).strip()
+
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def fly_command(uri: str, tmp_path, *overrides: str) -> tuple[list[str], dict[str, str]]:
+    """``scripts/fly.py hardware=sim_udp`` at ``uri``, its flight logs, TOC cache and hydra
+    folder under ``tmp_path``, then ``overrides``: the command line and its environment (CPU,
+    headless figures, unbuffered output) for ``subprocess``."""
+    cmd = [
+        sys.executable, os.path.join(ROOT, "scripts", "fly.py"), "hardware=sim_udp",
+        f"hardware.uri={uri}", f"hardware.log_dir={tmp_path / 'logs'}",
+        f"hardware.toc_cache_dir={tmp_path / 'toc'}", f"hydra.run.dir={tmp_path / 'hydra'}",
+        "hydra.output_subdir=null", *overrides,
+    ]  # fmt: skip
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+    return cmd, env
 
 
 try:  # the suite's order over pytest-xdist workers (tests/phases.py); absent xdist, serial

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import time
 
 import pytest
@@ -14,20 +13,14 @@ import pytest
 from mbrl_jax.config import compose, freeze
 from mbrl_jax.hardware.config import AUTHORS_EQUILIBRIUM_PWM
 from mbrl_jax.hardware.sim_server import SIM_EQUILIBRIUM_PWM
+from tests.conftest import ROOT, fly_command
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # a loopback URI nobody listens on: an attempt to connect would take 5 s and say so
 SILENT_URI = "udp://127.0.0.1:9"
 
 
 def _fly(tmp_path, *overrides):
-    cmd = [
-        sys.executable, os.path.join(ROOT, "scripts", "fly.py"), "hardware=sim_udp",
-        f"hardware.uri={SILENT_URI}", f"hardware.log_dir={tmp_path / 'logs'}",
-        f"hardware.toc_cache_dir={tmp_path / 'toc'}", f"hydra.run.dir={tmp_path / 'hydra'}",
-        "hydra.output_subdir=null", *overrides,
-    ]  # fmt: skip
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+    cmd, env = fly_command(SILENT_URI, tmp_path, *overrides)
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 

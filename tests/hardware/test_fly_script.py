@@ -11,7 +11,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -21,6 +20,7 @@ from mbrl_jax.config import compose, freeze
 from mbrl_jax.data import dataset as ds_lib
 from mbrl_jax.hardware import flightlog
 from mbrl_jax.training.checkpoint import CheckpointManager
+from tests.conftest import fly_command
 from tests.hardware.conftest import ROOT, fitted_deck, zero_since
 
 TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
@@ -28,14 +28,10 @@ TINY = ["model.num_members=2", "model.hidden=[32,32]", "train.epochs=5",
 
 
 def _fly(sim, tmp_path, *overrides, popen=False):
-    cmd = [
-        sys.executable, os.path.join(ROOT, "scripts", "fly.py"), "hardware=sim_udp",
-        f"hardware.uri={sim.uri}", f"hardware.log_dir={tmp_path / 'logs'}",
-        f"hardware.toc_cache_dir={tmp_path / 'toc'}", "hardware.link_timeout_s=0.3",
-        "hardware.max_missed_deadlines=10", "hardware.max_flight_s=1.5",
-        f"hydra.run.dir={tmp_path / 'hydra'}", "hydra.output_subdir=null", *overrides,
-    ]  # fmt: skip
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+    cmd, env = fly_command(
+        sim.uri, tmp_path, "hardware.link_timeout_s=0.3", "hardware.max_missed_deadlines=10",
+        "hardware.max_flight_s=1.5", *overrides,
+    )  # fmt: skip
     if popen:
         out = subprocess.PIPE
         return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=out, text=True)
