@@ -104,6 +104,10 @@ def test_hover_drift_preset_is_hover_height_with_the_velocity_estimate_and_its_t
     assert takeoff_gains(drift.takeoff) == (300.0, 20.0, 10.0, 8000.0)
     assert takeoff_gains(height.takeoff) is None
     assert drift.takeoff.peak_frac == height.takeoff.peak_frac
+    # the random-action flights around the attitude PD, one collective offset in +-5000 a
+    # flight; hover_height's are the paper's i.i.d. random PWMs
+    assert (drift.explore.kp, drift.explore.collective) == (150.0, 5000.0)
+    assert (height.explore.kp, height.explore.collective) == (0.0, 0.0)
     with pytest.raises(ConfigError, match="drift_weight > 0 needs the model's vel_x channel"):
         freeze(compose(["experiment=hover_height", "cost.drift_weight=10"]))
     with pytest.raises(ConfigError, match="sim.vel_est_gain"):
@@ -127,6 +131,7 @@ def test_paper_presets_fly_the_paper_sizes_with_their_rollout_backends():
     assert drift.model.extra_channels == small.model.extra_channels
     assert drift.experiment.initial_points == small.experiment.initial_points == 1600
     assert drift.takeoff == small.takeoff and takeoff_gains(paper.takeoff) is None
+    assert drift.explore == small.explore
 
 
 def test_frozen_config_refuses_writes_and_hashes():

@@ -34,14 +34,14 @@
 # 3,044-5,117), and the weak motor, the laggy radio: 100% from R3 (benchmarks/RESULTS.md,
 # "The takeoff with attitude feedback").
 # The random-action flights around the attitude PD (2026-12-24, `explore`: ExploreProfile in
-# mbrl_jax/hardware/pd.py): per-step PWMs uniform in +-3000 around the PD's
-# command (kp 150, kd 15: 300 / 20 tips a sustained flight over within 2 s), plus one
-# collective offset per flight in +-2500, each flight ended at 1.8 s airborne. The paper's
-# random actions tip the body over in ~0.5 s and hold little of how the collective moves the
-# height: the first model flew too high or too low (24-59 cm off at its first hovering
-# rollout, R2, on CPU; 11-43 cm at the paper's sizes). With these flights the first model,
-# trained on the 1600 random points alone, hovers (benchmarks/RESULTS.md, "Random-action
-# flights around the attitude PD").
+# mbrl_jax/hardware/pd.py): per-step PWMs uniform in +-3000 around the PD's command (kp 150,
+# kd 15: 300 / 20 tips a sustained flight over within 2 s), plus one collective offset per
+# flight in +-2500 (now +-5000: below), each flight ended at 1.8 s airborne. The paper's random
+# actions tip the body over in ~0.5 s and hold little of how the collective moves the height:
+# the first model flew too high or too low (24-59 cm off at its first hovering rollout, R2, on
+# CPU; 11-43 cm at the paper's sizes). With these flights the first model, trained on the 1600
+# random points alone, hovers (benchmarks/RESULTS.md, "Random-action flights around the
+# attitude PD").
 # The planner inside the data (2026-12-24, planner.data_box 1: every candidate PWM clipped to the
 # training data's range, the normaliser's min..max per motor): the first model, trained on
 # the random-action flights around the PD (PWMs ~28,000-56,000), was asked by MPPI about PWMs
@@ -49,6 +49,13 @@
 # level tipped the body over within 0.6 s in some seeds. CPU, seeds 0-5: R1 with every flight
 # at the 10 s cap in 5 of 6 (without: 3 of 6), every flight from R2 on at the cap (4 seeds run
 # to R7; benchmarks/RESULTS.md, "The planner inside the data").
+# The collective offset +-5000 (2026-12-24, was +-2500): the first model, trained on the 1600
+# random points alone, flew high (CPU R1 12-44 cm off the 0.5 m target in 6 of 6 seeds; at the
+# paper's sizes 2 of 6 seeds climbed out of the room). With +-5000: paper's sizes (one H100),
+# R1 meets every item-4 target in 5 of 6 seeds (the preset: 3 of 6), every flight of R1-R6 at
+# the cap in seeds 0-2; CPU R1 height error lower in 6 of 6 seeds, and on the 9 robot variants
+# the first >= 80% rollout as early or earlier (benchmarks/RESULTS.md, "explore.collective=5000
+# at the paper's sizes" and "... on the CPU default and its robots").
 defaults:
   - hover_height
 experiment:
@@ -75,5 +82,5 @@ explore:
   kp: 150.0
   kd: 15.0
   kd_yaw: 10.0
-  collective: 2500.0
+  collective: 5000.0
   max_s: 1.8
