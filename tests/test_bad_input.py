@@ -288,6 +288,7 @@ OUT_OF_RANGE = [
     ("sim.battery_v_empty=5", "sim.battery_v_empty"),
     ("hardware.control_hz=500", "hardware.control_hz"),
     ("hardware.uri=robot", "hardware.uri"),
+    ("hardware.max_height_m=-1", "hardware.max_height_m"),
     ("experiment.flights_per_rollout=0", "experiment.flights_per_rollout"),
     ("experiment.keep_checkpoints=0", "experiment.keep_checkpoints"),
     ("seed=-1", "seed"),

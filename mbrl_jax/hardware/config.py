@@ -45,6 +45,10 @@ class HardwareConfig:
         root ``takeoff`` node.
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it (paper: 40 deg;
         ``vehicle.angle_limit_deg``).
+      max_height_m: with the height channel on, stop (a fault: motors off) when ``range.zrange``
+        reads above this (m; 0: off). The random-action flights are held only in attitude and
+        can climb 1.4-2.9 m (90th percentile of the simulated ones with
+        ``explore.collective=5000``): the room's ceiling. No height deck: no ceiling.
       link_timeout_s: stop when the newest log sample is older than this, or the link is lost.
       first_reading_s: before the first step of a flight whose controller observes extra
         channels (the height, the battery), wait at most this long for the link's first valid
@@ -84,6 +88,7 @@ class HardwareConfig:
     liftoff_height: float = 0.05
     liftoff_window_s: float = 1.0
     angle_limit_deg: float = 40.0
+    max_height_m: float = 2.0
     link_timeout_s: float = 0.1
     first_reading_s: float = 1.0
     max_frozen_samples: int = 10
@@ -134,6 +139,8 @@ def validate(cfg: HardwareConfig) -> HardwareConfig:
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"hardware.{name}: {v} must be > 0")
+    if not (math.isfinite(cfg.max_height_m) and cfg.max_height_m >= 0):
+        raise ValueError(f"hardware.max_height_m: {cfg.max_height_m} must be >= 0 (0: off)")
     if cfg.max_missed_deadlines < 1 or cfg.low_battery_samples < 1:
         raise ValueError("hardware.max_missed_deadlines and low_battery_samples must be >= 1")
     if not 0 <= cfg.pair_wait_frac < 1:

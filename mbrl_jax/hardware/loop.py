@@ -31,9 +31,11 @@ flight that has not lifted off ``liftoff_window_s`` after its start stops as ``N
 channel (``link.height_on``, see :mod:`.link`): with a Z-ranger/Flow deck, the logged
 ``range.zrange`` gives liftoff (5 cm above the first reading of the flight) and landing (back
 within 1 cm of it: the flight stops as ``LANDED``, the simulator's "a landing is a crash"; a
-NaN reading, out of range or stale, is skipped); without one, the accelerometer estimate gives
-liftoff only. The journal records the reading of every step (NaN without the deck), and the
-velocity estimate of every step (NaN where the link does not log it, :mod:`.link`).
+NaN reading, out of range or stale, is skipped); a reading above ``hardware.max_height_m`` is
+the ceiling, a fault (``HEIGHT_LIMIT``); without one, the accelerometer estimate gives liftoff
+only and there is no ceiling. The journal records the reading of every step (NaN without the
+deck), and the velocity estimate of every step (NaN where the link does not log it,
+:mod:`.link`).
 
 Whatever ends the flight (time up, a safety stop, an exception, a signal through the guardian),
 ``finally`` sends the stop: zero PWMs plus the firmware's stop, before anything else happens.
@@ -304,6 +306,11 @@ class _Flight:
         # dataset export applies the same hold)
         ctrl_obs = self.observe(sample, deadline) if self.channels else obs
         zrange = float(sample.zrange) if self.height_on else math.nan
+        if 0 < cfg.max_height_m < zrange:  # the ceiling (a NaN reading compares False)
+            raise SafetyStop(
+                StopReason.HEIGHT_LIMIT,
+                f"range.zrange {zrange * 1e3:.0f} mm > {cfg.max_height_m:.2f} m",
+            )
         stop = self._flight_end(obs, zrange, now)
         if stop is not None:
             return stop, k

@@ -39,6 +39,7 @@ class StopReason(enum.Enum):
     NO_LIFTOFF = "no liftoff within the liftoff window"
     LANDED = "landed after liftoff (height sensor)"
     ANGLE_LIMIT = "angle limit"
+    HEIGHT_LIMIT = "height limit (range.zrange above hardware.max_height_m)"
     NAN_ACTION = "planner output NaN/inf"
     ACTION_RANGE = "planner output out of range"
     LINK_LOST = "link lost"

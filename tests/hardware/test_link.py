@@ -111,6 +111,27 @@ def test_a_height_deck_is_logged_close_to_the_true_height_and_lands_the_flight(d
     assert np.abs(tz[:, 3]).max() > 0.3 and not tz[:, 2].any()
 
 
+def test_a_height_above_the_ceiling_stops_the_motors(deck_sim, tmp_path):
+    """``hardware.max_height_m``: the hop that climbs ~0.5 m (and lands, above) stops as a
+    ``HEIGHT_LIMIT`` fault at a 0.25 m ceiling, its motors zero within a period of the reading
+    that crossed it; the last flown step is below the ceiling."""
+    cfg = make_cfg(deck_sim, tmp_path, max_flight_s=3.0, height_sensor="required",
+                   max_height_m=0.25)  # fmt: skip
+    link = open_link(cfg)
+    try:
+        set_faults(link)
+        (result,) = run_flights(cfg, HopAndLand(cfg.equilibrium_pwm), 1, link=link)
+    finally:
+        link.close()
+    assert result.reason is StopReason.HEIGHT_LIMIT, result.message
+    mm = float(re.search(r"range.zrange (\d+) mm > 0.25 m", result.message).group(1))
+    assert mm > 250.0, result.message
+    z = flightlog.read_flight(result.journal).steps["zrange"]
+    assert 0.1 < np.nanmax(z) <= 0.25, np.nanmax(z)  # it climbed, and flew nothing above it
+    t_zero = zero_since(deck_sim.rows_settled(result.t_trigger), result.t_trigger)
+    assert t_zero - result.t_trigger < 1 / 50.0 + 0.015, (t_zero, result.t_trigger)
+
+
 def test_a_log_sample_that_does_not_decode_is_dropped_and_counted(deck_sim, tmp_path, caplog):
     """A NaN in one log sample (the simulated Crazyflie's ``sim.nanAt`` fault, 0.3 s after
     takeoff) travels UDP -> cflib -> the link's callback: it is dropped there and counted, the
