@@ -9,9 +9,10 @@ loop
 1. waits (at most ``pair_wait_frac`` of a period) for a log sample echoing the previous command's
    id, so that the state it plans from is the answer to the command it sent (``app`` mode);
 2. takes the newest sample and checks it (:class:`~.safety.StateMonitor`: link, staleness,
-   40 deg angle limit, battery) and builds the controller's observation from it: the 9 logged
-   dims plus the extra channels the controller's model observes (:mod:`.channels`; a NaN
-   reading holds the last valid one for at most ``link_timeout_s`` of step deadlines);
+   40 deg angle limit, the height ceiling, battery) and builds the controller's observation
+   from it: the 9 logged dims plus the extra channels the controller's model observes
+   (:mod:`.channels`; a NaN reading holds the last valid one for at most ``link_timeout_s`` of
+   step deadlines);
 3. during the first steps flies the takeoff (:func:`sim.episode.takeoff_schedule` of the
    equilibrium PWMs, the same profile as the simulated flights, with its attitude feedback on
    the logged state when its gains are set, :func:`~.pd.takeoff_command`; fed to the
@@ -253,6 +254,7 @@ class _Flight:
             cfg.low_battery_samples,
             cfg.link_timeout_s,
             cfg.max_frozen_samples,
+            cfg.max_height_m,
         )
         profile = takeoff or TakeoffProfile()
         self.ramp = takeoff_schedule(profile, cfg.equilibrium_pwm, cfg.control_hz)
@@ -306,11 +308,6 @@ class _Flight:
         # dataset export applies the same hold)
         ctrl_obs = self.observe(sample, deadline) if self.channels else obs
         zrange = float(sample.zrange) if self.height_on else math.nan
-        if 0 < cfg.max_height_m < zrange:  # the ceiling (a NaN reading compares False)
-            raise SafetyStop(
-                StopReason.HEIGHT_LIMIT,
-                f"range.zrange {zrange * 1e3:.0f} mm > {cfg.max_height_m:.2f} m",
-            )
         stop = self._flight_end(obs, zrange, now)
         if stop is not None:
             return stop, k

@@ -99,7 +99,7 @@ def check_action(pwm, pwm_min: float, pwm_max: float) -> tuple[np.ndarray, Safet
 
 
 class StateMonitor:
-    """Checks each log sample: link, staleness, frozen sensors, angle limit, low battery.
+    """Checks each log sample: link, staleness, frozen sensors, angle limit, ceiling, battery.
 
     Args:
       angle_limit_deg: stop when ``|roll|`` or ``|pitch|`` exceeds it.
@@ -107,6 +107,8 @@ class StateMonitor:
       link_timeout_s: stop when the newest sample is older than this.
       max_frozen_samples: stop when this many consecutive new samples carry a bit-identical
         state (a live IMU is never that quiet; 0 disables).
+      max_height_m: stop when the sample's height reading ``zrange`` is above it (0 disables;
+        NaN, the link's reading without a height deck or a stale one, never stops).
     """
 
     def __init__(
@@ -116,8 +118,10 @@ class StateMonitor:
         low_battery_samples: int,
         link_timeout_s: float,
         max_frozen_samples: int = 0,
+        max_height_m: float = 0.0,
     ):
         self.angle_limit = angle_limit_deg
+        self.max_height = max_height_m
         self.low_v, self.low_n = low_battery_v, low_battery_samples
         self.timeout = link_timeout_s
         self.max_frozen = max_frozen_samples
@@ -137,6 +141,12 @@ class StateMonitor:
             return SafetyStop(
                 StopReason.ANGLE_LIMIT,
                 f"roll {roll:.1f} deg, pitch {pitch:.1f} deg, limit {self.angle_limit:.0f} deg",
+            )
+        zrange = float(sample.zrange)
+        if 0 < self.max_height < zrange:  # the ceiling (a NaN reading compares False)
+            return SafetyStop(
+                StopReason.HEIGHT_LIMIT,
+                f"range.zrange {zrange * 1e3:.0f} mm > {self.max_height:.2f} m",
             )
         if count != self._last_count:  # count each sample once
             self._last_count = count

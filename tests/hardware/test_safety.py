@@ -40,6 +40,13 @@ def test_state_monitor():
     assert m.check(_sample(roll=-40.5, t=1.0), 2, 1.0).reason is StopReason.ANGLE_LIMIT
     assert m.check(_sample(pitch=41, t=1.0), 3, 1.0).reason is StopReason.ANGLE_LIMIT
     assert m.check(_sample(t=1.0), 3, 1.0, lost="gone").reason is StopReason.LINK_LOST
+    # the ceiling: off by default; on, a reading above it stops and NaN (no deck) never does
+    high = _sample(t=1.0)._replace(zrange=2.5)
+    assert m.check(high, 4, 1.0) is None
+    ceiling = StateMonitor(40.0, 3.1, 3, 0.1, max_height_m=2.0)
+    assert ceiling.check(high, 4, 1.0).reason is StopReason.HEIGHT_LIMIT
+    assert ceiling.check(_sample(t=1.0)._replace(zrange=1.9), 5, 1.0) is None
+    assert ceiling.check(_sample(t=1.0), 6, 1.0) is None  # zrange NaN
     # battery: 3 consecutive new samples below the limit; repeats of one sample count once
     for c in (10, 10, 10, 11):
         assert m.check(_sample(vbat=3.0, t=1.0), c, 1.0) is None
